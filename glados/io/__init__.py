@@ -1,0 +1,1 @@
+"""File formats at the edges: PLY, .splat, cameras.json, images, video."""

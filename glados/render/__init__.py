@@ -1,0 +1,131 @@
+"""One entry point, ``render(gaussians, camera)``, over swappable rasteriser backends.
+
+Backends (all with the conventions in :mod:`glados.render.conventions`):
+- ``cpu``: torch projection + numba tile compositor with a hand-written backward;
+- ``gsplat``: gsplat's CUDA rasteriser, chosen automatically when CUDA is available;
+- ``reference``: pure PyTorch, for tests and benchmarks.
+``GLADOS_RENDER_BACKEND`` (or the ``backend`` argument) overrides the choice.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Callable
+
+import numpy as np
+import torch
+
+from ..camera import Camera
+from ..splats import Gaussians
+from . import conventions
+from .sh import eval_sh
+from .types import RasterResult, RenderOutput
+
+__all__ = ["render", "render_many", "RenderOutput", "available_backends", "default_backend", "conventions"]
+
+Backend = Callable[..., RasterResult]
+
+
+def available_backends() -> list[str]:
+    names = ["cpu", "reference"]
+    if torch.cuda.is_available():
+        names.insert(0, "gsplat")
+    return names
+
+
+def default_backend() -> str:
+    env = os.environ.get("GLADOS_RENDER_BACKEND", "auto")
+    if env != "auto":
+        return env
+    return "gsplat" if torch.cuda.is_available() else "cpu"
+
+
+def _backend(name: str) -> Backend:
+    if name == "cpu":
+        from .cpu import rasterize
+    elif name == "reference":
+        from .reference import rasterize
+    elif name == "gsplat":
+        if not torch.cuda.is_available():
+            raise RuntimeError("the gsplat backend needs CUDA; this machine has none (use backend='cpu')")
+        from .gsplat_backend import rasterize
+    else:
+        raise ValueError(f"unknown render backend {name!r}; choose from {available_backends()}")
+    return rasterize
+
+
+def camera_tensors(camera: Camera, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """(viewmat, K) as float32 tensors, K moved to the half-pixel convention."""
+    K = camera.K.copy()
+    K[0, 2] += conventions.PIXEL_OFFSET
+    K[1, 2] += conventions.PIXEL_OFFSET
+    return (
+        torch.tensor(camera.world_to_cam, dtype=torch.float32, device=device),
+        torch.tensor(K, dtype=torch.float32, device=device),
+    )
+
+
+def view_colors(gaussians: Gaussians, camera: Camera, sh_degree: int | None = None) -> torch.Tensor:
+    """Per-Gaussian RGB seen from ``camera``: SH evaluated, +0.5, clamped at 0."""
+    degree = gaussians.sh_degree if sh_degree is None else min(sh_degree, gaussians.sh_degree)
+    dirs = None
+    if degree > 0:
+        centre = torch.as_tensor(camera.center, dtype=gaussians.means.dtype, device=gaussians.device)
+        d = gaussians.means - centre
+        dirs = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    return torch.clamp_min(eval_sh(gaussians.sh, dirs, degree) + 0.5, 0.0)
+
+
+def render(
+    gaussians: Gaussians,
+    camera: Camera,
+    background: torch.Tensor | tuple[float, float, float] | None = None,
+    *,
+    backend: str | None = None,
+    sh_degree: int | None = None,
+) -> RenderOutput:
+    """Render ``gaussians`` from ``camera``: RGB [H,W,3], alpha [H,W], expected depth [H,W].
+
+    Differentiable with respect to every Gaussian parameter (and the background).
+    ``meta`` holds ``means2d`` (whose ``.grad`` densification reads), ``radii``,
+    ``width``, ``height`` and ``n_cameras`` in the layout gsplat's strategies expect.
+    """
+    device = gaussians.device
+    name = backend or default_backend()
+    if background is None:
+        bg = torch.zeros(3, device=device)
+    else:
+        bg = torch.as_tensor(background, dtype=torch.float32, device=device)
+    viewmat, K = camera_tensors(camera, device)
+    W, H = camera.width, camera.height
+    if len(gaussians) == 0:
+        rgb = bg.expand(H, W, 3).clone()
+        zero = torch.zeros(H, W, device=device)
+        return RenderOutput(rgb, zero, zero.clone(), {"width": W, "height": H, "n_cameras": 1})
+    colors = view_colors(gaussians, camera, sh_degree)
+    res = _backend(name)(
+        gaussians.means, gaussians.quats, gaussians.scales(), gaussians.opacities(), colors,
+        viewmat, K, W, H, bg,
+    )
+    alpha = res.alpha
+    depth = torch.where(alpha > 1e-6, res.depth_acc / alpha.clamp_min(1e-6), torch.zeros_like(alpha))
+    meta = {
+        "means2d": res.means2d,
+        "radii": res.radii,
+        "width": W,
+        "height": H,
+        "n_cameras": 1,
+        "gaussian_ids": None,
+        "backend": name,
+    }
+    return RenderOutput(rgb=res.rgb, alpha=alpha, depth=depth, meta=meta)
+
+
+@torch.no_grad()
+def render_many(gaussians: Gaussians, cameras: list[Camera], background=None, backend: str | None = None) -> list[RenderOutput]:
+    """Forward-only renders of several cameras (the viewer / evaluation path)."""
+    return [render(gaussians, cam, background, backend=backend) for cam in cameras]
+
+
+def to_uint8(image: torch.Tensor) -> np.ndarray:
+    return (image.detach().clamp(0, 1).cpu().numpy() * 255 + 0.5).astype(np.uint8)

@@ -1,0 +1,87 @@
+"""The CPU backend: torch projection + numba compositing with a hand-written backward."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from . import _kernels as kern
+from . import conventions as cv
+from .projection import Projected, project
+from .types import RasterResult
+
+
+def _np32(t: torch.Tensor) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().to(torch.float32).cpu().numpy())
+
+
+class _Composite(torch.autograd.Function):
+    """Screen-space Gaussians -> colour, accumulated depth and alpha."""
+
+    @staticmethod
+    def forward(ctx, means2d, conics, opacities, colors, depths, background, radii, width, height):  # type: ignore[override]
+        tiles_x = (width + cv.TILE - 1) // cv.TILE
+        tiles_y = (height + cv.TILE - 1) // cv.TILE
+        tile_start, gid, packed = kern.bin_and_pack(
+            _np32(means2d), _np32(conics), _np32(opacities), _np32(colors), _np32(depths),
+            np.ascontiguousarray(radii.cpu().numpy().astype(np.int32)), tiles_x, tiles_y,
+        )
+        bg = _np32(background).astype(np.float32)
+        rgb = np.empty((height, width, 3), np.float32)
+        depth = np.empty((height, width), np.float32)
+        T = np.empty((height, width), np.float32)
+        last = np.empty((height, width), np.int64)
+        kern.raster_forward(packed, tile_start, width, height, tiles_x, bg, rgb, depth, T, last)
+        ctx.raster = (tile_start, gid, packed, bg, T, last, tiles_x, width, height, means2d.shape[0])
+        ctx.n_isects = int(packed.shape[0])
+        return torch.from_numpy(rgb), torch.from_numpy(depth), torch.from_numpy(1.0 - T)
+
+    @staticmethod
+    def backward(ctx, v_rgb, v_depth, v_alpha):  # type: ignore[override]
+        tile_start, gid, packed, bg, T, last, tiles_x, width, height, n = ctx.raster
+        v_rgb = _np32(v_rgb) if v_rgb is not None else np.zeros((height, width, 3), np.float32)
+        v_depth = _np32(v_depth) if v_depth is not None else np.zeros((height, width), np.float32)
+        v_alpha = _np32(v_alpha) if v_alpha is not None else np.zeros((height, width), np.float32)
+        slots = np.zeros((packed.shape[0], kern.PACK), np.float32)
+        v_bg_tiles = np.zeros((tile_start.shape[0] - 1, 3), np.float64)
+        kern.raster_backward(
+            packed, tile_start, width, height, tiles_x, bg, T, last, v_rgb, v_depth, v_alpha, slots, v_bg_tiles
+        )
+        g = torch.from_numpy(kern.reduce_slots(slots, gid, n)).to(torch.float32)
+        return (
+            g[:, 0:2], g[:, 2:5], g[:, 5], g[:, 6:9], g[:, 9],
+            torch.from_numpy(v_bg_tiles.sum(axis=0)).to(torch.float32), None, None, None,
+        )
+
+
+def _project_no_grad(means, quats, scales, opacities, viewmat, K, width, height) -> Projected:
+    n = means.shape[0]
+    m2 = np.zeros((n, 2), np.float32)
+    con = np.zeros((n, 3), np.float32)
+    dep = np.zeros(n, np.float32)
+    rad = np.zeros((n, 2), np.int32)
+    Kn = K.detach().double().cpu().numpy()
+    kern.project_forward_only(
+        _np32(means), _np32(quats), _np32(scales), _np32(opacities),
+        viewmat.detach().double().cpu().numpy(), Kn[0, 0], Kn[1, 1], Kn[0, 2], Kn[1, 2],
+        width, height, cv.EPS2D, cv.NEAR, cv.EXTENT, m2, con, dep, rad,
+    )
+    return Projected(torch.from_numpy(m2), torch.from_numpy(con), torch.from_numpy(dep), torch.from_numpy(rad), opacities)
+
+
+def rasterize(means, quats, scales, opacities, colors, viewmat, K, width, height, background) -> RasterResult:
+    needs_grad = torch.is_grad_enabled() and any(
+        t.requires_grad for t in (means, quats, scales, opacities, colors, background)
+    )
+    if needs_grad:
+        proj = project(means, quats, scales, opacities, viewmat, K, width, height)
+        means2d = proj.means2d[None]  # [1,N,2]: the tensor densification reads .grad from
+        if means2d.requires_grad:
+            means2d.retain_grad()
+    else:
+        proj = _project_no_grad(means, quats, scales, opacities, viewmat, K, width, height)
+        means2d = proj.means2d[None]
+    rgb, depth_acc, alpha = _Composite.apply(
+        means2d[0], proj.conics, opacities, colors, proj.depths, background, proj.radii, width, height
+    )
+    return RasterResult(rgb=rgb, alpha=alpha, depth_acc=depth_acc, means2d=means2d, radii=proj.radii[None])

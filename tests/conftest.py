@@ -1,0 +1,49 @@
+"""Shared fixtures: small random scenes built by the tests, and the shared data path."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "scenes"
+
+
+def random_gaussians(n: int, seed: int = 0, sh_degree: int = 0, spread: float = 1.0, depth: float = 4.0):
+    """n random Gaussians in a box in front of a camera at the origin looking +z."""
+    from glados.splats import Gaussians
+
+    gen = torch.Generator().manual_seed(seed)
+    means = (torch.rand(n, 3, generator=gen) - 0.5) * torch.tensor([2.0, 2.0, 1.0]) * spread
+    means[:, 2] += depth
+    scales = 0.04 * spread * torch.exp(0.4 * torch.randn(n, 3, generator=gen))
+    g = Gaussians.from_params(
+        means,
+        scales,
+        torch.rand(n, 3, generator=gen),
+        torch.sigmoid(torch.randn(n, generator=gen) + 0.5),
+        quats=torch.randn(n, 4, generator=gen),
+        sh_degree=sh_degree,
+    )
+    if sh_degree:
+        g.sh[:, 1:] = 0.2 * torch.randn(n, g.sh.shape[1] - 1, 3, generator=gen)
+    return g
+
+
+@pytest.fixture
+def shared_scenes() -> Path:
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"the shared real-photo scenes are not beside this checkout ({SHARED_DATA} is absent)")
+    return SHARED_DATA
+
+
+@pytest.fixture(autouse=True)
+def _seed():
+    torch.manual_seed(0)
+    np.random.seed(0)

@@ -1,0 +1,96 @@
+import numpy as np
+import pytest
+import torch
+
+from glados.camera import look_at
+from glados.optim import FitConfig, Frame, fit, ssim
+from glados.render import render
+from glados.splats import Gaussians, Provenance
+
+from conftest import random_gaussians
+
+
+def psnr(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float(-10 * torch.log10(((a - b) ** 2).mean()))
+
+
+def _ring_cameras(n: int, size: int = 96):
+    return [
+        look_at((3 * np.sin(a), 0.3, 4 - 3 * np.cos(a)), (0, 0, 4), width=size, height=size, fov_y_deg=50)
+        for a in np.linspace(-0.6, 0.6, n)
+    ]
+
+
+@pytest.mark.timeout(60)
+def test_fit_recovers_a_known_scene_from_its_renders():
+    truth = random_gaussians(2000, seed=11)
+    cams = _ring_cameras(4)
+    with torch.no_grad():
+        frames = [Frame(render(truth, c).rgb, c) for c in cams]
+    start = truth.clone()
+    gen = torch.Generator().manual_seed(3)
+    start.means += 0.02 * torch.randn(start.means.shape, generator=gen)
+    start.sh[:, 0] += 0.5 * torch.randn(start.sh[:, 0].shape, generator=gen)
+    start.opacity_logits[:] = 0.0
+    start.log_scales += 0.2
+    with torch.no_grad():
+        before = [psnr(render(start, f.camera).rgb, f.image) for f in frames]
+    cfg = FitConfig(steps=300, lr_means=1e-3, lr_colour=1e-2, lr_opacity=5e-2, lr_scales=5e-3)
+    seen = []
+    fitted, report = fit(start, frames, cfg, progress=lambda s, t, l: seen.append((s, t)))
+    with torch.no_grad():
+        after = [psnr(render(fitted, f.camera).rgb, f.image) for f in frames]
+    assert max(before) < 25
+    assert min(after) >= 30, after
+    assert seen[-1] == (300, 300) and len(report.losses) == 300
+    assert np.mean(report.losses[-20:]) < np.mean(report.losses[:20])
+
+
+def test_frozen_gaussians_do_not_change():
+    g = random_gaussians(600, seed=12)
+    g.provenance[:300] = Provenance.generated("expand")
+    cams = _ring_cameras(2, 48)
+    frames = [Frame(torch.full((48, 48, 3), 0.5), c) for c in cams]
+    trainable = ~Provenance.is_observed(g.provenance)
+    fitted, _ = fit(g, frames, FitConfig(steps=20, lr_colour=1e-2), trainable=trainable)
+    frozen = ~trainable
+    for name in ["means", "log_scales", "quats", "opacity_logits", "sh"]:
+        assert torch.equal(getattr(fitted, name)[frozen], getattr(g, name)[frozen]), name
+        assert not torch.equal(getattr(fitted, name)[trainable], getattr(g, name)[trainable]), name
+
+
+def test_masked_loss_ignores_pixels_outside_the_mask():
+    g = random_gaussians(300, seed=13)
+    cam = _ring_cameras(1, 40)[0]
+    target = torch.zeros(40, 40, 3)
+    mask = torch.zeros(40, 40)
+    a, _ = fit(g, [Frame(target, cam, mask=mask + 1e-9 * 0)], FitConfig(steps=5))
+    # an all-zero mask supervises nothing: only the scale regulariser acts
+    assert torch.allclose(a.sh, g.sh) and torch.allclose(a.means, g.means)
+
+
+def test_densification_keeps_provenance_in_step():
+    g = random_gaussians(400, seed=14)
+    g.provenance[200:] = Provenance.generated("refine")
+    cam = _ring_cameras(1, 64)[0]
+    target = torch.rand(64, 64, 3)
+    cfg = FitConfig(steps=40, densify=True, densify_start=5, densify_every=10, lr_colour=1e-2)
+    out, report = fit(g, [Frame(target, cam)], cfg)
+    assert report.n_after == len(out) == len(out.provenance)
+    assert report.n_after != report.n_before
+    assert set(out.provenance.unique().tolist()) <= {0, Provenance.generated("refine")}
+
+
+def test_ssim_of_identical_images_is_one_and_drops_with_noise():
+    img = torch.rand(32, 32, 3)
+    assert float(ssim(img, img)) == pytest.approx(1.0, abs=1e-5)
+    noisy = (img + 0.2 * torch.randn_like(img)).clamp(0, 1)
+    assert float(ssim(img, noisy)) < 0.9
+
+
+def test_frame_validation():
+    cam = _ring_cameras(1, 16)[0]
+    with pytest.raises(ValueError):
+        Frame(torch.zeros(8, 16, 3), cam)
+    with pytest.raises(ValueError):
+        fit(Gaussians.empty(), [], FitConfig())

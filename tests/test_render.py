@@ -1,0 +1,118 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from glados.camera import look_at
+from glados.render import camera_tensors, render
+from glados.render.projection import project
+from glados.splats import Gaussians
+
+from conftest import random_gaussians
+
+
+def _grads(g: Gaussians, cam, backend: str, bg):
+    params = {k: v.clone().requires_grad_(True) for k, v in g.tensors().items() if k != "provenance"}
+    gg = Gaussians(provenance=g.provenance, **params)
+    bg_t = torch.tensor(bg, requires_grad=True)
+    out = render(gg, cam, bg_t, backend=backend)
+    w = torch.randn(out.rgb.shape, generator=torch.Generator().manual_seed(7))
+    wa = torch.randn(out.alpha.shape, generator=torch.Generator().manual_seed(8))
+    loss = (out.rgb * w).sum() + (out.alpha * wa).sum() + 0.05 * (out.depth * out.alpha).sum()
+    loss.backward()
+    grads = {k: v.grad for k, v in params.items()}
+    grads["background"] = bg_t.grad
+    return out, grads
+
+
+@pytest.mark.parametrize(
+    "n,size,sh_degree,seed", [(3000, (128, 96), 0, 0), (1500, (80, 112), 3, 1), (400, (50, 37), 1, 2)]
+)
+def test_cpu_matches_reference_image_and_gradients(n, size, sh_degree, seed):
+    g = random_gaussians(n, seed=seed, sh_degree=sh_degree)
+    cam = look_at((0.1, -0.2, 0.0), (0.0, 0.0, 4.0), width=size[0], height=size[1], fov_y_deg=55)
+    bg = (0.2, 0.5, 0.9)
+    out_c, g_c = _grads(g, cam, "cpu", bg)
+    out_r, g_r = _grads(g, cam, "reference", bg)
+    assert (out_c.rgb - out_r.rgb).abs().max() < 1e-3
+    assert (out_c.alpha - out_r.alpha).abs().max() < 1e-3
+    seen = out_r.alpha > 0.05
+    assert ((out_c.depth - out_r.depth).abs()[seen]).max() < 1e-3 * 5
+    assert out_c.alpha.max() > 0.5  # the scene is really on screen
+    for name, gr in g_r.items():
+        rel = ((g_c[name] - gr).norm() / gr.norm()).item()
+        assert gr.norm() > 0, name
+        assert rel < 1e-4, f"{name}: relative gradient error {rel:.2e}"
+
+
+def test_projection_matches_gsplat_torch_reference():
+    from gsplat.cuda._torch_impl import _fully_fused_projection
+
+    g = random_gaussians(500, seed=4)
+    cam = look_at((0.3, 0.1, -0.5), (0.0, 0.0, 4.0), width=90, height=70, fov_y_deg=60)
+    viewmat, K = camera_tensors(cam, torch.device("cpu"))
+    ours = project(g.means, g.quats, g.scales(), g.opacities(), viewmat, K, 90, 70)
+    radii, means2d, depths, conics, _ = _fully_fused_projection(
+        g.means, g.covariances(), viewmat[None], K[None], 90, 70, eps2d=0.3, near_plane=0.01
+    )
+    vis = (ours.radii > 0).all(-1)
+    assert vis.sum() > 400
+    assert torch.allclose(ours.means2d[vis], means2d[0][vis], atol=1e-4)
+    assert torch.allclose(ours.depths[vis], depths[0][vis], atol=1e-5)
+    assert torch.allclose(ours.conics[vis], conics[0][vis], rtol=1e-3, atol=1e-5)
+
+
+def test_pixel_convention_matches_opencv_intrinsics():
+    """A Gaussian on the ray of OpenCV pixel (u, v) peaks in image[v, u]."""
+    cam = look_at((0, 0, 0), (0, 0, 1), width=41, height=31, fov_y_deg=50)
+    ray = cam.pixel_rays()[11, 27]
+    p = torch.tensor(ray * 3.0, dtype=torch.float32)[None]
+    g = Gaussians.from_params(p, torch.full((1, 3), 0.003), torch.ones(1, 3), torch.full((1,), 0.9))
+    out = render(g, cam)
+    v, u = np.unravel_index(int(out.alpha.argmax()), out.alpha.shape)
+    assert (u, v) == (27, 11)
+    assert out.depth[11, 27] == pytest.approx(3.0, rel=1e-4)
+
+
+def test_empty_scene_and_background():
+    cam = look_at((0, 0, 0), (0, 0, 1), width=20, height=10)
+    out = render(Gaussians.empty(), cam, (0.1, 0.2, 0.3))
+    assert out.rgb.shape == (10, 20, 3) and torch.allclose(out.rgb[3, 4], torch.tensor([0.1, 0.2, 0.3]))
+    assert out.alpha.abs().max() == 0
+    behind = random_gaussians(50)
+    behind.means[:, 2] = -behind.means[:, 2]  # everything behind the camera
+    assert render(behind, cam).alpha.max() == 0
+
+
+def test_no_grad_path_equals_training_path():
+    g = random_gaussians(2000, seed=5)
+    cam = look_at((0, 0, 0), (0, 0, 1), width=64, height=64)
+    with torch.no_grad():
+        fast = render(g, cam)
+    params = {k: v.clone().requires_grad_(True) for k, v in g.tensors().items() if k != "provenance"}
+    slow = render(Gaussians(provenance=g.provenance, **params), cam)
+    assert (fast.rgb - slow.rgb.detach()).abs().max() < 1e-4
+    assert (fast.alpha - slow.alpha.detach()).abs().max() < 1e-4
+
+
+def test_opaque_front_splat_hides_what_is_behind():
+    cam = look_at((0, 0, 0), (0, 0, 1), width=32, height=32, fov_y_deg=40)
+    means = torch.tensor([[0.0, 0.0, 2.0], [0.0, 0.0, 4.0]])
+    g = Gaussians.from_params(
+        means, torch.tensor([[0.5, 0.5, 0.01], [1.0, 1.0, 0.01]]),
+        torch.tensor([[1.0, 0, 0], [0, 0, 1.0]]), torch.tensor([0.999, 0.999]),
+    )
+    out = render(g, cam)
+    centre = out.rgb[16, 16]
+    assert centre[0] > 0.95 and centre[2] < 0.05  # alpha clamp 0.99 lets ~1% through
+    assert out.depth[16, 16] == pytest.approx(2.0, rel=0.05)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="the gsplat backend needs a CUDA GPU; none on this machine")
+def test_gsplat_backend_matches_cpu():  # pragma: no cover - runs on GPU machines only
+    g = random_gaussians(3000, seed=6).to("cuda")
+    cam = look_at((0, 0, 0), (0, 0, 4), width=128, height=96)
+    a = render(g, cam, backend="gsplat")
+    b = render(g.to("cpu"), cam, backend="cpu")
+    assert (a.rgb.cpu() - b.rgb).abs().mean() < 2e-3
