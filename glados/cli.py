@@ -1,12 +1,177 @@
-"""The ``glados`` command line."""
+"""The ``glados`` command line.
+
+Exit codes: 0 success, 1 unexpected error, 2 bad usage, 3 bad input (image, config,
+session id), 4 session busy, 5 a stage failed, 130 interrupted.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
 from pathlib import Path
 
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INPUT, EXIT_BUSY, EXIT_STAGE, EXIT_INTERRUPT = 0, 1, 2, 3, 4, 5, 130
 DEFAULT_BENCH_FILE = Path("docs/benchmarks.md")
+
+
+def _sessions_root(args: argparse.Namespace) -> Path:
+    return Path(args.sessions or os.environ.get("GLADOS_SESSIONS", "sessions"))
+
+
+class ProgressPrinter:
+    """Turns pipeline events into a progress bar (terminal) or quiet lines (logs)."""
+
+    def __init__(self, stream=None):
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty()
+        self._bar = None
+        self._last_decile: dict[str, int] = {}
+
+    def __call__(self, event) -> None:
+        if event.kind == "stage_started":
+            self._close()
+            self._line(f"[{event.stage}] started")
+        elif event.kind == "progress" and event.total:
+            if self.tty:
+                from tqdm import tqdm
+
+                if self._bar is None:
+                    self._bar = tqdm(total=event.total, desc=event.stage, file=self.stream, leave=False)
+                self._bar.total = event.total
+                self._bar.n = event.step
+                self._bar.set_postfix_str(event.message[:40], refresh=True)
+            else:
+                decile = int(10 * event.step / event.total)
+                if decile > self._last_decile.get(event.stage, -1):
+                    self._last_decile[event.stage] = decile
+                    self._line(f"[{event.stage}] {event.step}/{event.total} {event.message}".rstrip())
+        elif event.kind == "message":
+            self._line(f"[{event.stage}] {event.message}")
+        elif event.kind == "stage_done":
+            self._close()
+            self._line(f"[{event.stage}] done in {event.seconds:.1f} s")
+        elif event.kind == "stage_failed":
+            self._close()
+            self._line(f"[{event.stage}] failed: {event.message}")
+
+    def _line(self, text: str) -> None:
+        if self._bar is not None:
+            self._bar.write(text, file=self.stream)
+        else:
+            print(text, file=self.stream, flush=True)
+
+    def _close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+
+def _config_from_args(args: argparse.Namespace):
+    from .config import load_config
+
+    cfg = load_config(args.preset, args.config, args.set, args.prior)
+    if args.seed is not None:
+        cfg.seed = args.seed
+    return cfg
+
+
+def _pipeline(session, quiet: bool = False):
+    from .pipeline import Pipeline
+
+    return Pipeline(session, on_event=None if quiet else ProgressPrinter())
+
+
+def _export(session, out: Path, video: bool) -> None:
+    from .export import export_scene
+
+    paths = export_scene(session, out, video=video)
+    stage = paths.pop("stage")
+    for kind, p in paths.items():
+        print(f"wrote {p}  ({kind}, scene after the {stage} stage)")
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .session import InputSpec, SessionStore
+
+    cfg = _config_from_args(args)
+    store = SessionStore(_sessions_root(args))
+    session = store.create(InputSpec(Path(args.view_a)), InputSpec(Path(args.view_b)), cfg, seed=args.seed)
+    print(f"session {session.id} ({session.path})", flush=True)
+    pipe = _pipeline(session, args.quiet)
+    if args.anchor is not None:
+        pipe.run_stage("bridge")
+        with session.locked():
+            session.set_choice("anchor", args.anchor)
+    pipe.run_all()
+    _export(session, Path(args.output), args.video)
+    return EXIT_OK
+
+
+def _cmd_session(args: argparse.Namespace) -> int:
+    from .session import SessionStore
+
+    store = SessionStore(_sessions_root(args))
+    if args.action == "list":
+        rows = store.list()
+        if not rows:
+            print(f"no sessions under {store.root}")
+        for s in rows:
+            stages = " ".join(f"{k}:{v}" for k, v in s["stages"].items())
+            print(f"{s['id']}  {s['created']}  {' + '.join(s['inputs'])}  {stages}")
+        return EXIT_OK
+    if not args.id:
+        print("glados session: this action needs a session ID", file=sys.stderr)
+        return EXIT_USAGE
+    session = store.open(args.id)
+    if args.action == "show":
+        m = session.manifest
+        view = {k: m[k] for k in ("id", "created", "updated", "seed", "inputs", "choices")}
+        view["stages"] = {
+            n: {k: st.get(k) for k in ("status", "seconds", "error", "note", "report") if st.get(k) is not None}
+            for n, st in m["stages"].items()
+        }
+        print(json.dumps(view, indent=2))
+        return EXIT_OK
+    if args.action == "resume":
+        ran = _pipeline(session, args.quiet).run_all()
+        print(f"ran {', '.join(ran)}" if ran else "nothing to do: every stage is done")
+        if args.output:
+            _export(session, Path(args.output), False)
+        return EXIT_OK
+    if args.action == "delete":
+        store.delete(args.id)
+        print(f"deleted {args.id}")
+        return EXIT_OK
+    raise AssertionError(args.action)
+
+
+def _cmd_stage(args: argparse.Namespace) -> int:
+    from .session import SessionStore
+
+    session = SessionStore(_sessions_root(args)).open(args.id)
+    with session.locked():
+        if args.prompt is not None:
+            session.set_choice("prompt", args.prompt)
+        if args.new_seed:
+            session.set_choice("bridge_seed", int(session.choices.get("bridge_seed", 0)) + 1)
+        if args.anchor is not None:
+            session.set_choice("anchor", args.anchor)
+    _pipeline(session, args.quiet).run_stage(args.stage)
+    return EXIT_OK
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .export import zip_session
+    from .session import SessionStore
+
+    session = SessionStore(_sessions_root(args)).open(args.id)
+    out = Path(args.output or f"out/{session.id}")
+    _export(session, out, args.video)
+    if args.zip:
+        print(f"wrote {zip_session(session, out / f'session-{session.id}.zip')}  (zip of the session)")
+    return EXIT_OK
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -25,13 +190,56 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if not args.no_record:
         append_to_benchmarks(Path(args.record), table, "glados " + " ".join(sys.argv[1:]))
         print(f"\nappended to {args.record}")
-    return 0
+    return EXIT_OK
+
+
+def _add_config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="cpu", help="cpu (default), paper or test")
+    p.add_argument("--config", help="a TOML file of settings")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a setting")
+    p.add_argument("--prior", action="append", default=[], metavar="ROLE=BACKEND[:PATH]",
+                   help="choose a model for a role, e.g. depth=onnx:/models/depth.onnx")
+    p.add_argument("--seed", type=int, default=None)
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="glados", description="Generative 3D reconstruction from disjoint views.")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
+    p.add_argument("--sessions", help="sessions folder (default: $GLADOS_SESSIONS or ./sessions)")
     sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="two photos in, a 3DGS scene out (new session, every stage)")
+    r.add_argument("view_a")
+    r.add_argument("view_b")
+    r.add_argument("-o", "--output", default="out", help="folder for scene.ply, scene.splat, cameras.json")
+    r.add_argument("--anchor", type=int, help="use this anchor candidate instead of the judge's pick")
+    r.add_argument("--video", action="store_true", help="also render path.mp4 along the 200-pose path")
+    r.add_argument("-q", "--quiet", action="store_true")
+    _add_config_args(r)
+    r.set_defaults(func=_cmd_run)
+
+    s = sub.add_parser("session", help="list, show, resume or delete sessions")
+    s.add_argument("action", choices=["list", "show", "resume", "delete"])
+    s.add_argument("id", nargs="?")
+    s.add_argument("-o", "--output", help="resume: export here afterwards")
+    s.add_argument("-q", "--quiet", action="store_true")
+    s.set_defaults(func=_cmd_session)
+
+    st = sub.add_parser("stage", help="run (or re-run) one stage of a session")
+    st.add_argument("id")
+    st.add_argument("stage", choices=["bridge", "coarse", "expand", "mcs", "refine"])
+    st.add_argument("--anchor", type=int, help="pick anchor candidate K (from the bridge stage)")
+    st.add_argument("--prompt", help="replace the stage-1 prompt")
+    st.add_argument("--new-seed", action="store_true", help="bridge: regenerate candidates with a new seed")
+    st.add_argument("-q", "--quiet", action="store_true")
+    st.set_defaults(func=_cmd_stage)
+
+    e = sub.add_parser("export", help="write a session's scene.ply, scene.splat, cameras.json")
+    e.add_argument("id")
+    e.add_argument("-o", "--output")
+    e.add_argument("--video", action="store_true")
+    e.add_argument("--zip", action="store_true", help="also a zip of the whole session")
+    e.set_defaults(func=_cmd_export)
 
     b = sub.add_parser("bench", help="speed and memory benchmarks")
     b.add_argument("what", choices=["render"])
@@ -42,18 +250,33 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _exit_code(exc: BaseException) -> int:
+    from .config import ConfigError
+    from .io.images import ImageInputError
+    from .pipeline import StageFailed
+    from .session import InvalidSessionId, SessionBusyError
+
+    if isinstance(exc, (ImageInputError, ConfigError, InvalidSessionId)):
+        return EXIT_INPUT
+    if isinstance(exc, SessionBusyError):
+        return EXIT_BUSY
+    if isinstance(exc, StageFailed):
+        return EXIT_STAGE
+    return EXIT_ERROR
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+        print("glados: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPT
     except Exception as exc:  # one clear line unless --debug
         if args.debug:
             raise
         print(f"glados: error: {exc}", file=sys.stderr)
-        return 1
+        return _exit_code(exc)
 
 
 if __name__ == "__main__":

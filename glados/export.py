@@ -1,0 +1,69 @@
+"""Export a session's scene: .ply, .splat, cameras.json, a zip of the session, a video."""
+
+from __future__ import annotations
+
+import os
+import zipfile
+from pathlib import Path
+
+from .camera import Camera, trajectory
+from .io.cameras import write_cameras_json
+from .io.ply import write_ply
+from .io.splat import write_splat
+from .session import STAGES, Session, SessionError, StageStatus
+from .splats import Gaussians
+
+__all__ = ["latest_gaussians", "export_scene", "zip_session", "scene_cameras"]
+
+
+def latest_gaussians(session: Session) -> tuple[Gaussians, str]:
+    """The Gaussians of the last finished stage that produced any, and that stage's name."""
+    from .io.ply import read_ply
+
+    for name in reversed(STAGES):
+        if session.status(name) == StageStatus.DONE:
+            path = session.output_path(name, "gaussians")
+            if path is not None and path.is_file():
+                return read_ply(path), name
+    raise SessionError(f"session {session.id} has no scene yet: run at least the coarse stage")
+
+
+def scene_cameras(session: Session) -> list[tuple[str, Camera]]:
+    cams = session.read_outputs("coarse").get("cameras") or {}
+    names = {"view_a": session.manifest["inputs"]["view_a"]["original_name"],
+             "view_b": session.manifest["inputs"]["view_b"]["original_name"]}
+    return [(names.get(k, f"{k}.png"), cam) for k, cam in cams.items()]
+
+
+def export_scene(session: Session, out_dir: str | os.PathLike, *, video: bool = False, video_frames: int = 200) -> dict[str, Path]:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    gaussians, stage = latest_gaussians(session)
+    paths = {
+        "ply": write_ply(out / "scene.ply", gaussians),
+        "splat": write_splat(out / "scene.splat", gaussians),
+    }
+    cams = scene_cameras(session)
+    if cams:
+        paths["cameras"] = write_cameras_json(out / "cameras.json", cams)
+    if video:
+        cam_map = dict(session.read_outputs("coarse").get("cameras") or {})
+        if "view_a" not in cam_map or "view_b" not in cam_map:
+            raise SessionError("a video needs the coarse stage's cameras")
+        from .io.video import render_path_video
+
+        paths["video"] = render_path_video(
+            gaussians, trajectory(cam_map["view_a"], cam_map["view_b"], video_frames), out / "path.mp4"
+        )
+    paths["stage"] = Path(stage)
+    return paths
+
+
+def zip_session(session: Session, out_path: str | os.PathLike) -> Path:
+    """A zip of the whole session folder (inputs, every stage's outputs, manifest)."""
+    out_path = Path(out_path)
+    with zipfile.ZipFile(out_path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for p in sorted(session.path.rglob("*")):
+            if p.is_file() and p.name != ".lock" and not p.name.endswith(".tmp"):
+                zf.write(p, f"{session.id}/{p.relative_to(session.path)}")
+    return out_path

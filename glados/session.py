@@ -1,0 +1,415 @@
+"""On-disk sessions: one folder per session, a JSON manifest, atomic writes, a lock.
+
+Layout of ``<root>/<id>/``::
+
+    manifest.json            the commit point: written last, atomically
+    inputs/original_a.<ext>  the user's files, byte for byte
+    inputs/view_a.png        the normalised working copies
+    stages/<stage>/<run>/    each finished run of a stage, as plain files
+    choices/                 user-painted masks
+    .lock                    flock'ed by the process running the session
+
+A stage's files go into a fresh ``<run>`` folder; only when they are all on disk does
+the manifest point at it, so a process killed at any moment leaves the session at its
+last finished stage. Folders the manifest does not name are removed on the next run.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import fcntl
+import hashlib
+import json
+import os
+import re
+import secrets
+import shutil
+import tempfile
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from .camera import Camera
+from .config import Config
+from .io.artefacts import image_from_uint8, read_field, write_field
+from .io.atomic import atomic_write_text, fsync_dir
+from .io.images import LoadedImage, load_image, read_png, resize_long_side, save_png
+
+__all__ = [
+    "SessionStore", "Session", "SessionError", "SessionBusyError", "InvalidSessionId", "STAGES",
+    "new_session_id", "validate_session_id", "StageStatus",
+]
+
+STAGES = ("bridge", "coarse", "expand", "mcs", "refine")
+MANIFEST_VERSION = 1
+_ID_RE = re.compile(r"^[A-Za-z0-9_-]{22}$")
+
+
+class StageStatus:
+    PENDING = "pending"
+    RUNNING = "running"
+    DONE = "done"
+    FAILED = "failed"
+    STALE = "stale"
+
+
+class SessionError(RuntimeError):
+    pass
+
+
+class InvalidSessionId(SessionError, ValueError):
+    pass
+
+
+class SessionBusyError(SessionError):
+    pass
+
+
+def new_session_id() -> str:
+    return secrets.token_urlsafe(16)  # 22 URL-safe characters, 128 bits
+
+
+def validate_session_id(session_id: Any) -> str:
+    """Refuse anything that is not a token of our own form, before touching the disk."""
+    if not isinstance(session_id, str) or not _ID_RE.fullmatch(session_id):
+        shown = repr(session_id) if len(repr(session_id)) < 60 else repr(session_id)[:57] + "...'"
+        raise InvalidSessionId(f"invalid session id {shown}: ids are 22 characters of A-Z a-z 0-9 _ -")
+    return session_id
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+@dataclass
+class InputSpec:
+    """One input photo: its path and, if known, its pinhole intrinsics (for the file's pixels)."""
+
+    path: Path
+    K: np.ndarray | None = None
+
+
+class Session:
+    def __init__(self, path: Path):
+        self.path = path
+        self.id = path.name
+        self.manifest: dict[str, Any] = json.loads((path / "manifest.json").read_text())
+        self._lock_fh = None
+
+    # --- manifest ------------------------------------------------------------------
+    def reload(self) -> None:
+        self.manifest = json.loads((self.path / "manifest.json").read_text())
+
+    def save(self) -> None:
+        self.manifest["updated"] = _now()
+        atomic_write_text(self.path / "manifest.json", json.dumps(self.manifest, indent=2))
+
+    @property
+    def config(self) -> Config:
+        return Config.from_dict(self.manifest["config"])
+
+    @property
+    def seed(self) -> int:
+        return int(self.manifest["seed"])
+
+    @property
+    def choices(self) -> dict[str, Any]:
+        return self.manifest["choices"]
+
+    def stage(self, name: str) -> dict[str, Any]:
+        if name not in self.manifest["stages"]:
+            raise SessionError(f"unknown stage {name!r}; stages are {', '.join(STAGES)}")
+        return self.manifest["stages"][name]
+
+    def status(self, name: str) -> str:
+        return self.stage(name)["status"]
+
+    # --- inputs --------------------------------------------------------------------
+    def input_image(self, key: str):
+        return image_from_uint8(read_png(self.path / self.manifest["inputs"][key]["working"]))
+
+    def input_K(self, key: str) -> np.ndarray | None:
+        K = self.manifest["inputs"][key].get("K")
+        return None if K is None else np.array(K, dtype=np.float64)
+
+    # --- locking -------------------------------------------------------------------
+    @contextmanager
+    def locked(self) -> Iterator["Session"]:
+        """Exclusive use of the session by this process (released even on kill -9)."""
+        fh = open(self.path / ".lock", "a+")
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            holder = fh.read().strip() or "another process"
+            fh.close()
+            raise SessionBusyError(f"session {self.id} is already being run by {holder}; wait for it to finish") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"pid {os.getpid()}")
+        fh.flush()
+        self._lock_fh = fh
+        try:
+            self.reload()
+            self._recover()
+            yield self
+        finally:
+            self._lock_fh = None
+            fh.seek(0)
+            fh.truncate()
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+            fh.close()
+
+    def _require_lock(self) -> None:
+        if self._lock_fh is None:
+            raise SessionError("modifying a session needs its lock (use `with session.locked():`)")
+
+    def _recover(self) -> None:
+        """After a crash: a stage left 'running' goes back to pending; unreferenced runs go."""
+        changed = False
+        for name, st in self.manifest["stages"].items():
+            if st["status"] == StageStatus.RUNNING:
+                st["status"] = StageStatus.PENDING if st.get("run") is None else StageStatus.STALE
+                st["note"] = f"interrupted at {_now()}; it will run again"
+                changed = True
+        if changed:
+            self.save()
+        referenced = {(n, st.get("run")) for n, st in self.manifest["stages"].items()}
+        stages_dir = self.path / "stages"
+        if stages_dir.is_dir():
+            for stage_dir in stages_dir.iterdir():
+                for run_dir in stage_dir.iterdir():
+                    if (stage_dir.name, run_dir.name) not in referenced:
+                        shutil.rmtree(run_dir, ignore_errors=True)
+
+    # --- stage bookkeeping -----------------------------------------------------------
+    def begin_stage(self, name: str) -> None:
+        self._require_lock()
+        st = self.stage(name)
+        st.update(status=StageStatus.RUNNING, started=_now(), error=None)
+        st.pop("note", None)
+        self.save()
+
+    def commit_stage(self, name: str, outputs: dict[str, tuple[str, Any]], seconds: float, report: Any = None) -> None:
+        """Write ``outputs`` ({field: (kind, value)}) into a new run folder, then point the
+        manifest at it and mark every later finished stage stale."""
+        self._require_lock()
+        run = f"r{secrets.token_hex(4)}"
+        folder = self.path / "stages" / name / run
+        entries = {f: write_field(kind, folder, f, value) for f, (kind, value) in outputs.items()}
+        fsync_dir(folder)
+        st = self.stage(name)
+        old_run = st.get("run")
+        st.update(status=StageStatus.DONE, run=run, outputs=entries, finished=_now(), seconds=round(seconds, 3),
+                  error=None, report=report)
+        self._mark_later_stale(name)
+        self.save()
+        if old_run and old_run != run:
+            shutil.rmtree(self.path / "stages" / name / old_run, ignore_errors=True)
+
+    def fail_stage(self, name: str, error: str) -> None:
+        self._require_lock()
+        st = self.stage(name)
+        st.update(status=StageStatus.FAILED if st.get("run") is None else StageStatus.STALE,
+                  error=error, finished=_now())
+        if st["status"] == StageStatus.STALE:
+            st["note"] = "the last run failed; the outputs shown are from an earlier run"
+        self.save()
+
+    def _mark_later_stale(self, name: str) -> None:
+        for later in STAGES[STAGES.index(name) + 1:]:
+            st = self.stage(later)
+            if st["status"] in (StageStatus.DONE, StageStatus.FAILED):
+                st["status"] = StageStatus.STALE if st.get("run") else StageStatus.PENDING
+
+    def invalidate_from(self, name: str) -> None:
+        """Mark ``name`` and every later stage as needing a run (outputs are kept)."""
+        self._require_lock()
+        for stage in STAGES[STAGES.index(name):]:
+            st = self.stage(stage)
+            if st["status"] in (StageStatus.DONE, StageStatus.FAILED):
+                st["status"] = StageStatus.STALE if st.get("run") else StageStatus.PENDING
+        self.save()
+
+    def read_outputs(self, name: str) -> dict[str, Any]:
+        st = self.stage(name)
+        if not st.get("run"):
+            return {}
+        folder = self.path / "stages" / name / st["run"]
+        return {f: read_field(folder, entry) for f, entry in st["outputs"].items()}
+
+    def output_path(self, name: str, field: str) -> Path | None:
+        st = self.stage(name)
+        if not st.get("run") or field not in st.get("outputs", {}):
+            return None
+        files = st["outputs"][field]["files"]
+        return (self.path / "stages" / name / st["run"] / files[0]) if files else None
+
+    # --- user choices ------------------------------------------------------------------
+    def set_choice(self, key: str, value: Any) -> None:
+        """Record a user choice and mark what it invalidates."""
+        self._require_lock()
+        first_affected = {"prompt": "bridge", "bridge_seed": "bridge", "anchor": "coarse"}.get(key)
+        if first_affected is None:
+            raise SessionError(f"unknown choice {key!r}")
+        if key == "anchor":
+            if self.status("bridge") != StageStatus.DONE:
+                raise SessionError("pick an anchor after the bridge stage has produced candidates")
+            n = len(self.stage("bridge")["outputs"]["candidates"]["files"])
+            if not isinstance(value, int) or not 0 <= value < n:
+                raise SessionError(f"anchor must be an index from 0 to {n - 1}")
+        if self.choices.get(key) != value:
+            self.choices[key] = value
+            self.invalidate_from(first_affected)
+        self.save()
+
+    def add_user_mask(self, camera: Camera, mask: np.ndarray) -> str:
+        self._require_lock()
+        mask_id = f"m{len(self.choices['masks'])}_{secrets.token_hex(3)}"
+        folder = self.path / "choices"
+        save_png(folder / f"{mask_id}.png", (mask.astype(bool) * 255).astype(np.uint8))
+        atomic_write_text(folder / f"{mask_id}.json", json.dumps(camera.to_dict()))
+        self.choices["masks"].append({"id": mask_id, "mask": f"choices/{mask_id}.png",
+                                      "camera": f"choices/{mask_id}.json", "added": _now()})
+        self.save()
+        return mask_id
+
+    def user_masks(self) -> list[tuple[str, Camera, np.ndarray]]:
+        out = []
+        for m in self.choices["masks"]:
+            cam = Camera.from_dict(json.loads((self.path / m["camera"]).read_text()))
+            out.append((m["id"], cam, read_png(self.path / m["mask"]) > 0))
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "created": self.manifest["created"],
+            "updated": self.manifest.get("updated"),
+            "inputs": [self.manifest["inputs"][k]["original_name"] for k in ("view_a", "view_b")],
+            "stages": {n: st["status"] for n, st in self.manifest["stages"].items()},
+        }
+
+
+class SessionStore:
+    """All sessions under one root folder (``sessions/`` by default)."""
+
+    def __init__(self, root: str | os.PathLike):
+        self.root = Path(root)
+
+    def _dir(self, session_id: str) -> Path:
+        return self.root / validate_session_id(session_id)
+
+    def open(self, session_id: str) -> Session:
+        path = self._dir(session_id)
+        if not (path / "manifest.json").is_file():
+            raise SessionError(f"no session {session_id} under {self.root}")
+        return Session(path)
+
+    def exists(self, session_id: str) -> bool:
+        try:
+            return (self._dir(session_id) / "manifest.json").is_file()
+        except InvalidSessionId:
+            return False
+
+    def list(self) -> list[dict[str, Any]]:
+        if not self.root.is_dir():
+            return []
+        out = []
+        for p in self.root.iterdir():
+            if _ID_RE.fullmatch(p.name) and (p / "manifest.json").is_file():
+                try:
+                    out.append(Session(p).summary())
+                except (OSError, ValueError, KeyError):
+                    continue
+        return sorted(out, key=lambda s: s["created"], reverse=True)
+
+    def delete(self, session_id: str) -> None:
+        path = self._dir(session_id)
+        if path.exists():
+            shutil.rmtree(path)
+
+    def create(
+        self,
+        view_a: InputSpec | str | os.PathLike,
+        view_b: InputSpec | str | os.PathLike,
+        config: Config,
+        seed: int | None = None,
+    ) -> Session:
+        """Validate and copy the inputs, then create the session in one rename.
+
+        Every input problem raises :class:`~glados.io.images.ImageInputError` before
+        anything appears under the root.
+        """
+        specs = [v if isinstance(v, InputSpec) else InputSpec(Path(v)) for v in (view_a, view_b)]
+        loaded: list[LoadedImage] = [
+            load_image(s.path, max_pixels=config.inputs.max_pixels, min_side=config.inputs.min_side) for s in specs
+        ]
+        self.root.mkdir(parents=True, exist_ok=True)
+        session_id = new_session_id()
+        tmp = Path(tempfile.mkdtemp(prefix=".new-", dir=self.root))
+        try:
+            inputs = {}
+            for key, tag, spec, img in zip(("view_a", "view_b"), "ab", specs, loaded):
+                inputs[key] = self._write_input(tmp, key, tag, spec, img, config)
+            manifest = {
+                "version": MANIFEST_VERSION,
+                "id": session_id,
+                "created": _now(),
+                "updated": _now(),
+                "seed": int(config.seed if seed is None else seed),
+                "config": config.to_dict(),
+                "priors": dict(config.priors),
+                "inputs": inputs,
+                "choices": {"prompt": None, "anchor": None, "bridge_seed": 0, "masks": []},
+                "stages": {n: {"status": StageStatus.PENDING, "run": None, "outputs": {}, "started": None,
+                               "finished": None, "seconds": None, "error": None} for n in STAGES},
+            }
+            atomic_write_text(tmp / "manifest.json", json.dumps(manifest, indent=2))
+            fsync_dir(tmp)
+            os.rename(tmp, self.root / session_id)
+            fsync_dir(self.root)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return Session(self.root / session_id)
+
+    @staticmethod
+    def _write_input(folder: Path, key: str, tag: str, spec: InputSpec, img: LoadedImage, config: Config) -> dict:
+        inputs_dir = folder / "inputs"
+        inputs_dir.mkdir(parents=True, exist_ok=True)
+        suffix = spec.path.suffix.lower() if re.fullmatch(r"\.[A-Za-z0-9]{1,5}", spec.path.suffix) else ""
+        original = inputs_dir / f"original_{tag}{suffix}"
+        shutil.copyfile(spec.path, original)
+        working = resize_long_side(img.rgb, config.inputs.working_long_side)
+        save_png(inputs_dir / f"{key}.png", working)
+        H0, W0 = img.rgb.shape[:2]
+        h, w = working.shape[:2]
+        K = None
+        if spec.K is not None:
+            # intrinsics given for the file's (oriented) pixels -> the working copy's
+            K = Camera(np.asarray(spec.K, float), np.eye(4), W0, H0).resized(w, h).K.tolist()
+        return {
+            "original_name": spec.path.name,
+            "original": f"inputs/{original.name}",
+            "sha256": _sha256(original),
+            "format": img.format,
+            "file_size": list(img.original_size),
+            "decoded_size": [W0, H0],
+            "working": f"inputs/{key}.png",
+            "working_size": [w, h],
+            "transforms": img.notes + [f"resized {W0}x{H0} -> {w}x{h} (Lanczos)"],
+            "scale": [w / W0, h / H0],
+            "K": K,
+        }

@@ -1,0 +1,102 @@
+"""Small deterministic stages for testing the pipeline contract (not the method).
+
+They do real work on real data (random numbers from the stage seed, a short fit), so
+persistence and resume are exercised on the same kinds of outputs the real stages
+write. ``GLADOS_TEST_SLOW`` makes the expand stage slow enough to be killed mid-way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+
+import numpy as np
+import torch
+
+from glados.camera import look_at
+from glados.optim import FitConfig, Frame, fit
+from glados.pipeline import StageSpec
+from glados.splats import Gaussians, Provenance
+
+
+def _bridge(state, priors, cfg, emit):
+    gen = torch.Generator().manual_seed(state.seed)
+    a, b = state.view_a, state.view_b
+    h, w = a.shape[:2]
+    b_small = torch.nn.functional.interpolate(b.permute(2, 0, 1)[None], size=(h, w), mode="bilinear")[0].permute(1, 2, 0)
+    cands = [(0.5 * a + 0.5 * b_small + 0.1 * torch.rand(h, w, 3, generator=gen)).clamp(0, 1) for _ in range(3)]
+    scores = [{"total": float(c.mean()), "terms": {"mean": float(c.mean())}} for c in cands]
+    emit.progress(3, 3, "candidates")
+    best = int(np.argmax([s["total"] for s in scores]))
+    return dataclasses.replace(state, prompt=state.prompt or "a test scene", candidates=cands, scores=scores,
+                               anchor_index=best)
+
+
+def _coarse(state, priors, cfg, emit):
+    gen = torch.Generator().manual_seed(state.seed)
+    h, w = state.view_a.shape[:2]
+    cam_a = look_at((0, 0, 0), (0, 0, 1), width=w, height=h)
+    cam_b = look_at((0.3, 0, 0), (0.3, 0, 1), width=state.view_b.shape[1], height=state.view_b.shape[0])
+    depth = 2.0 + 0.1 * torch.rand(h, w, generator=gen)
+    g = Gaussians.from_pixels(state.view_a, depth, cam_a, Provenance.observed(0))
+    anchor = state.anchor
+    g.sh[:, 0, 0] += float(anchor.mean())  # depends on the picked anchor
+    return dataclasses.replace(state, cameras={"view_a": cam_a, "view_b": cam_b}, depths={"view_a": depth.numpy()},
+                               gaussians=g, reports={**state.reports, "coarse": {"registered": True}})
+
+
+def _expand(state, priors, cfg, emit):
+    slow = float(os.environ.get("GLADOS_TEST_SLOW", "0"))
+    frames = [Frame(state.view_a, state.cameras["view_a"])]
+    steps = 12
+
+    def progress(step, total, loss):
+        emit.progress(step, total, f"loss {loss:.4f}")
+        if slow:
+            time.sleep(slow)
+
+    g, _ = fit(state.gaussians, frames, FitConfig(steps=steps, seed=state.seed), progress=progress)
+    return dataclasses.replace(state, gaussians=g)
+
+
+def _mcs(state, priors, cfg, emit):
+    gen = torch.Generator().manual_seed(state.seed)
+    g = state.gaussians.clone()
+    g.sh[:, 0] += 0.01 * torch.randn(g.sh[:, 0].shape, generator=gen)
+    return dataclasses.replace(state, gaussians=g)
+
+
+def _refine(state, priors, cfg, emit):
+    g = state.gaussians
+    keep = torch.arange(len(g)) % 2 == 0
+    out = g.select(keep)
+    for m in state.user_masks:
+        out.sh[:, 0, 1] += 0.001 * float(m.mask.mean())
+    return dataclasses.replace(state, gaussians=out)
+
+
+def fake_stages() -> list[StageSpec]:
+    return [
+        StageSpec("bridge", "bridge", _bridge, ("prompt", "candidates", "scores", "anchor_index", "reports")),
+        StageSpec("coarse", "coarse", _coarse, ("cameras", "depths", "gaussians", "reports")),
+        StageSpec("expand", "expand", _expand, ("gaussians", "reports")),
+        StageSpec("mcs", "mcs", _mcs, ("gaussians", "reports")),
+        StageSpec("refine", "refine", _refine, ("gaussians", "reports")),
+    ]
+
+
+def main() -> None:
+    """python -m helpers.fake_stages ROOT ID: run every stage of a session."""
+    import sys
+
+    from glados.pipeline import Pipeline
+    from glados.session import SessionStore
+
+    root, sid = sys.argv[1], sys.argv[2]
+    session = SessionStore(root).open(sid)
+    Pipeline(session, stages=fake_stages(), priors=object()).run_all()
+
+
+if __name__ == "__main__":
+    main()
