@@ -16,7 +16,7 @@ from typing import Any
 from .optim import FitConfig
 
 __all__ = [
-    "Config", "InputConfig", "BridgeConfig", "CoarseConfig", "ExpandConfig", "MCSConfig", "RefineConfig",
+    "Config", "VLMConfig", "InputConfig", "BridgeConfig", "CoarseConfig", "ExpandConfig", "MCSConfig", "RefineConfig",
     "PRESETS", "PRIOR_ROLES", "load_config", "preset", "ConfigError",
 ]
 
@@ -31,7 +31,8 @@ class ConfigError(ValueError):
 
 @dataclass
 class InputConfig:
-    working_long_side: int = 384    # images are resized so their long side is this
+    working_long_side: int = 512    # working copies: long side (the bridge stage works at this size)
+    scene_long_side: int = 512      # the 3D scene is fitted to views of this long side
     max_pixels: int = 100_000_000   # refuse larger images (decompression bombs)
     min_side: int = 32              # refuse smaller images
     focal_guess: float = 0.9        # focal length / long side when intrinsics are unknown
@@ -40,7 +41,7 @@ class InputConfig:
 @dataclass
 class BridgeConfig:
     m: int = 3                                   # candidate anchors
-    gap_fractions: tuple[float, ...] = (0.35, 0.5, 0.65)  # gap width / image width on the canvas
+    gap_fractions: tuple[float, ...] = (0.25, 0.4, 0.55)  # gap / the anchor's field of view
     seed: int = 0                                # bumped by "regenerate"
 
 
@@ -96,6 +97,19 @@ class RefineConfig:
 
 
 @dataclass
+class VLMConfig:
+    """An OpenAI-compatible chat-completions endpoint (Gemini, vLLM, Ollama, LM Studio)."""
+
+    base_url: str = "http://127.0.0.1:8000/v1"
+    model: str = ""
+    api_key_env: str = "GLADOS_VLM_API_KEY"   # name of the environment variable holding the key
+    timeout_s: float = 120.0
+    retries: int = 2
+    temperature: float = 0.2
+    max_tokens: int = 300
+
+
+@dataclass
 class Config:
     preset: str = "cpu"
     seed: int = 0
@@ -107,7 +121,9 @@ class Config:
     mcs: MCSConfig = field(default_factory=MCSConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
     fit: FitConfig = field(default_factory=FitConfig)
+    vlm: VLMConfig = field(default_factory=VLMConfig)
     priors: dict[str, str] = field(default_factory=lambda: {r: "classical" for r in PRIOR_ROLES})
+    prior_options: dict[str, dict] = field(default_factory=dict)  # per role, adapter-specific settings
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -122,15 +138,13 @@ class Config:
 
 
 def _paper() -> Config:
-    cfg = Config(preset="paper")
-    cfg.inputs.working_long_side = 512
-    return cfg  # the dataclass defaults are the paper's numbers
+    return Config(preset="paper")  # the dataclass defaults are the paper's numbers
 
 
 def _cpu() -> Config:
     """Sized to finish on a 2-core CPU in minutes."""
     cfg = Config(preset="cpu")
-    cfg.inputs.working_long_side = 256
+    cfg.inputs.scene_long_side = 256
     cfg.coarse.fit_steps = 120
     cfg.coarse.align_iters = 200
     cfg.expand.fit_steps = 40
@@ -150,7 +164,8 @@ def _test() -> Config:
     """Tiny: for tests of the whole pipeline on small images."""
     cfg = _cpu()
     cfg.preset = "test"
-    cfg.inputs.working_long_side = 96
+    cfg.inputs.working_long_side = 128
+    cfg.inputs.scene_long_side = 64
     cfg.inputs.min_side = 16
     cfg.coarse.fit_steps = 20
     cfg.coarse.align_iters = 60
@@ -196,6 +211,8 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
     if origin is dict:
         if not isinstance(value, dict):
             raise ConfigError(f"{where}: expected a table, got {value!r}")
+        if args and args[1] is dict:
+            return {str(k): dict(v) for k, v in value.items()}
         return {str(k): str(v) for k, v in value.items()}
     if tp is bool:
         if isinstance(value, str):

@@ -5,12 +5,13 @@ from glados.config import Config, ConfigError, load_config, preset
 
 def test_presets_differ_where_they_should():
     cpu, paper = preset("cpu"), preset("paper")
-    assert paper.bridge.m == 3 and paper.mcs.n_views == 8 and paper.inputs.working_long_side == 512
+    assert paper.bridge.m == 3 and paper.mcs.n_views == 8 and paper.inputs.scene_long_side == 512
     assert paper.mcs.start_step == 10 and paper.mcs.schedule_steps == 50
     assert paper.mcs.start_step * paper.mcs.fit_steps == 2560
     assert paper.expand.fit_steps == 256 and paper.refine.cycles == 5 and paper.refine.fit_steps == 300
     assert (paper.refine.noise_start, paper.refine.noise_end) == (0.20, 0.0005)
-    assert cpu.inputs.working_long_side < paper.inputs.working_long_side
+    assert cpu.inputs.scene_long_side < paper.inputs.scene_long_side
+    assert cpu.inputs.working_long_side == paper.inputs.working_long_side == 512
     assert all(v == "classical" for v in cpu.priors.values())
 
 

@@ -21,6 +21,12 @@ def textured(width: int, height: int, seed: int = 0) -> np.ndarray:
         col = rng.uniform(0, 1, 3)
         m = ((x - cx) ** 2 + (y - cy) ** 2) < r * r
         img[m] = 0.6 * img[m] + 0.4 * col
+    # multi-scale blotches: corners and blobs at every scale, as feature detectors like
+    import cv2
+
+    for sigma, amp in ((1.0, 0.12), (2.5, 0.15), (6.0, 0.12)):
+        noise = cv2.GaussianBlur(rng.normal(0, 1, (height, width)).astype(np.float32), (0, 0), sigma)
+        img += amp * (noise / (noise.std() + 1e-6))[..., None] * rng.uniform(0.5, 1.0, 3)
     return (np.clip(img, 0, 1) * 255).astype(np.uint8)
 
 

@@ -1,0 +1,1 @@
+"""Geometry: matching, two-view relations, depth alignment, global alignment."""

@@ -1,0 +1,119 @@
+"""Feature matching with geometric verification (OpenCV SIFT + MAGSAC).
+
+Images come in as float [H,W,3] tensors or uint8 arrays; features are cached per
+array identity within a call site by passing :class:`Features` around.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+
+__all__ = ["Features", "Matches", "sift", "match", "verify", "verified_matches", "to_uint8_rgb", "to_gray"]
+
+
+def to_uint8_rgb(image: torch.Tensor | np.ndarray) -> np.ndarray:
+    if isinstance(image, torch.Tensor):
+        image = image.detach().cpu().numpy()
+    if image.dtype != np.uint8:
+        image = (np.clip(image, 0, 1) * 255 + 0.5).astype(np.uint8)
+    return np.ascontiguousarray(image)
+
+
+def to_gray(image: torch.Tensor | np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(to_uint8_rgb(image), cv2.COLOR_RGB2GRAY)
+
+
+@dataclass
+class Features:
+    points: np.ndarray        # [N,2] pixel coordinates (OpenCV: centres at integers)
+    descriptors: np.ndarray   # [N,128] float32
+    size: tuple[int, int]     # (width, height)
+
+
+@dataclass
+class Matches:
+    pts_a: np.ndarray         # [M,2] all ratio-test matches
+    pts_b: np.ndarray
+    inliers: np.ndarray       # [M] bool, geometrically verified
+    model: str                # "homography" | "fundamental" | "none"
+    matrix: np.ndarray | None
+
+    @property
+    def n_inliers(self) -> int:
+        return int(self.inliers.sum())
+
+    def inlier_points(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.pts_a[self.inliers], self.pts_b[self.inliers]
+
+
+_SIFT = None
+
+
+def sift(image: torch.Tensor | np.ndarray, max_features: int = 8000, mask: np.ndarray | None = None) -> Features:
+    """SIFT with a low contrast threshold: photos of walls and floors have little texture."""
+    global _SIFT
+    if _SIFT is None:
+        _SIFT = cv2.SIFT_create(nfeatures=max_features, contrastThreshold=0.02)
+    gray = to_gray(image)
+    kps, desc = _SIFT.detectAndCompute(gray, None if mask is None else mask.astype(np.uint8))
+    pts = np.array([k.pt for k in kps], dtype=np.float64).reshape(-1, 2)
+    if desc is None:
+        desc = np.zeros((0, 128), np.float32)
+    return Features(points=pts, descriptors=desc.astype(np.float32), size=(gray.shape[1], gray.shape[0]))
+
+
+def match(fa: Features, fb: Features, ratio: float = 0.8, mutual: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Lowe's ratio test (optionally with a mutual-nearest check); returns matched points.
+    Geometric verification removes what the ratio test lets through."""
+    if len(fa.points) < 2 or len(fb.points) < 2:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    bf = cv2.BFMatcher(cv2.NORM_L2)
+    ab = bf.knnMatch(fa.descriptors, fb.descriptors, k=2)
+    back = {m.queryIdx: m.trainIdx for m in bf.match(fb.descriptors, fa.descriptors)} if mutual else {}
+    ia, ib = [], []
+    for pair in ab:
+        if len(pair) < 2:
+            continue
+        m, n = pair
+        if m.distance < ratio * n.distance and (not mutual or back.get(m.trainIdx) == m.queryIdx):
+            ia.append(m.queryIdx)
+            ib.append(m.trainIdx)
+    return fa.points[ia], fb.points[ib]
+
+
+def verify(pts_a: np.ndarray, pts_b: np.ndarray, threshold: float = 2.0) -> Matches:
+    """Keep the matches a homography or a fundamental matrix explains (MAGSAC),
+    whichever explains more: the first covers rotations and planes, the second parallax."""
+    n = len(pts_a)
+    none = Matches(pts_a, pts_b, np.zeros(n, bool), "none", None)
+    if n < 8:
+        return none
+    best = none
+    try:
+        H, mh = cv2.findHomography(pts_a, pts_b, cv2.USAC_MAGSAC, threshold, maxIters=5000, confidence=0.999)
+    except cv2.error:
+        H, mh = None, None
+    if H is not None and mh is not None:
+        best = Matches(pts_a, pts_b, mh.ravel().astype(bool), "homography", H)
+    try:
+        F, mf = cv2.findFundamentalMat(pts_a, pts_b, cv2.USAC_MAGSAC, threshold, 0.999, 5000)
+    except cv2.error:  # degenerate sets (e.g. all points on a line) make MAGSAC assert
+        F, mf = None, None
+    if F is not None and mf is not None and F.shape == (3, 3):
+        cand = Matches(pts_a, pts_b, mf.ravel().astype(bool), "fundamental", F)
+        # a fundamental matrix fits a homography's matches too; prefer H unless F explains clearly more
+        if cand.n_inliers > 1.1 * best.n_inliers + 4:
+            best = cand
+    return best
+
+
+def verified_matches(image_a, image_b, *, features_a: Features | None = None, features_b: Features | None = None,
+                     threshold: float = 2.0) -> Matches:
+    fa = features_a or sift(image_a)
+    fb = features_b or sift(image_b)
+    pa, pb = match(fa, fb)
+    return verify(pa, pb, threshold)

@@ -1,0 +1,1 @@
+"""Adapters for real models; each loads weights from a local path only."""

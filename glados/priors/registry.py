@@ -1,0 +1,194 @@
+"""Builds the priors a config asks for: ``classical`` or an adapter with a local path.
+
+A spec is ``backend`` or ``backend:location`` (``onnx:/models/depth.onnx``,
+``diffusers:/models/sd15-inpaint``). Locations are checked when the priors are built,
+so a missing model fails at once with the path it wanted; weights load only when a
+role is first used, through the shared :class:`~glados.priors.manager.ModelManager`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from ..config import PRIOR_ROLES, Config
+from .base import PriorError
+from .manager import MODELS, ModelManager
+
+__all__ = ["build_priors", "Priors", "parse_spec", "REGISTRY", "BackendInfo"]
+
+
+@dataclass(frozen=True)
+class BackendInfo:
+    target: str          # "module:ClassName" constructed as Class(location, options, cfg, manager)
+    location: str | None  # None (no location), "file", "dir" or "url"
+    hint: str = ""        # how to get the model
+
+
+def _classical(target: str) -> BackendInfo:
+    return BackendInfo(target, None)
+
+
+REGISTRY: dict[str, dict[str, BackendInfo]] = {
+    "prompt": {
+        "classical": _classical("glados.priors.classical.prompt:ClassicalPromptWriter"),
+        "vlm": BackendInfo("glados.priors.registry:_vlm_prompt", None),
+    },
+    "anchor": {
+        "classical": _classical("glados.priors.registry:_classical_anchor"),
+        "diffusers": BackendInfo("glados.priors.adapters.diffusers_inpaint:DiffusersAnchorGenerator", "dir",
+                                 "a diffusers-format Stable Diffusion inpainting folder (model_index.json inside)"),
+    },
+    "judge": {
+        "classical": _classical("glados.priors.classical.judge:ClassicalJudge"),
+        "vlm": BackendInfo("glados.priors.registry:_vlm_judge", None),
+    },
+    "pointmap": {
+        "classical": _classical("glados.priors.classical.pointmap:ClassicalPointmaps"),
+        "dust3r": BackendInfo("glados.priors.adapters.dust3r:Dust3rPointmaps", "dir",
+                              "a clone of naver/dust3r (with croco); set prior_options.pointmap.checkpoint"),
+    },
+    "depth": {
+        "classical": _classical("glados.priors.classical.depth:PopupDepth"),
+        "transformers": BackendInfo("glados.priors.adapters.hf_depth:TransformersDepth", "dir",
+                                    "a transformers DepthPro or Depth Anything folder (config.json inside)"),
+        "onnx": BackendInfo("glados.priors.adapters.onnx_models:OnnxDepth", "file", "an .onnx depth model"),
+    },
+    "inpaint": {
+        "classical": _classical("glados.priors.classical.inpaint:ClassicalInpainter"),
+        "diffusers": BackendInfo("glados.priors.adapters.diffusers_inpaint:DiffusersInpainter", "dir",
+                                 "a diffusers-format SD/SDXL inpainting folder"),
+        "onnx": BackendInfo("glados.priors.adapters.onnx_models:OnnxInpainter", "file", "a LaMa .onnx export"),
+    },
+    "denoiser": {
+        "classical": _classical("glados.priors.classical.denoiser:ClassicalDenoiser"),
+        "diffusers": BackendInfo("glados.priors.adapters.lcm:LCMDenoiser", "dir",
+                                 "a diffusers SD1.5 folder with an LCM UNet (or set prior_options.denoiser.lora)"),
+    },
+    "grid_inpaint": {
+        "classical": _classical("glados.priors.classical.grid:ClassicalGridInpainter"),
+        "diffusers": BackendInfo("glados.priors.adapters.grid_diffusion:DiffusionGridInpainter", "dir",
+                                 "a diffusers-format SD1.5 inpainting folder"),
+    },
+    "upscale": {
+        "classical": _classical("glados.priors.classical.upscale:LanczosUpscaler"),
+        "spandrel": BackendInfo("glados.priors.adapters.upscalers:SpandrelUpscaler", "file",
+                                "a Real-ESRGAN .pth/.safetensors file"),
+        "onnx": BackendInfo("glados.priors.adapters.upscalers:OnnxUpscaler", "file", "a super-resolution .onnx model"),
+    },
+}
+
+
+def parse_spec(spec: str) -> tuple[str, str | None]:
+    spec = spec.strip()
+    if ":" in spec:
+        backend, location = spec.split(":", 1)
+        return backend.strip(), location.strip() or None
+    return spec, None
+
+
+def _check_location(role: str, backend: str, info: BackendInfo, location: str | None) -> None:
+    if info.location is None:
+        return
+    if not location:
+        raise PriorError(f"the {role} prior {backend!r} needs a location: {backend}:<{info.location}> ({info.hint})")
+    if info.location == "url":
+        return
+    path = Path(location).expanduser()
+    if info.location == "file" and not path.is_file():
+        raise PriorError(f"the {role} prior {backend!r} wants the model file {path}, which does not exist "
+                         f"({info.hint}); nothing is downloaded: put it there or point --prior {role}=... elsewhere")
+    if info.location == "dir" and not path.is_dir():
+        raise PriorError(f"the {role} prior {backend!r} wants the model folder {path}, which does not exist "
+                         f"({info.hint}); nothing is downloaded: put it there or point --prior {role}=... elsewhere")
+
+
+def _resolve(target: str) -> Callable[..., Any]:
+    module, name = target.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+# --- small factories that need the config -----------------------------------------------------
+def _classical_anchor(location, options, cfg: Config, manager):
+    from .classical.anchor import PanoramicBridge
+
+    return PanoramicBridge(gaps=cfg.bridge.gap_fractions, focal_guess=cfg.inputs.focal_guess)
+
+
+def _vlm_client(cfg: Config):
+    from .vlm import ChatClient
+
+    v = cfg.vlm
+    return ChatClient(v.base_url, v.model, api_key_env=v.api_key_env, timeout_s=v.timeout_s, retries=v.retries,
+                      temperature=v.temperature, max_tokens=v.max_tokens)
+
+
+def _vlm_prompt(location, options, cfg, manager):
+    from .vlm import VLMPromptWriter
+
+    return VLMPromptWriter(_vlm_client(cfg))
+
+
+def _vlm_judge(location, options, cfg, manager):
+    from .vlm import VLMJudge
+
+    return VLMJudge(_vlm_client(cfg))
+
+
+class Priors:
+    """One backend per role; each is constructed the first time it is used."""
+
+    def __init__(self, makers: dict[str, Callable[[], Any]], specs: dict[str, str]):
+        self._makers = makers
+        self._built: dict[str, Any] = {}
+        self.specs = specs
+
+    def get(self, role: str) -> Any:
+        if role not in self._built:
+            if role not in self._makers:
+                raise PriorError(f"unknown prior role {role!r}")
+            self._built[role] = self._makers[role]()
+        return self._built[role]
+
+    prompt = property(lambda self: self.get("prompt"))
+    anchor = property(lambda self: self.get("anchor"))
+    judge = property(lambda self: self.get("judge"))
+    pointmap = property(lambda self: self.get("pointmap"))
+    depth = property(lambda self: self.get("depth"))
+    inpaint = property(lambda self: self.get("inpaint"))
+    denoiser = property(lambda self: self.get("denoiser"))
+    grid_inpaint = property(lambda self: self.get("grid_inpaint"))
+    upscale = property(lambda self: self.get("upscale"))
+
+
+def build_priors(cfg: Config, manager: ModelManager | None = None, overrides: dict[str, Any] | None = None) -> Priors:
+    """Check every role's spec now; construct each backend when it is first used.
+
+    ``overrides`` maps roles to ready-made objects (tests, embedding applications).
+    """
+    manager = manager or MODELS
+    makers: dict[str, Callable[[], Any]] = {}
+    for role in PRIOR_ROLES:
+        if overrides and role in overrides:
+            obj = overrides[role]
+            makers[role] = lambda obj=obj: obj
+            continue
+        spec = cfg.priors.get(role, "classical")
+        backend, location = parse_spec(spec)
+        known = REGISTRY[role]
+        if backend not in known:
+            raise PriorError(f"unknown {role} prior {backend!r}; available: {', '.join(sorted(known))}")
+        info = known[backend]
+        _check_location(role, backend, info, location)
+        options = dict(cfg.prior_options.get(role, {}))
+
+        def make(info=info, location=location, options=options):
+            factory = _resolve(info.target)
+            if info.location is None and not info.target.startswith("glados.priors.registry:"):
+                return factory()
+            return factory(location, options, cfg, manager)
+
+        makers[role] = make
+    return Priors(makers, dict(cfg.priors))

@@ -1,0 +1,62 @@
+import pytest
+import torch
+
+from glados.config import load_config, preset
+from glados.priors import PriorError, build_priors
+from glados.priors.manager import ModelManager, offline
+
+
+def test_classical_everywhere_by_default():
+    priors = build_priors(preset("cpu"))
+    assert type(priors.prompt).__name__ == "ClassicalPromptWriter"
+    assert type(priors.judge).__name__ == "ClassicalJudge"
+    assert priors.prompt is priors.prompt  # built once
+
+
+@pytest.mark.parametrize("role,spec,fragment", [
+    ("depth", "onnx:/nonexistent/depth.onnx", "/nonexistent/depth.onnx"),
+    ("anchor", "diffusers:/nonexistent/sd-inpaint", "/nonexistent/sd-inpaint"),
+    ("upscale", "spandrel", "needs a location"),
+    ("inpaint", "telepathy", "unknown inpaint prior"),
+])
+def test_missing_or_unknown_models_fail_when_the_priors_are_built(role, spec, fragment):
+    cfg = load_config("cpu", priors=[f"{role}={spec}"])
+    with pytest.raises(PriorError) as err:
+        build_priors(cfg)
+    assert fragment in str(err.value)
+
+
+def test_model_manager_loads_once_and_releases(monkeypatch):
+    mgr = ModelManager(min_free_bytes=0)
+    calls = []
+
+    def loader():
+        import os
+
+        calls.append(os.environ.get("HF_HUB_OFFLINE"))
+        return torch.nn.Linear(2, 2)
+
+    m1 = mgr.get("tiny", loader)
+    m2 = mgr.get("tiny", loader)
+    assert m1 is m2 and calls == ["1"] and mgr.loads["tiny"] == 1
+    assert mgr.release("tiny") and mgr.resident() == []
+    mgr.get("tiny", loader)
+    assert mgr.loads["tiny"] == 2
+
+
+def test_model_manager_evicts_least_recently_used_when_full():
+    mgr = ModelManager(min_free_bytes=0, max_models=2)
+    for k in ("a", "b"):
+        mgr.get(k, lambda: object())
+    mgr.get("a", lambda: object())  # a is now the most recent
+    mgr.get("c", lambda: object())
+    assert mgr.resident() == ["a", "c"]
+
+
+def test_offline_restores_the_environment(monkeypatch):
+    monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
+    import os
+
+    with offline():
+        assert os.environ["HF_HUB_OFFLINE"] == "1"
+    assert "HF_HUB_OFFLINE" not in os.environ
