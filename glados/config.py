@@ -54,7 +54,7 @@ class CoarseConfig:
     cover_alpha: float = 0.7         # later views add Gaussians only where alpha < this
     min_matches: int = 30            # verified matches a view needs to count as registered
     max_residual: float = 0.05       # aligned pointmap residual (relative to depth) above which it fails
-    direct_pair_min_matches: int = 40  # A-B matches needed to trust the direct pair
+    pair_min_matches: int = 80       # verified matches a pair needs to count (classical pointmaps)
 
 
 @dataclass
@@ -145,8 +145,12 @@ def _cpu() -> Config:
     """Sized to finish on a 2-core CPU in minutes."""
     cfg = Config(preset="cpu")
     cfg.inputs.scene_long_side = 256
-    cfg.coarse.fit_steps = 120
-    cfg.coarse.align_iters = 200
+    # fewer, bolder steps than the paper's schedule (INRIA's colour rate, 10x its means rate)
+    cfg.fit.lr_means = 1e-3
+    cfg.fit.lr_colour = 2.5e-3
+    cfg.coarse.fit_steps = 170
+    cfg.coarse.align_iters = 150
+    cfg.coarse.align_samples = 2048
     cfg.expand.fit_steps = 40
     cfg.expand.max_views = 6
     cfg.expand.n_poses = 60

@@ -71,7 +71,10 @@ def match(fa: Features, fb: Features, ratio: float = 0.8, mutual: bool = False) 
     Geometric verification removes what the ratio test lets through."""
     if len(fa.points) < 2 or len(fb.points) < 2:
         return np.zeros((0, 2)), np.zeros((0, 2))
-    bf = cv2.BFMatcher(cv2.NORM_L2)
+    # brute force is exact; for the tens of thousands of affine-SIFT features a KD-tree
+    # forest (FLANN) is an order of magnitude faster at the same ratio-test result
+    big = len(fa.points) * len(fb.points) > 25_000_000
+    bf = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 64}) if big else cv2.BFMatcher(cv2.NORM_L2)
     ab = bf.knnMatch(fa.descriptors, fb.descriptors, k=2)
     back = {m.queryIdx: m.trainIdx for m in bf.match(fb.descriptors, fa.descriptors)} if mutual else {}
     ia, ib = [], []

@@ -46,12 +46,12 @@ REGISTRY: dict[str, dict[str, BackendInfo]] = {
         "vlm": BackendInfo("glados.priors.registry:_vlm_judge", None),
     },
     "pointmap": {
-        "classical": _classical("glados.priors.classical.pointmap:ClassicalPointmaps"),
+        "classical": _classical("glados.priors.registry:_classical_pointmaps"),
         "dust3r": BackendInfo("glados.priors.adapters.dust3r:Dust3rPointmaps", "dir",
                               "a clone of naver/dust3r (with croco); set prior_options.pointmap.checkpoint"),
     },
     "depth": {
-        "classical": _classical("glados.priors.classical.depth:PopupDepth"),
+        "classical": _classical("glados.priors.registry:_classical_depth"),
         "transformers": BackendInfo("glados.priors.adapters.hf_depth:TransformersDepth", "dir",
                                     "a transformers DepthPro or Depth Anything folder (config.json inside)"),
         "onnx": BackendInfo("glados.priors.adapters.onnx_models:OnnxDepth", "file", "an .onnx depth model"),
@@ -114,7 +114,20 @@ def _resolve(target: str) -> Callable[..., Any]:
 def _classical_anchor(location, options, cfg: Config, manager):
     from .classical.anchor import PanoramicBridge
 
-    return PanoramicBridge(gaps=cfg.bridge.gap_fractions, focal_guess=cfg.inputs.focal_guess)
+    return PanoramicBridge(gaps=cfg.bridge.gap_fractions, focal_guess=cfg.inputs.focal_guess,
+                           min_matches=cfg.coarse.pair_min_matches)
+
+
+def _classical_pointmaps(location, options, cfg: Config, manager):
+    from .classical.pointmap import ClassicalPointmaps
+
+    return ClassicalPointmaps(min_matches=cfg.coarse.pair_min_matches, focal_guess=cfg.inputs.focal_guess)
+
+
+def _classical_depth(location, options, cfg: Config, manager):
+    from .classical.depth import PopupDepth
+
+    return PopupDepth(focal_guess=cfg.inputs.focal_guess)
 
 
 def _vlm_client(cfg: Config):

@@ -1,12 +1,17 @@
 """Panoramic bridging: the two views on one panorama, the gap between them filled.
 
-Both photos are treated as taken from one spot: view B is turned by the width of A's
-half field of view, a gap and B's half field of view (to the right of A, or to the
-left: which side is which is unknown), and the anchor is the pinhole view looking into
-the middle of the gap. A and B are warped into it exactly (a rotation is a homography,
-whatever the depth), so each candidate carries real pixels of both views at its
-sides, geometrically consistent with them; PatchMatch fills the gap from their
+Disjoint photos are treated as taken from one spot: view B is turned by the width of
+A's half field of view, a gap and B's half field of view (to the right of A, or to
+the left: which side is which is unknown), and the anchor is the pinhole view looking
+into the middle of the gap. A and B are warped into it exactly (a rotation is a
+homography, whatever the depth), so each candidate carries real pixels of both views
+at its sides, geometrically consistent with them; PatchMatch fills the gap from their
 patches, ``cv2.inpaint`` closes hairline seams.
+
+When the two photos do share verified content, their real relation is used instead:
+the anchor is view A turned part of the way to B's orientation, A warped in exactly
+and B's pixels rendered in from its depth, so the anchor agrees with the geometry the
+coarse stage recovers from the same matches.
 """
 
 from __future__ import annotations
@@ -84,18 +89,82 @@ def compose_anchor(a: np.ndarray, b: np.ndarray, K_a: np.ndarray, K_b: np.ndarra
     return out, hole, geometry
 
 
+TURNS = (0.5, 0.35, 0.65)  # how far the anchor turns from A towards B, when A and B overlap
+
+
+def turned_anchor(a: np.ndarray, b: np.ndarray, pair, tau: float) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The view from A's centre turned a fraction ``tau`` of the way to B's orientation.
+
+    A's pixels are warped in exactly (a rotation needs no depth); where A does not see,
+    B's pixels, lifted to 3D with the depth of its pointmap, are rendered in; the rest
+    is left as a hole. So the anchor relates to A by a pure rotation and to B by the
+    same baseline as A does."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from ...camera import Camera
+    from ...render import render
+    from ...splats import Gaussians
+
+    K_a, K_b = np.array(pair.info["K_i"]), np.array(pair.info["K_j"])
+    R, t = np.array(pair.info["R"]), np.array(pair.info["t"])
+    h, w = a.shape[:2]
+    R_anchor = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([np.eye(3), R])))([tau]).as_matrix()[0]
+    warped, seen_a = warp_rotation(a, K_a, np.eye(3), K_a, R_anchor, (w, h))
+    w2c = np.eye(4)
+    w2c[:3, :3] = R_anchor
+    cam = Camera(K_a, w2c, w, h)
+    w2c_b = np.eye(4)
+    w2c_b[:3, :3], w2c_b[:3, 3] = R, t
+    cam_b = Camera(K_b, w2c_b, b.shape[1], b.shape[0])
+    depth_b = (pair.pts_j.reshape(-1, 3) @ R.T + t)[:, 2].reshape(b.shape[:2]).astype(np.float32)
+    g = Gaussians.from_pixels(torch.from_numpy(b.astype(np.float32) / 255), torch.from_numpy(depth_b), cam_b, 1,
+                              opacity=0.95)
+    g.log_scales += float(np.log(1.6))  # a little larger: no cracks when seen from elsewhere
+    with torch.no_grad():
+        layer = render(g, cam)
+    alpha = layer.alpha.numpy()
+    seen_b = ~seen_a & (alpha > 0.6)
+    out = np.zeros((h, w, 3), np.uint8)
+    out[seen_a] = warped[seen_a]
+    rgb_b = (layer.rgb.numpy() / np.maximum(alpha[..., None], 1e-6)).clip(0, 1)
+    out[seen_b] = (rgb_b[seen_b] * 255 + 0.5).astype(np.uint8)
+    hole = ~(seen_a | seen_b)
+    return out, hole, {"turn": tau, "share_a": float(seen_a.mean()), "share_b": float(seen_b.mean()),
+                       "hole": float(hole.mean())}
+
+
 class PanoramicBridge(AnchorGenerator):
-    def __init__(self, gaps: tuple[float, ...] = (0.25, 0.4, 0.55), focal_guess: float = 0.9):
+    def __init__(self, gaps: tuple[float, ...] = (0.25, 0.4, 0.55), focal_guess: float = 0.9, pointmaps=None,
+                 min_matches: int = 80):
         self.gaps = gaps
         self.focal_guess = focal_guess
         self.last_layouts: list[dict] = []
+        self._pointmaps = pointmaps
+        self.min_matches = min_matches
+
+    @property
+    def pointmaps(self):
+        if self._pointmaps is None:
+            from .pointmap import ClassicalPointmaps
+
+            self._pointmaps = ClassicalPointmaps(min_matches=self.min_matches, focal_guess=self.focal_guess)
+        return self._pointmaps
 
     def generate(self, image_a, image_b, prompt, m, seed, K_a=None, K_b=None) -> list[torch.Tensor]:
         a, b = to_uint8_rgb(image_a), to_uint8_rgb(image_b)
+        pair = self.pointmaps.pair(a, b, K_a, K_b)
+        self.last_layouts = []
+        out = []
+        if pair.info.get("model") in ("essential", "rotation"):
+            taus = [TURNS[i % len(TURNS)] for i in np.random.default_rng(seed).permutation(max(m, 3))[:m]]
+            for i, tau in enumerate(taus):
+                img, hole, geo = turned_anchor(a, b, pair, tau)
+                filled = fill_holes(img, hole, patch_size=3, seed=seed * 7919 + i)
+                out.append(torch.from_numpy(filled.astype(np.float32) / 255.0))
+                self.last_layouts.append({"layout": f"A turned {tau:.2f} of the way to B (the views overlap)", **geo})
+            return out
         K_a = default_K(a.shape[1], a.shape[0], self.focal_guess) if K_a is None else K_a
         K_b = default_K(b.shape[1], b.shape[0], self.focal_guess) if K_b is None else K_b
-        out = []
-        self.last_layouts = []
         for i, lay in enumerate(layouts(self.gaps, seed, m)):
             img, hole, geo = compose_anchor(a, b, K_a, K_b, lay)
             filled = fill_holes(img, hole, patch_size=lay.patch_size, seed=seed * 7919 + i)

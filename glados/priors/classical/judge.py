@@ -61,12 +61,16 @@ def block_energy(img: np.ndarray, block: int = 16) -> np.ndarray:
 
 def footprint_agreement(cand: np.ndarray, view: np.ndarray, pts_c: np.ndarray, pts_v: np.ndarray) -> tuple[float, float]:
     """(agreement, coverage): the view laid over the candidate by the homography of the
-    matches; the fraction of covered pixels whose colour agrees, and the covered share."""
+    matches; the fraction of covered pixels whose colour agrees, and the covered share.
+    When no homography explains most matches (real parallax) the test does not apply
+    and the agreement is 1 (coverage -1 says so)."""
     if len(pts_c) < 8:
         return 0.0, 0.0
-    H, _ = cv2.findHomography(pts_c, pts_v, cv2.USAC_MAGSAC, 3.0)
+    H, inl = cv2.findHomography(pts_c, pts_v, cv2.USAC_MAGSAC, 3.0)
     if H is None:
         return 0.0, 0.0
+    if inl.mean() < 0.6:
+        return 1.0, -1.0
     h, w = cand.shape[:2]
     flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
     warped = cv2.warpPerspective(view, H, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT)

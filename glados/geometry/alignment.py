@@ -1,0 +1,329 @@
+"""Global alignment of pairwise pointmaps into one world frame (DUSt3R's idea, our code).
+
+Each ordered pair e = (i, j) gives pointmaps of both views in i's frame, up to scale.
+We look for per-view poses, focal lengths and depth maps, and per-pair rigid motions
+P_e and scales s_e, such that every view's own world points agree with every pair's
+pointmaps of it:
+
+    min  sum_e sum_{v in e} sum_p C_{v,e}(p) || X_v(p) - s_e P_e X_{v,e}(p) ||
+
+with X_v(p) = cam_to_world_v(depth_v(p) K_v^-1 p). A view's depth is its initial depth
+times exp(a_v + g_v(p)), g_v a coarse bilinear grid, so it can bend to reconcile the
+pairs. View 0 fixes the gauge (pose and depth scale). Initialisation follows a
+maximum-confidence spanning tree, chaining weighted similarity (Umeyama) fits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+__all__ = ["AlignView", "AlignPair", "AlignResult", "global_align", "umeyama"]
+
+
+@dataclass
+class AlignView:
+    name: str
+    width: int
+    height: int
+    K: np.ndarray
+    fix_focal: bool = True
+    world_to_cam: np.ndarray | None = None   # pinned pose (else free)
+
+
+@dataclass
+class AlignPair:
+    i: int
+    j: int
+    pts_i: np.ndarray   # [H_i,W_i,3] in i's camera frame
+    pts_j: np.ndarray   # [H_j,W_j,3] in i's camera frame
+    conf_i: np.ndarray  # [H_i,W_i]
+    conf_j: np.ndarray
+
+    @property
+    def weight(self) -> float:
+        return float(self.conf_i.mean() + self.conf_j.mean())
+
+
+@dataclass
+class AlignResult:
+    world_to_cam: list[np.ndarray]
+    K: list[np.ndarray]
+    depth: list[np.ndarray]
+    residual: list[float]          # per view: mean |error| / depth at measured pixels (confidence >= 0.5)
+    residual_dense: list[float]    # per view: confidence-weighted over every sampled pixel
+    support: list[float]           # per view: total confidence of the maps that constrain it
+    pair_scale: dict[tuple[int, int], float]
+    tree: list[tuple[int, int]]
+    losses: list[float] = field(default_factory=list)
+
+
+def umeyama(src: np.ndarray, dst: np.ndarray, w: np.ndarray | None = None) -> tuple[float, np.ndarray, np.ndarray]:
+    """Weighted similarity (s, R, t) minimising sum w ||dst - (s R src + t)||^2."""
+    w = np.ones(len(src)) if w is None else w
+    w = w / w.sum()
+    mu_s, mu_d = (w[:, None] * src).sum(0), (w[:, None] * dst).sum(0)
+    xs, xd = src - mu_s, dst - mu_d
+    cov = (w[:, None] * xd).T @ xs
+    U, S, Vt = np.linalg.svd(cov)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    var = (w * (xs**2).sum(1)).sum()
+    s = float(np.trace(np.diag(S) @ D) / max(var, 1e-12))
+    t = mu_d - s * R @ mu_s
+    return s, R, t
+
+
+def _pixel_rays(w: int, h: int, K: np.ndarray) -> np.ndarray:
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    return np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T
+
+
+def _maps_of(pairs: list[AlignPair], v: int) -> list[tuple[AlignPair, np.ndarray, np.ndarray]]:
+    out = []
+    for e in pairs:
+        if e.i == v:
+            out.append((e, e.pts_i, e.conf_i))
+        if e.j == v:
+            out.append((e, e.pts_j, e.conf_j))
+    return out
+
+
+def _spanning_tree(n: int, pairs: list[AlignPair]) -> list[tuple[int, int]]:
+    """Prim's maximum spanning tree from view 0 over the summed pair confidences."""
+    w = np.zeros((n, n))
+    for e in pairs:
+        w[e.i, e.j] += e.weight
+        w[e.j, e.i] += e.weight
+    inside, edges = {0}, []
+    while len(inside) < n:
+        best = None
+        for a in inside:
+            for b in range(n):
+                if b not in inside and w[a, b] > 0 and (best is None or w[a, b] > best[2]):
+                    best = (a, b, w[a, b])
+        if best is None:
+            break  # the rest is disconnected
+        edges.append((best[0], best[1]))
+        inside.add(best[1])
+    return edges
+
+
+def _quat_to_R(q: torch.Tensor) -> torch.Tensor:
+    q = q / q.norm()
+    w, x, y, z = q
+    return torch.stack([
+        torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
+        torch.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
+        torch.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
+    ])
+
+
+def _R_to_quat(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    return np.array([w, x, y, z])
+
+
+def _initialise(views, pairs, tree):
+    """Depth, cam-to-world and pair (scale, cam-to-world) from the spanning tree."""
+    n = len(views)
+    depth: list[np.ndarray | None] = [None] * n
+    for v in range(n):  # the depth of the most confident map where the view is first
+        own = [(e.conf_i.mean(), e) for e in pairs if e.i == v and e.conf_i.mean() > 0]
+        if own:
+            e = max(own, key=lambda x: x[0])[1]
+            depth[v] = np.maximum(e.pts_i[..., 2], 1e-6)
+    c2w = [np.eye(4) for _ in range(n)]
+    if views[0].world_to_cam is not None:
+        c2w[0] = np.linalg.inv(views[0].world_to_cam)
+    placed = {0}
+    for parent, child in tree:
+        e = next((p for p in pairs if p.i == parent and p.j == child), None)
+        rev = next((p for p in pairs if p.i == child and p.j == parent), None)
+        if e is None:  # only (child, parent): child's frame holds both maps
+            e, flip = rev, True
+        else:
+            flip = False
+        if depth[child] is None:
+            depth[child] = np.maximum((e.pts_i if flip else e.pts_j)[..., 2], 1e-6)
+        if depth[parent] is None:
+            depth[parent] = np.maximum((e.pts_j if flip else e.pts_i)[..., 2], 1e-6)
+        pv, cv = views[parent], views[child]
+        if not flip:
+            # the child's points in the parent's frame (parent's depth units) <- its own points
+            s_pair = _robust_ratio(depth[parent], e.pts_i[..., 2], e.conf_i)
+            src = _pixel_rays(cv.width, cv.height, cv.K) * depth[child][..., None]
+            dst, conf = s_pair * e.pts_j, e.conf_j
+        else:
+            # the parent's points in the child's frame (child's units) <- the parent's own points
+            s_pair = _robust_ratio(depth[child], e.pts_i[..., 2], e.conf_i)
+            src = _pixel_rays(pv.width, pv.height, pv.K) * depth[parent][..., None]
+            dst, conf = s_pair * e.pts_j, e.conf_j
+        wgt = conf.reshape(-1)
+        keep = wgt > 0
+        s, R, t = umeyama(src.reshape(-1, 3)[keep], dst.reshape(-1, 3)[keep], wgt[keep])
+        if not flip:  # x_parent = R (s x_child) + t: rescale the child's depth, chain the pose
+            depth[child] = depth[child] * s
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R, t
+        else:  # x_child = s R x_parent + t, so in parent units x_child/s = R x_parent + t/s
+            depth[child] = depth[child] / s
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R.T, -R.T @ t / s
+        c2w[child] = c2w[parent] @ T
+        placed.add(child)
+    for v in range(n):
+        if depth[v] is None:
+            depth[v] = np.ones((views[v].height, views[v].width))
+    return depth, c2w, placed
+
+
+def _robust_ratio(a: np.ndarray, b: np.ndarray, conf: np.ndarray) -> float:
+    m = (conf > 0) & (b > 1e-9) & np.isfinite(a) & np.isfinite(b)
+    if not m.any():
+        return 1.0
+    return float(np.median(a[m] / b[m]))
+
+
+def global_align(
+    views: list[AlignView],
+    pairs: list[AlignPair],
+    *,
+    iters: int = 300,
+    lr: float = 0.01,
+    samples: int = 4096,
+    grid: tuple[int, int] = (6, 8),
+    seed: int = 0,
+    progress=None,
+) -> AlignResult:
+    n = len(views)
+    pairs = [e for e in pairs if e.conf_i.sum() > 0 or e.conf_j.sum() > 0]
+    tree = _spanning_tree(n, pairs)
+    depth0, c2w0, placed = _initialise(views, pairs, tree)
+    rng = np.random.default_rng(seed)
+    pinned = [vw.world_to_cam is not None for vw in views]
+    for v in range(n):
+        if pinned[v]:
+            c2w0[v] = np.linalg.inv(views[v].world_to_cam)
+    # work in units of view 0's median depth, unless pinned poses fix the units
+    scale_ref = 1.0 if any(pinned) else (float(np.median(depth0[0])) or 1.0)
+
+    # --- parameters --------------------------------------------------------------------------
+    free_pose = [v != 0 and not pinned[v] for v in range(n)]
+    q = [torch.tensor(_R_to_quat(c2w0[v][:3, :3]), dtype=torch.float64, requires_grad=free_pose[v]) for v in range(n)]
+    c = [torch.tensor(c2w0[v][:3, 3] / scale_ref, dtype=torch.float64, requires_grad=free_pose[v]) for v in range(n)]
+    log_f = [torch.tensor(np.log(views[v].K[0, 0]), dtype=torch.float64, requires_grad=not views[v].fix_focal)
+             for v in range(n)]
+    a = [torch.zeros((), dtype=torch.float64, requires_grad=v != 0 or any(pinned[1:])) for v in range(n)]
+    g = [torch.zeros(1, 1, *grid, dtype=torch.float64, requires_grad=True) for _ in range(n)]
+    pq, pt, ps = {}, {}, {}
+    for e in pairs:
+        key = (e.i, e.j)
+        pq[key] = torch.tensor(_R_to_quat(c2w0[e.i][:3, :3]), dtype=torch.float64, requires_grad=True)
+        pt[key] = torch.tensor(c2w0[e.i][:3, 3] / scale_ref, dtype=torch.float64, requires_grad=True)
+        ps[key] = torch.tensor(np.log(_robust_ratio(depth0[e.i], e.pts_i[..., 2], e.conf_i) / scale_ref),
+                               dtype=torch.float64, requires_grad=True)
+
+    # --- samples: fixed pixels of every map ------------------------------------------------
+    terms = []
+    for v in range(n):
+        vw = views[v]
+        D = torch.tensor(depth0[v] / scale_ref, dtype=torch.float64)
+        for e, pts, conf in _maps_of(pairs, v):
+            flat = conf.reshape(-1)
+            idx = np.flatnonzero(flat > 0)
+            if idx.size == 0:
+                continue
+            if idx.size > samples:
+                idx = rng.choice(idx, samples, replace=False, p=flat[idx] / flat[idx].sum())
+            uu, vv = idx % vw.width, idx // vw.width
+            terms.append({
+                "v": v, "key": (e.i, e.j),
+                "u": torch.tensor(uu, dtype=torch.float64), "w": torch.tensor(vv, dtype=torch.float64),
+                "D": D.reshape(-1)[idx],
+                "X": torch.tensor(pts.reshape(-1, 3)[idx], dtype=torch.float64),
+                "C": torch.tensor(flat[idx], dtype=torch.float64),
+                "gx": torch.tensor(2 * uu / max(vw.width - 1, 1) - 1, dtype=torch.float64),
+                "gy": torch.tensor(2 * vv / max(vw.height - 1, 1) - 1, dtype=torch.float64),
+            })
+
+    params = [p for p in q + c + log_f + a + g + list(pq.values()) + list(pt.values()) + list(ps.values())
+              if p.requires_grad]
+    opt = torch.optim.Adam(params, lr=lr)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda it: max(0.05, 1 - it / max(iters, 1)))
+    fixed_K = [torch.tensor(vw.K, dtype=torch.float64) for vw in views]
+
+    def world_points(t):
+        v = t["v"]
+        K = fixed_K[v]
+        f = torch.exp(log_f[v])
+        fy = f * (K[1, 1] / K[0, 0])
+        corr = F.grid_sample(g[v], torch.stack([t["gx"], t["gy"]], -1)[None, None], align_corners=True).reshape(-1)
+        d = t["D"] * torch.exp(a[v] + corr)
+        x = (t["u"] - K[0, 2]) / f * d
+        y = (t["w"] - K[1, 2]) / fy * d
+        cam = torch.stack([x, y, d], -1)
+        return cam @ _quat_to_R(q[v]).T + c[v]
+
+    def residuals():
+        out = []
+        for t in terms:
+            key = t["key"]
+            target = torch.exp(ps[key]) * (t["X"] @ _quat_to_R(pq[key]).T) + pt[key]
+            r = (world_points(t) - target).norm(dim=-1)
+            out.append(r)
+        return out
+
+    losses = []
+    for it in range(iters):
+        opt.zero_grad()
+        rs = residuals()
+        num = sum((t["C"] * r).sum() for t, r in zip(terms, rs))
+        den = sum(t["C"].sum() for t in terms)
+        loss = num / den + 1e-3 * sum((gv**2).mean() for gv in g)
+        loss.backward()
+        opt.step()
+        sched.step()
+        losses.append(float(loss.detach()))
+        if progress is not None:
+            progress(it + 1, iters)
+
+    # --- results -------------------------------------------------------------------------------
+    with torch.no_grad():
+        rs = residuals()
+        res_num, res_den = np.zeros(n), np.zeros(n)
+        meas_num, meas_den = np.zeros(n), np.zeros(n)
+        for t, r in zip(terms, rs):
+            rel = (r / (t["D"] * torch.exp(a[t["v"]]))).numpy()
+            C = t["C"].numpy()
+            res_num[t["v"]] += float((C * rel).sum())
+            res_den[t["v"]] += float(C.sum())
+            measured = C >= 0.5
+            meas_num[t["v"]] += float(rel[measured].sum())
+            meas_den[t["v"]] += float(measured.sum())
+        w2c, Ks, depths = [], [], []
+        for v in range(n):
+            vw = views[v]
+            c2w = np.eye(4)
+            c2w[:3, :3] = _quat_to_R(q[v]).numpy()
+            c2w[:3, 3] = c[v].numpy()
+            w2c.append(vw.world_to_cam.copy() if pinned[v] else np.linalg.inv(c2w))
+            K = vw.K.copy()
+            f = float(np.exp(log_f[v].item()))
+            K[1, 1] *= f / K[0, 0]
+            K[0, 0] = f
+            Ks.append(K)
+            corr = F.interpolate(g[v], size=(vw.height, vw.width), mode="bilinear", align_corners=True)[0, 0].numpy()
+            depths.append((depth0[v] / scale_ref * np.exp(a[v].item() + corr)).astype(np.float32))
+        pair_scale = {k: float(np.exp(ps[k].item())) for k in ps}
+    dense = [float(res_num[v] / res_den[v]) if res_den[v] > 0 else float("inf") for v in range(n)]
+    residual = [float(meas_num[v] / meas_den[v]) if meas_den[v] > 0 else dense[v] for v in range(n)]
+    for v in range(n):
+        if v not in placed:
+            residual[v] = dense[v] = float("inf")
+    return AlignResult(w2c, Ks, depths, residual, dense, res_den.tolist(), pair_scale, tree, losses)

@@ -1,0 +1,285 @@
+"""Pairwise pointmaps without a network: matches, two-view geometry, and depth.
+
+For a pair (i, j): affine-covariant SIFT matches (ASIFT, for wide baselines) verified by
+MAGSAC; a pair with too few of them, or too low an inlier ratio, carries no
+information (repetitive facades produce consistent-looking false matches). The
+geometry is a rotation when that explains the matches, otherwise an essential matrix.
+Depth: with a baseline, the triangulated matches are densified edge-aware (a sparse
+least-squares solve with image-guided smoothness) on top of the monocular prior
+aligned to them; with a rotation, depth carries over exactly where the views overlap
+(same centre: same distance along the ray), the prior aligned to it elsewhere. Each
+view's depth is worked out once, by the first pair that sees it, and reused (rescaled)
+by the others, so all pairs agree on its shape and global alignment can reconcile
+them. Output in DUSt3R's shape: both pointmaps in i's camera frame.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import cv2
+import numpy as np
+import torch
+
+from ...geometry.depth import align_scale_shift, densify_edge_aware, resize_depth
+from ...geometry.matching import Features, match, sift, to_uint8_rgb, verify
+from ...geometry.panorama import default_K
+from ...geometry.two_view import TwoView, estimate_shared_focal, rays, relative_geometry
+from ..base import PairPointmaps, PointmapModel
+from .depth import popup_depth
+
+__all__ = ["ClassicalPointmaps", "asift"]
+
+_ASIFT = None
+
+
+def asift(image: np.ndarray) -> Features:
+    global _ASIFT
+    if _ASIFT is None:
+        _ASIFT = cv2.AffineFeature_create(cv2.SIFT_create(contrastThreshold=0.02))
+    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    kps, desc = _ASIFT.detectAndCompute(gray, None)
+    pts = np.array([k.pt for k in kps], np.float64).reshape(-1, 2)
+    desc = np.zeros((0, 128), np.float32) if desc is None else desc.astype(np.float32)
+    return Features(pts, desc, (gray.shape[1], gray.shape[0]))
+
+
+def _key(arr: np.ndarray) -> tuple:
+    import hashlib
+
+    return (arr.shape, hashlib.sha1(np.ascontiguousarray(arr).tobytes()).hexdigest())
+
+
+class ClassicalPointmaps(PointmapModel):
+    def __init__(self, min_matches: int = 80, min_inlier_ratio: float = 0.18, depth_long_side: int = 256,
+                 focal_guess: float = 0.9):
+        self.min_matches = min_matches
+        self.min_inlier_ratio = min_inlier_ratio
+        self.depth_long_side = depth_long_side
+        self.focal_guess = focal_guess
+        self.enough_matches = 1000
+        self._features: OrderedDict = OrderedDict()
+        self._pairs: OrderedDict = OrderedDict()
+        self._depths: OrderedDict = OrderedDict()  # (image key, K) -> depth worked out for that view
+
+    # --- caches (six ordered pairs of three images share features and geometry) --------------
+    def _feat(self, img: np.ndarray, key, kind: str) -> Features:
+        if (key, kind) not in self._features:
+            self._features[(key, kind)] = asift(img) if kind == "asift" else sift(img)
+            while len(self._features) > 12:
+                self._features.popitem(last=False)
+        return self._features[(key, kind)]
+
+    def _try(self, a, b, ki, kj, kind: str):
+        fi, fj = self._feat(a, ki, kind), self._feat(b, kj, kind)
+        pi, pj = match(fi, fj, ratio=0.8, mutual=True)
+        m = verify(pi, pj)
+        ratio = m.n_inliers / max(len(pi), 1)
+        trusted = m.n_inliers >= self.min_matches and ratio >= self.min_inlier_ratio
+        return m, len(pi), ratio, trusted
+
+    def matches(self, image_i, image_j) -> tuple[np.ndarray, np.ndarray, dict]:
+        """Verified matches of a pair and why they are (not) trusted. Plain SIFT first
+        (enough for an anchor that carries warped copies of the views); affine-simulated
+        SIFT only when that fails, for real pairs seen from very different angles."""
+        a, b = to_uint8_rgb(image_i), to_uint8_rgb(image_j)
+        ki, kj = _key(a), _key(b)
+        cache = (ki, kj)
+        if cache not in self._pairs:
+            kind = "sift"
+            m, n_raw, ratio, trusted = self._try(a, b, ki, kj, kind)
+            if m.n_inliers < self.enough_matches:  # depth needs many matches; affine SIFT finds more
+                alt = self._try(a, b, ki, kj, "asift")
+                if alt[3] and (not trusted or alt[0].n_inliers > m.n_inliers) or not trusted:
+                    kind = "asift"
+                    m, n_raw, ratio, trusted = alt
+            info = {"features": kind, "raw_matches": int(n_raw), "verified": m.n_inliers,
+                    "inlier_ratio": round(ratio, 3), "trusted": bool(trusted)}
+            if not trusted:
+                info["reason"] = (f"{m.n_inliers} verified matches (need {self.min_matches}) with inlier ratio "
+                                  f"{ratio:.2f} (need {self.min_inlier_ratio})")
+            ia, ib = m.inlier_points()
+            self._pairs[cache] = (ia, ib, info)
+            self._pairs[(kj, ki)] = (ib, ia, dict(info))
+            while len(self._pairs) > 16:
+                self._pairs.popitem(last=False)
+        return self._pairs[cache]
+
+    def intrinsics(self, image_i, image_j, K_i, K_j) -> tuple[np.ndarray, np.ndarray, str]:
+        """Known intrinsics, or a shared focal estimated from a trusted pair, or the guess."""
+        a, b = to_uint8_rgb(image_i), to_uint8_rgb(image_j)
+        gi = default_K(a.shape[1], a.shape[0], self.focal_guess) if K_i is None else K_i
+        gj = default_K(b.shape[1], b.shape[0], self.focal_guess) if K_j is None else K_j
+        if K_i is not None and K_j is not None:
+            return gi, gj, "given"
+        pi, pj, info = self.matches(a, b)
+        if not info["trusted"] or a.shape != b.shape:
+            return gi, gj, "guess"
+        f, how = estimate_shared_focal(pi, pj, (a.shape[1], a.shape[0]), gi[0, 0])
+        if K_i is None:
+            gi = gi.copy()
+            gi[0, 0] = gi[1, 1] = f
+        if K_j is None:
+            gj = gj.copy()
+            gj[0, 0] = gj[1, 1] = f
+        return gi, gj, how
+
+    # --- depth ------------------------------------------------------------------------------------
+    def _small(self, img: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        H, W = img.shape[:2]
+        s = min(1.0, self.depth_long_side / max(H, W))
+        w, h = max(8, round(W * s)), max(8, round(H * s))
+        small = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+        Ks = K.copy()
+        Ks[0, 0] *= w / W
+        Ks[1, 1] *= h / H
+        Ks[0, 2] = (K[0, 2] + 0.5) * w / W - 0.5
+        Ks[1, 2] = (K[1, 2] + 0.5) * h / H - 0.5
+        return small, Ks, w / W
+
+    def _dense_from_sparse(self, img: np.ndarray, K: np.ndarray, pts: np.ndarray, z: np.ndarray) -> np.ndarray:
+        small, Ks, s = self._small(img, K)
+        h, w = small.shape[:2]
+        prior = popup_depth(small, Ks)
+        sparse = np.zeros((h, w), np.float32)
+        mask = np.zeros((h, w), bool)
+        uv = np.round((pts + 0.5) * s - 0.5).astype(int)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h) & (z > 0)
+        sparse[uv[ok, 1], uv[ok, 0]] = z[ok]
+        mask[uv[ok, 1], uv[ok, 0]] = True
+        fit = align_scale_shift(prior, sparse, mask)
+        prior_aligned = np.maximum(fit.apply(prior), 1e-3 * float(np.median(z[ok])) if ok.any() else 1e-3)
+        dense = densify_edge_aware(sparse, mask, small.astype(np.float32) / 255.0, prior_aligned)
+        return resize_depth(dense, (img.shape[1], img.shape[0]))
+
+    def _depth_at_scale(self, img: np.ndarray, K: np.ndarray, pts: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """The view's depth in this pair's units: its known depth rescaled to the
+        triangulated points, or (first time) those points densified."""
+        known = self._cached(img, K)
+        if known is None:
+            return self._store(img, K, self._dense_from_sparse(img, K, pts, z))
+        uv = np.clip(np.round(pts).astype(int), 0, [img.shape[1] - 1, img.shape[0] - 1])
+        ratio = z / np.maximum(known[uv[:, 1], uv[:, 0]], 1e-9)
+        return known * float(np.median(ratio[z > 0])) if (z > 0).any() else known
+
+    def _refine(self, img_i, depth_i, K_i, img_j, K_j, R, t) -> np.ndarray:
+        """Plane-sweep the depth against the other view, then re-densify around the
+        pixels that found a photo-consistent depth."""
+        from ...geometry.stereo import plane_sweep_refine
+
+        small_i, Ks_i, _ = self._small(img_i, K_i)
+        small_j, Ks_j, _ = self._small(img_j, K_j)
+        h, w = small_i.shape[:2]
+        d_small = resize_depth(depth_i, (w, h))
+        refined, ok = plane_sweep_refine(small_i, d_small, Ks_i, small_j, Ks_j, R, t)
+        if ok.mean() < 0.01:
+            return depth_i
+        dense = densify_edge_aware(refined, ok, small_i.astype(np.float32) / 255.0, d_small)
+        return resize_depth(dense, (img_i.shape[1], img_i.shape[0]))
+
+    def _prior(self, img: np.ndarray, K: np.ndarray) -> np.ndarray:
+        small, Ks, _ = self._small(img, K)
+        return resize_depth(popup_depth(small, Ks), (img.shape[1], img.shape[0]))
+
+    def _cached(self, img: np.ndarray, K: np.ndarray) -> np.ndarray | None:
+        return self._depths.get((_key(img), K.tobytes()))
+
+    def _store(self, img: np.ndarray, K: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        self._depths[(_key(img), K.tobytes())] = depth
+        while len(self._depths) > 8:
+            self._depths.popitem(last=False)
+        return depth
+
+    def _transfer(self, depth_i: np.ndarray, K_i: np.ndarray, R: np.ndarray, img_j: np.ndarray, K_j: np.ndarray) -> np.ndarray:
+        """j's depth from i's across a pure rotation: exact where j looks into i's image,
+        j's own prior (aligned to that part) elsewhere, blended edge-aware."""
+        from ...geometry.panorama import warp_rotation
+
+        Hi, Wi = depth_i.shape
+        Hj, Wj = img_j.shape[:2]
+        dist_i = depth_i * np.linalg.norm(_pixel_rays(Wi, Hi, K_i), axis=-1)
+        dist_j, seen = warp_rotation(dist_i.astype(np.float32), K_i, np.eye(3), K_j, R, (Wj, Hj), cv2.INTER_NEAREST)
+        z_j = dist_j / np.linalg.norm(_pixel_rays(Wj, Hj, K_j), axis=-1)
+        prior = self._prior(img_j, K_j)
+        if not seen.any():
+            return prior
+        fit = align_scale_shift(prior, z_j.astype(np.float32), seen)
+        prior = np.maximum(fit.apply(prior), 1e-3 * float(np.median(z_j[seen])))
+        if seen.all():
+            return z_j.astype(np.float32)
+        small, _, s = self._small(img_j, K_j)
+        h, w = small.shape[:2]
+        zs = resize_depth(np.where(seen, z_j, prior).astype(np.float32), (w, h))
+        seen_s = cv2.resize(seen.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
+        blended = densify_edge_aware(zs, seen_s, small.astype(np.float32) / 255.0, resize_depth(prior, (w, h)))
+        out = resize_depth(blended, (Wj, Hj))
+        return np.where(seen, z_j, out).astype(np.float32)
+
+    @staticmethod
+    def _confidence(shape: tuple[int, int], pts: np.ndarray, base: float, peak: float) -> np.ndarray:
+        """Higher near the matched pixels (their depth is measured), ``base`` elsewhere."""
+        h, w = shape
+        conf = np.zeros((h, w), np.float32)
+        uv = np.clip(np.round(pts).astype(int), [0, 0], [w - 1, h - 1])
+        conf[uv[:, 1], uv[:, 0]] = 1.0
+        sigma = 0.015 * max(h, w)
+        near = cv2.GaussianBlur(conf, (0, 0), sigma)
+        near = near / (near.max() + 1e-9)
+        return (base + (peak - base) * near).astype(np.float32)
+
+    # --- the role ----------------------------------------------------------------------------------
+    def pair(self, image_i, image_j, K_i=None, K_j=None) -> PairPointmaps:
+        a, b = to_uint8_rgb(image_i), to_uint8_rgb(image_j)
+        Hi, Wi = a.shape[:2]
+        Hj, Wj = b.shape[:2]
+        Ki, Kj, k_how = self.intrinsics(a, b, K_i, K_j)
+        pi, pj, info = self.matches(a, b)
+        info = {**info, "K_i": Ki.tolist(), "K_j": Kj.tolist(), "intrinsics": k_how}
+        empty = lambda h, w: (np.zeros((h, w, 3), np.float32), np.zeros((h, w), np.float32))  # noqa: E731
+        if not info["trusted"]:
+            (Pi, Ci), (Pj, Cj) = empty(Hi, Wi), empty(Hj, Wj)
+            return PairPointmaps(Pi, Pj, Ci, Cj, {**info, "model": "none"})
+        geo: TwoView = relative_geometry(pi, pj, Ki, Kj)
+        info.update(model=geo.model, R=geo.R.tolist(), t=geo.t.tolist(), n_inliers=geo.n_inliers,
+                    residual_px=round(geo.residual_px, 3), parallax_deg=round(geo.parallax_deg, 3), notes=geo.notes)
+        if geo.model == "none":
+            (Pi, Ci), (Pj, Cj) = empty(Hi, Wi), empty(Hj, Wj)
+            return PairPointmaps(Pi, Pj, Ci, Cj, info)
+        if geo.model == "essential":
+            zi = geo.points_i[:, 2]
+            zj = (geo.points_i @ geo.R.T + geo.t)[:, 2]
+            fresh_i, fresh_j = self._cached(a, Ki) is None, self._cached(b, Kj) is None
+            di = self._depth_at_scale(a, Ki, geo.pts_i, zi)
+            dj = self._depth_at_scale(b, Kj, geo.pts_j, zj)
+            if fresh_i:  # where the views overlap, photo-consistency beats interpolation
+                di = self._store(a, Ki, self._refine(a, di, Ki, b, Kj, geo.R, geo.t))
+            if fresh_j:
+                dj = self._store(b, Kj, self._refine(b, dj, Kj, a, Ki, geo.R.T, -geo.R.T @ geo.t))
+            ci = self._confidence((Hi, Wi), geo.pts_i, 0.05, 1.0)
+            cj = self._confidence((Hj, Wj), geo.pts_j, 0.05, 1.0)
+        else:
+            di, dj = self._cached(a, Ki), self._cached(b, Kj)
+            if di is None and dj is None:
+                di = self._store(a, Ki, self._prior(a, Ki))
+            if dj is None:
+                dj = self._store(b, Kj, self._transfer(di, Ki, geo.R, b, Kj))
+            elif di is None:
+                di = self._store(a, Ki, self._transfer(dj, Kj, geo.R.T, a, Ki))
+            # same centre: a matched point lies at the same distance along both rays
+            ri, rj = rays(geo.pts_i, Ki), rays(geo.pts_j, Kj)
+            ui = np.clip(np.round(geo.pts_i).astype(int), 0, [Wi - 1, Hi - 1])
+            uj = np.clip(np.round(geo.pts_j).astype(int), 0, [Wj - 1, Hj - 1])
+            dist_i = di[ui[:, 1], ui[:, 0]] * np.linalg.norm(ri, axis=1)
+            dist_j = dj[uj[:, 1], uj[:, 0]] * np.linalg.norm(rj, axis=1)
+            dj = dj * float(np.median(dist_i / np.maximum(dist_j, 1e-9)))
+            ci = self._confidence((Hi, Wi), geo.pts_i, 0.05, 0.6)
+            cj = self._confidence((Hj, Wj), geo.pts_j, 0.05, 0.6)
+        Pi = (_pixel_rays(Wi, Hi, Ki) * di[..., None]).astype(np.float32)
+        Xj_cam = _pixel_rays(Wj, Hj, Kj) * dj[..., None]
+        Pj = ((Xj_cam - geo.t) @ geo.R).astype(np.float32)  # j's camera frame -> i's
+        return PairPointmaps(Pi, Pj, ci, cj, info)
+
+
+def _pixel_rays(w: int, h: int, K: np.ndarray) -> np.ndarray:
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    return np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T

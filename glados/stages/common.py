@@ -1,0 +1,49 @@
+"""Small helpers the stages share: sizes, resampling, visibility tests."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+
+from ..camera import Camera
+
+__all__ = ["scene_size", "resize_image", "occludes_views", "psnr"]
+
+
+def scene_size(size: tuple[int, int], long_side: int) -> tuple[int, int]:
+    """(width, height) scaled so the long side is ``long_side`` (never enlarged)."""
+    w, h = size
+    s = min(1.0, long_side / max(w, h))
+    return max(8, round(w * s)), max(8, round(h * s))
+
+
+def resize_image(image: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    w, h = size
+    if image.shape[1] == w and image.shape[0] == h:
+        return image.clone()
+    arr = image.detach().cpu().numpy().astype(np.float32)
+    interp = cv2.INTER_AREA if w < image.shape[1] else cv2.INTER_LANCZOS4
+    return torch.from_numpy(np.clip(cv2.resize(arr, (w, h), interpolation=interp), 0.0, 1.0))
+
+
+def occludes_views(points: np.ndarray, cameras: list[Camera], depths: list[np.ndarray], margin: float = 0.03) -> np.ndarray:
+    """Points that would sit in front of what a ground-truth view sees (and so hide it)."""
+    hide = np.zeros(len(points), bool)
+    for cam, depth in zip(cameras, depths):
+        uv, z = cam.project(points.astype(np.float64))
+        u = np.round(uv[:, 0]).astype(int)
+        v = np.round(uv[:, 1]).astype(int)
+        inside = (z > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+        d = np.full(len(points), np.inf)
+        d[inside] = depth[v[inside], u[inside]]
+        hide |= inside & (z < d * (1.0 - margin))
+    return hide
+
+
+def psnr(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> float:
+    err = (a.detach().float() - b.detach().float()) ** 2
+    if mask is not None:
+        err = err[mask.bool()]
+    mse = float(err.mean())
+    return float("inf") if mse == 0 else -10.0 * float(np.log10(mse))

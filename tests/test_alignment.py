@@ -1,0 +1,69 @@
+"""Global alignment on a synthetic textured scene rendered by our renderer."""
+
+import numpy as np
+import pytest
+import torch
+
+from glados.camera import rotation_angle_deg
+from glados.geometry.alignment import AlignPair, AlignView, global_align
+from glados.priors.classical.pointmap import ClassicalPointmaps
+from glados.render import render
+
+from helpers.synthetic_scene import textured_room, three_cameras
+
+
+def _similarity_errors(w2c_est, cams):
+    """Rotation (deg) and position (fraction of the baseline) errors after the best
+    similarity between the estimated and the true camera set."""
+    A = sum(w2c_est[i][:3, :3].T @ cams[i].R for i in range(len(cams)))
+    U, _, Vt = np.linalg.svd(A)
+    Ra = U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    rot = [rotation_angle_deg(w2c_est[i][:3, :3] @ Ra, cams[i].R) for i in range(len(cams))]
+    ce = np.array([np.linalg.inv(w)[:3, 3] for w in w2c_est]) @ Ra
+    ct = np.array([c.center for c in cams])
+    s = ((ce - ce.mean(0)) * (ct - ct.mean(0))).sum() / ((ce - ce.mean(0)) ** 2).sum()
+    aligned = s * (ce - ce.mean(0)) + ct.mean(0)
+    baseline = max(np.linalg.norm(ct[i] - ct[j]) for i in range(3) for j in range(3))
+    return rot, (np.linalg.norm(aligned - ct, axis=1) / baseline).tolist()
+
+
+@pytest.mark.slow
+def test_three_views_of_a_synthetic_room_are_recovered():
+    scene = textured_room()
+    cams = three_cameras()
+    with torch.no_grad():
+        images = [render(scene, c).rgb.clamp(0, 1) for c in cams]
+    pm = ClassicalPointmaps()
+    K0, K2, how = pm.intrinsics(images[0], images[2], None, None)  # focal unknown: estimated
+    assert how.startswith("estimated")
+    pairs = []
+    for i in range(3):
+        for j in range(3):
+            if i != j:
+                pp = pm.pair(images[i], images[j], K0, K0)
+                assert pp.info["model"] == "essential"
+                pairs.append(AlignPair(i, j, pp.pts_i, pp.pts_j, pp.conf_i, pp.conf_j))
+    views = [AlignView(f"v{i}", 512, 384, K0, fix_focal=False) for i in range(3)]
+    result = global_align(views, pairs, iters=300)
+    rot, pos = _similarity_errors(result.world_to_cam, cams)
+    assert max(rot) < 1.0, rot
+    assert max(pos) < 0.05, pos
+    for K, cam in zip(result.K, cams):
+        assert abs(K[0, 0] / cam.fx - 1) < 0.05
+    assert max(result.residual) < 0.05
+
+
+def test_alignment_pins_known_poses_and_reports_disconnected_views():
+    rng = np.random.default_rng(0)
+    K = np.array([[100.0, 0, 31.5], [0, 100, 23.5], [0, 0, 1]])
+    depth = rng.uniform(2, 3, (48, 64)).astype(np.float32)
+    u, v = np.meshgrid(np.arange(64), np.arange(48))
+    pts = np.stack([(u - 31.5) / 100 * depth, (v - 23.5) / 100 * depth, depth], -1).astype(np.float32)
+    conf = np.ones((48, 64), np.float32)
+    pose = np.eye(4)
+    pose[:3, 3] = [0.5, 0, 0]
+    views = [AlignView("a", 64, 48, K), AlignView("b", 64, 48, K, world_to_cam=pose), AlignView("c", 64, 48, K)]
+    pairs = [AlignPair(0, 1, pts, pts - [0.5, 0, 0], conf, conf)]  # c has no pair at all
+    res = global_align(views, pairs, iters=30)
+    assert np.allclose(res.world_to_cam[1], pose)
+    assert res.residual[2] == float("inf")

@@ -1,0 +1,90 @@
+"""Stage 2 in a session: on photos the tests make, and on a real pair that overlaps."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from glados.camera import rotation_angle_deg
+from glados.config import load_config, preset
+from glados.pipeline import Pipeline
+from glados.render import render
+from glados.session import InputSpec, SessionStore
+from glados.splats import Provenance
+from glados.stages.common import psnr, resize_image
+
+from helpers.images import textured, write
+
+
+def _check_views(state, min_psnr):
+    with torch.no_grad():
+        for key in ("view_a", "view_b"):
+            cam = state.cameras[key]
+            target = resize_image(getattr(state, key), (cam.width, cam.height))
+            assert psnr(render(state.gaussians, cam).rgb, target) >= min_psnr, key
+
+
+def test_coarse_stage_on_disjoint_made_up_photos(tmp_path):
+    a = write(tmp_path / "a.png", textured(256, 192, seed=31), format="PNG")
+    b = write(tmp_path / "b.png", textured(256, 192, seed=32), format="PNG")
+    cfg = preset("test")
+    cfg.inputs.working_long_side = 256
+    cfg.inputs.scene_long_side = 96
+    cfg.coarse.fit_steps = 150
+    session = SessionStore(tmp_path / "s").create(a, b, cfg, seed=1)
+    events = []
+    pipe = Pipeline(session, on_event=events.append)
+    pipe.run_stage("bridge")
+    state = pipe.run_stage("coarse")
+    rep = state.reports["coarse"]
+    assert not rep["failed"], rep["failures"]
+    assert rep["direct_pair"]["model"] == "none"  # nothing shared: A and B meet through the anchor
+    assert set(state.cameras) == {"view_a", "view_b", "anchor"}
+    assert state.cameras["view_a"].width == 96
+    codes = set(state.gaussians.provenance.unique().tolist())
+    assert {Provenance.observed(0), Provenance.observed(1), Provenance.anchor()} <= codes
+    _check_views(state, 30.0)
+    assert any(e.kind == "preview" and e.gaussians is not None for e in events)
+    # persisted: the next stage sees the same cameras and scaffold
+    again = pipe.load_state("expand")
+    assert np.allclose(again.cameras["view_b"].world_to_cam, state.cameras["view_b"].world_to_cam)
+    assert len(again.gaussians) == len(state.gaussians)
+
+
+def test_a_view_without_support_is_a_registration_failure(tmp_path):
+    a = write(tmp_path / "a.png", textured(256, 192, seed=41), format="PNG")
+    b = write(tmp_path / "b.png", textured(256, 192, seed=42), format="PNG")
+    cfg = preset("test")
+    cfg.inputs.working_long_side = 256
+    cfg.coarse.min_matches = 10**6  # no pair can ever have that many
+    session = SessionStore(tmp_path / "s").create(a, b, cfg)
+    pipe = Pipeline(session)
+    pipe.run_stage("bridge")
+    state = pipe.run_stage("coarse")
+    rep = state.reports["coarse"]
+    assert rep["failed"] and set(rep["failures"]) == {"view_a", "anchor", "view_b"}
+    assert "verified correspondences" in rep["failures"]["view_a"]
+    session.reload()
+    assert session.manifest["stages"]["coarse"]["report"]["failed"] is True
+
+
+@pytest.mark.slow
+def test_overlapping_real_pair_uses_the_direct_pair(shared_scenes, tmp_path):
+    """tnt_family: the two views share the statue, 36 degrees apart."""
+    d = shared_scenes / "tnt_family"
+    meta = json.loads((d / "scene.json").read_text())
+    va, vb = meta["views"]["view_a"], meta["views"]["view_b"]
+    cfg = load_config("cpu")
+    session = SessionStore(tmp_path / "s").create(InputSpec(d / "view_a.jpg", np.array(va["K"])),
+                                                  InputSpec(d / "view_b.jpg", np.array(vb["K"])), cfg, seed=0)
+    pipe = Pipeline(session)
+    pipe.run_stage("bridge")
+    state = pipe.run_stage("coarse")
+    rep = state.reports["coarse"]
+    assert not rep["failed"], rep["failures"]
+    assert rep["direct_pair"]["model"] == "essential" and rep["direct_pair"]["trusted"]
+    Ta, Tb = np.array(va["world_to_camera"]), np.array(vb["world_to_camera"])
+    err = rotation_angle_deg(Tb[:3, :3] @ Ta[:3, :3].T, state.cameras["view_b"].R @ state.cameras["view_a"].R.T)
+    assert err < 5.0
+    _check_views(state, 30.0)
