@@ -60,7 +60,8 @@ class CoarseConfig:
 @dataclass
 class ExpandConfig:
     n_poses: int = 200               # trajectory poses searched for holes
-    probe_scale: float = 0.25        # hole search renders at this fraction of the working size
+    probe_scale: float = 0.25        # hole search renders at this fraction of the scene size
+    erode: bool = True               # clean hole masks by one 5x5 erosion (else: drop specks only)
     hole_alpha: float = 0.7
     skip_ratio: float = 0.6          # poses with more holes than this are skipped
     stop_ratio: float = 0.03         # stop when the best pose has fewer holes than this
@@ -129,8 +130,10 @@ class Config:
         return dataclasses.asdict(self)
 
     @staticmethod
-    def from_dict(d: dict[str, Any]) -> "Config":
-        return _build(Config, d, "config")
+    def from_dict(d: dict[str, Any], strict: bool = True) -> "Config":
+        """``strict=False`` drops settings this version does not know (a session
+        written by an older or newer GLADOS still opens)."""
+        return _build(Config, d, "config", strict)
 
     def fit_config(self, steps: int, **changes: Any) -> FitConfig:
         """The fitting settings with a stage's step count (and any other change)."""
@@ -152,12 +155,17 @@ def _cpu() -> Config:
     cfg.coarse.align_iters = 150
     cfg.coarse.align_samples = 2048
     cfg.expand.fit_steps = 40
-    cfg.expand.max_views = 6
+    cfg.expand.max_views = 8
+    cfg.expand.depth_edge = 0.15  # small holes at 256 px: keep more of each fill
     cfg.expand.n_poses = 60
+    cfg.expand.probe_scale = 1.0   # thin holes vanish in smaller renders
+    cfg.expand.erode = False       # at 256 px the leftover holes are thin strips
+    cfg.expand.stop_ratio = 0.0005  # keep going until the path is nearly hole-free
     cfg.mcs.n_views = 4
     cfg.mcs.resolution = 256
     cfg.mcs.start_step = 4
-    cfg.mcs.fit_steps = 12
+    cfg.mcs.fit_steps = 16
+    cfg.mcs.gt_weight = 1.0  # the observed splats are frozen: the photos only guard their own pixels
     cfg.refine.cycles = 3
     cfg.refine.fit_steps = 40
     cfg.refine.n_views = 6
@@ -196,13 +204,13 @@ def preset(name: str) -> Config:
         raise ConfigError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}") from None
 
 
-def _coerce(tp: Any, value: Any, where: str) -> Any:
+def _coerce(tp: Any, value: Any, where: str, strict: bool = True) -> Any:
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise ConfigError(f"{where}: expected a table, got {value!r}")
-        return _build(tp, value, where)
+        return _build(tp, value, where, strict)
     if origin is typing.Union or str(origin) == "types.UnionType":
         if value is None and type(None) in args:
             return None
@@ -237,17 +245,17 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
     return value
 
 
-def _build(cls: type, data: dict[str, Any], where: str) -> Any:
+def _build(cls: type, data: dict[str, Any], where: str, strict: bool = True) -> Any:
     hints = typing.get_type_hints(cls)
     known = {f.name for f in dataclasses.fields(cls)}
     unknown = set(data) - known
-    if unknown:
+    if unknown and strict:
         raise ConfigError(f"{where}: unknown setting(s) {sorted(unknown)}; known: {sorted(known)}")
     base = cls()
     kwargs = {}
     for f in dataclasses.fields(cls):
         if f.name in data:
-            kwargs[f.name] = _coerce(hints[f.name], data[f.name], f"{where}.{f.name}")
+            kwargs[f.name] = _coerce(hints[f.name], data[f.name], f"{where}.{f.name}", strict)
         else:
             kwargs[f.name] = getattr(base, f.name)
     return cls(**kwargs)

@@ -32,7 +32,8 @@ def scene_cameras(session: Session) -> list[tuple[str, Camera]]:
     cams = session.read_outputs("coarse").get("cameras") or {}
     names = {"view_a": session.manifest["inputs"]["view_a"]["original_name"],
              "view_b": session.manifest["inputs"]["view_b"]["original_name"]}
-    return [(names.get(k, f"{k}.png"), cam) for k, cam in cams.items()]
+    order = sorted(cams, key=lambda k: (k not in names, k != "view_a", k))  # the photos first, A then B
+    return [(names.get(k, f"{k}.png"), cams[k]) for k in order]
 
 
 def export_scene(session: Session, out_dir: str | os.PathLike, *, video: bool = False, video_frames: int = 200) -> dict[str, Path]:

@@ -58,12 +58,17 @@ class FitConfig:
     smooth_l1_beta: float = 0.01
     scale_reg: float = 1e-3          # mean largest scale / scene extent
     background: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    random_background: bool = True   # a new random background each step: photos are opaque
+    # everywhere, and a fixed background lets the fit trade coverage for brighter colours
     densify: bool = False
     densify_start: int = 50
     densify_every: int = 50
     densify_stop: int = 10_000
     seed: int = 0
     backend: str | None = None
+    scale_floor: float | None = None  # no axis may shrink below this fraction of its size at the start
+    coverage_weight: float = 0.3     # weight of the coverage loss on the ``coverage`` cameras
+    coverage_every: int = 4          # a coverage render every this many steps
 
 
 @dataclass
@@ -133,11 +138,15 @@ def fit(
     *,
     trainable: torch.Tensor | None = None,
     progress: Callable[[int, int, float], None] | None = None,
+    coverage: list[Camera] | None = None,
 ) -> tuple[Gaussians, FitReport]:
     """Optimise ``gaussians`` so their renders match ``frames``.
 
     ``trainable`` [N] bool: Gaussians where it is false keep every parameter exactly.
     ``progress(step, total, loss)`` is called after every step.
+    ``coverage``: cameras with no image, where the scene should be opaque; every few
+    steps one of them adds ``coverage_weight * mean(1 - alpha)``, which closes the cracks
+    between splats that no supervised view sees.
     """
     cfg = cfg or FitConfig()
     if not frames:
@@ -161,6 +170,10 @@ def fit(
             # carried along so densification keeps them in step; never optimised
             "provenance": torch.nn.Parameter(g0.provenance, requires_grad=False),
             "trainable": torch.nn.Parameter(mask, requires_grad=False),
+            # a splat made for one pixel that thins out opens cracks in every other view
+            "scale_floor": torch.nn.Parameter(
+                g0.log_scales.min(-1).values + (np.log(cfg.scale_floor) if cfg.scale_floor else -1e9),
+                requires_grad=False),
         }
     )
     lr_means = cfg.lr_means * (extent if cfg.lr_means_relative else 1.0)
@@ -188,15 +201,21 @@ def fit(
         state = strategy.initialize_state(scene_scale=extent)
 
     bg = torch.tensor(cfg.background, dtype=torch.float32)
+    gen = torch.Generator().manual_seed(cfg.seed)
     schedule = _schedule(frames, cfg.steps, rng)
     for step, fi in enumerate(schedule):
         frame = frames[fi]
+        if cfg.random_background:
+            bg = torch.rand(3, generator=gen)
         g = Gaussians(
             means=params["means"], log_scales=params["scales"], quats=params["quats"],
             opacity_logits=params["opacities"], sh=params["sh"], provenance=params["provenance"],
         )
         out = render(g, frame.camera, bg, backend=cfg.backend)
         loss = image_loss(out.rgb, frame.image, frame.mask, cfg)
+        if coverage and cfg.coverage_weight > 0 and step % cfg.coverage_every == 0:
+            cov_cam = coverage[int(rng.integers(len(coverage)))]
+            loss = loss + cfg.coverage_weight * (1.0 - render(g, cov_cam, bg, backend=cfg.backend).alpha).mean()
         if cfg.scale_reg > 0:
             loss = loss + cfg.scale_reg * params["scales"].exp().amax(-1).mean() / extent
         if strategy is not None:
@@ -214,6 +233,9 @@ def fit(
                 m2d.grad[:, frozen] = 0.0  # frozen content is never densified
         for opt in optimizers.values():
             opt.step()
+        if cfg.scale_floor:
+            with torch.no_grad():
+                params["scales"].data = torch.maximum(params["scales"].data, params["scale_floor"].data[:, None])
         if strategy is not None:
             strategy.step_post_backward(params, optimizers, state, step, out.meta, packed=False)
         report.losses.append(float(loss.detach()))

@@ -190,5 +190,40 @@ class Pipeline:
                 break
         return ran
 
+    def fill_user_mask(self, camera, mask: np.ndarray) -> SceneState:
+        """Record a painted hole mask (non-zero = fill) on a view and, if the scene is
+        refined already, run one refinement cycle for it now. The mask is a session
+        input: re-running the refine stage replays every recorded mask in order."""
+        from .stages.refine import apply_user_mask
+
+        mask = np.asarray(mask)
+        if mask.ndim == 3:
+            mask = mask.any(-1)
+        mask = mask != 0
+        with self.session.locked() as session:
+            if (mask.shape[0], mask.shape[1]) != (camera.height, camera.width):
+                raise ValueError(f"the mask is {mask.shape[1]}x{mask.shape[0]} but the view is "
+                                 f"{camera.width}x{camera.height}")
+            mask_id = session.add_user_mask(camera, mask)
+            if session.status("refine") != StageStatus.DONE:
+                self._emit(Event("message", "refine", message=f"mask {mask_id} recorded; it is applied when "
+                                 "the refine stage runs"))
+                return self.final_state()
+            state = self.final_state()
+            t0 = time.perf_counter()
+            seed = stage_seed(session.seed, "refine", 7000 + len(session.choices["masks"]))
+            user = UserMask(camera=camera, mask=mask, id=mask_id)
+            self._emit(Event("stage_started", "refine", message=f"filling the painted mask {mask_id}"))
+            g, info = apply_user_mask(state, self.priors, session.config, state.gaussians, user, seed)
+            report = dict(state.reports.get("refine") or {})
+            report["user_masks"] = list(report.get("user_masks", [])) + [info]
+            state = dataclasses.replace(state, gaussians=g, reports={**state.reports, "refine": report})
+            outputs = {"gaussians": ("gaussians", g), "reports": ("json", {"refine": report})}
+            seconds = time.perf_counter() - t0
+            session.commit_stage("refine", outputs, seconds, report=report)
+            self._emit(Event("preview", "refine", gaussians=g, message=f"mask {mask_id} filled"))
+            self._emit(Event("stage_done", "refine", seconds=seconds, message=f"mask {mask_id} filled"))
+            return state
+
     def describe_failure(self, exc: BaseException) -> str:
         return "".join(traceback.format_exception_only(type(exc), exc)).strip()

@@ -117,7 +117,7 @@ class Session:
 
     @property
     def config(self) -> Config:
-        return Config.from_dict(self.manifest["config"])
+        return Config.from_dict(self.manifest["config"], strict=False)
 
     @property
     def seed(self) -> int:

@@ -17,7 +17,7 @@ import time
 import numpy as np
 import torch
 
-from ..camera import Camera, rotation_angle_deg
+from ..camera import Camera, rotation_angle_deg, trajectory
 from ..config import Config
 from ..events import Emitter
 from ..geometry.alignment import AlignPair, AlignView, global_align
@@ -28,7 +28,7 @@ from ..pipeline import StageSpec
 from ..render import render
 from ..splats import Gaussians, Provenance
 from ..state import SceneState
-from .common import resize_image, scene_size, occludes_views
+from .common import occludes_views, resize_image, scene_size, unobserved_mask
 
 VIEWS = ("view_a", "anchor", "view_b")
 
@@ -218,12 +218,17 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     t2 = time.perf_counter()
     scaffold, scaffold_stats = _scaffold(images, cameras, depths, cfg)
     emit.preview_gaussians(scaffold, "coarse scaffold")
+    # the anchor supervises only what it adds: elsewhere it repeats the photos, resampled
+    anchor_own = unobserved_mask(scaffold, cameras["anchor"], cfg.coarse.cover_alpha, cfg.render_backend)
     frames = [Frame(images["view_a"], cameras["view_a"], weight=2.0, name="view_a"),
               Frame(images["view_b"], cameras["view_b"], weight=2.0, name="view_b"),
-              Frame(images["anchor"], cameras["anchor"], weight=1.0, name="anchor")]
+              Frame(images["anchor"], cameras["anchor"], mask=anchor_own, weight=1.0, name="anchor")]
     fit_emit = emit.sub(0, 10, 10)
+    # the path between the views asks to stay covered: fitting only the photos thins and
+    # fades splats until cracks open in every view between them
+    path = trajectory(cameras["view_a"], cameras["view_b"], cfg.expand.n_poses)
     fitted, fit_report = fit(scaffold, frames, cfg.fit_config(cfg.coarse.fit_steps, seed=state.seed),
-                             progress=lambda s, n, loss: fit_emit.progress(s, n, f"fit loss {loss:.4f}"))
+                             progress=lambda s, n, loss: fit_emit.progress(s, n, f"fit loss {loss:.4f}"), coverage=path)
     emit.preview_gaussians(fitted, "coarse fit")
     t_fit = time.perf_counter() - t2
 

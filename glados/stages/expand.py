@@ -1,7 +1,196 @@
-"""Stage: expand (placeholder until its issue lands)."""
+"""Stage 3a — iterative context expansion (warp and inpaint), after VistaDream.
+
+Render every pose of the path between the input cameras; holes are alpha < 0.7,
+cleaned (erode 5x5 once, dilate 5x5 three times). Take the pose with the most holes,
+skipping poses that are mostly holes (> 60 %, nothing to anchor an inpainting) and the
+neighbours of poses already taken; inpaint its holes with the stage-1 prompt; estimate
+the depth of the result and align it to the rendered depth (least-squares scale and
+shift on the known pixels, the residual propagated into the hole); drop depth-edge
+pixels and points that would hide a ground-truth view; add one Gaussian per remaining
+hole pixel; fit, with the input views always supervised. Stop when the worst pose has
+fewer holes than the threshold or the view budget is spent.
+"""
 
 from __future__ import annotations
 
-from ..pipeline import StageSpec, _not_implemented
+import dataclasses
+import time
 
-SPEC = StageSpec(name="expand", title="expand", run=_not_implemented("Stage 3 — Iterative context expansion (warp-and-inpaint)"), outputs=("gaussians", "reports"))
+import cv2
+import numpy as np
+import torch
+
+from ..camera import Camera, trajectory
+from ..config import Config
+from ..events import Emitter
+from ..geometry.depth import align_scale_shift, depth_edges, propagate_residual
+from ..optim import Frame, fit
+from ..pipeline import StageSpec
+from ..render import render, render_many
+from ..splats import Gaussians, Provenance
+from ..state import SceneState
+from .common import occludes_views, prune_visible_in, resize_image, unobserved_mask
+
+_K5 = np.ones((5, 5), np.uint8)
+FILLED_ALPHA = 0.95  # pixels at least this opaque count as shown by the scene
+
+
+def clean_holes(alpha: np.ndarray, threshold: float, erode: bool = True, min_area: int = 4) -> np.ndarray:
+    """alpha < threshold, cleaned, then dilated three times with a 5x5 square.
+
+    Cleaning is VistaDream's one 5x5 erosion (``erode``), or removing only specks
+    smaller than ``min_area`` pixels: at a 256-px scene the holes left at the borders of
+    turning views are strips one or two pixels thick, which an erosion would hide."""
+    hole = (alpha < threshold).astype(np.uint8)
+    if erode:
+        hole = cv2.erode(hole, _K5, iterations=1)
+    elif min_area > 1 and hole.any():
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(hole, connectivity=8)
+        small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < min_area)
+        hole[np.isin(labels, small[small > 0])] = 0
+    return cv2.dilate(hole, _K5, iterations=3).astype(bool)
+
+
+def hole_ratios(gaussians: Gaussians, cameras: list[Camera], threshold: float, erode: bool, backend=None) -> np.ndarray:
+    with torch.no_grad():
+        outs = render_many(gaussians, cameras, backend=backend)
+    return np.array([clean_holes(o.alpha.numpy(), threshold, erode).mean() for o in outs])
+
+
+def pick_next_view(ratios: np.ndarray, chosen: list[int], skip_ratio: float, neighbour_skip: int) -> int | None:
+    """The pose with most holes that is not mostly holes and not next to a chosen one."""
+    best, best_ratio = None, -1.0
+    for i, r in enumerate(ratios):
+        if r > skip_ratio or any(abs(i - c) <= neighbour_skip for c in chosen):
+            continue
+        if r > best_ratio:
+            best, best_ratio = i, float(r)
+    return best
+
+
+def aligned_depth(pred: np.ndarray, rendered: np.ndarray, known: np.ndarray, iterations: int,
+                  behind: bool = False) -> tuple[np.ndarray, dict]:
+    """Predicted depth made to agree with the rendered depth where the scene is known.
+
+    ``behind``: a hole opened by moving past a foreground edge shows what lies behind
+    it, so hole pixels take at least the depth of the far side of their surroundings
+    (otherwise the residual of the foreground spills in and the fill floats in front)."""
+    fit_ = align_scale_shift(pred, rendered, known)
+    depth = fit_.apply(pred)
+    if known.any():
+        residual = np.where(known, rendered - depth, 0.0).astype(np.float32)
+        depth = depth + propagate_residual(residual, known, iterations=iterations)
+        if behind and not known.all():
+            far = np.where(known, rendered, 0.0).astype(np.float32)
+            kernel = np.ones((7, 7), np.uint8)
+            for _ in range(3):
+                grown = cv2.dilate(far, kernel)
+                far = np.where(far > 0, far, grown)
+            depth = np.where(known, depth, np.maximum(depth, far))
+    floor = 0.05 * float(np.median(rendered[known])) if known.any() else 1e-3
+    return np.maximum(depth, floor).astype(np.float32), {"scale": fit_.scale, "shift": fit_.shift, "method": fit_.method}
+
+
+def generated_only(g: Gaussians) -> torch.Tensor:
+    """Observed content was fitted to its photo by the coarse stage and stays as it is;
+    what later stages fit is everything else."""
+    return ~Provenance.is_observed(g.provenance)
+
+
+def path_cameras(state: SceneState, n: int) -> list[Camera]:
+    return trajectory(state.cameras["view_a"], state.cameras["view_b"], n)
+
+
+def supervision(state: SceneState, cfg: Config) -> list[Frame]:
+    """The ground-truth views, and the anchor where it shows what they do not, as
+    fitting frames at the scene size."""
+    frames = []
+    for key, weight in (("view_a", 2.0), ("view_b", 2.0)):
+        cam = state.cameras[key]
+        frames.append(Frame(resize_image(getattr(state, key), (cam.width, cam.height)), cam, weight=weight, name=key))
+    if state.anchor is not None and "anchor" in state.cameras:
+        cam = state.cameras["anchor"]
+        own = unobserved_mask(state.gaussians, cam, cfg.coarse.cover_alpha, cfg.render_backend)
+        frames.append(Frame(resize_image(state.anchor, (cam.width, cam.height)), cam, mask=own, weight=1.0,
+                            name="anchor"))
+    return frames
+
+
+def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
+    ec = cfg.expand
+    poses = path_cameras(state, ec.n_poses)
+    probes = [c.scaled(ec.probe_scale) for c in poses]
+    gt_frames = supervision(state, cfg)
+    observed_cams = [state.cameras["view_a"], state.cameras["view_b"]]
+    with torch.no_grad():
+        observed_depths = [render(state.gaussians, c, backend=cfg.render_backend).depth.numpy() for c in observed_cams]
+    g = state.gaussians
+    chosen: list[int] = []
+    generated: list[Frame] = []
+    history = []
+    initial = hole_ratios(g, probes, ec.hole_alpha, ec.erode, cfg.render_backend)
+    ratios = initial
+    t0 = time.perf_counter()
+    for step in range(ec.max_views):
+        idx = pick_next_view(ratios, chosen, ec.skip_ratio, ec.neighbour_skip)
+        if idx is None or ratios[idx] < ec.stop_ratio:
+            break
+        cam = poses[idx]
+        emit.progress(step, ec.max_views, f"view {idx} of the path: {100 * ratios[idx]:.1f}% holes")
+        with torch.no_grad():
+            out = render(g, cam, backend=cfg.render_backend)
+        alpha = out.alpha.numpy()
+        hole = clean_holes(alpha, ec.hole_alpha, ec.erode)
+        colour = (out.rgb / out.alpha.clamp_min(1e-6)[..., None]).clamp(0, 1)
+        colour = torch.where(torch.from_numpy(hole)[..., None], torch.zeros_like(colour), colour)
+        painted = priors.inpaint.inpaint(colour, torch.from_numpy(hole), state.prompt or "", seed=state.seed + idx)
+        pred = priors.depth.depth(painted, cam.K).numpy()
+        known = ~hole & (alpha >= ec.hole_alpha)
+        depth, align = aligned_depth(pred, out.depth.numpy(), known, ec.propagate_iters, behind=True)
+        # the dilated mask reaches into content the scene already shows well: leave that alone
+        open_ = hole & (alpha < FILLED_ALPHA)
+        # depth edges are dropped (they would stretch splats across the jump), except on
+        # the pixels that are truly empty, which would otherwise stay so
+        add = open_ & (~depth_edges(depth, ec.depth_edge) | (alpha < ec.hole_alpha))
+        new = Gaussians.from_pixels(painted, torch.from_numpy(depth), cam, Provenance.generated("expand"),
+                                    mask=torch.from_numpy(add))
+        if len(new):
+            keep = ~occludes_views(new.means.numpy(), observed_cams, observed_depths)
+            new = new.select(torch.from_numpy(keep))
+        g = Gaussians.concat([g, new])
+        chosen.append(idx)
+        # a generated view supervises only what it filled, never what the photos show
+        generated.append(Frame(painted, cam, mask=torch.from_numpy(open_), weight=1.0, name=f"path{idx}"))
+        sub = emit.sub(step, 1, ec.max_views)
+        g, _ = fit(g, gt_frames + generated, cfg.fit_config(ec.fit_steps, seed=state.seed + step),
+                   progress=lambda s, n, loss: sub.progress(s, n, f"fit loss {loss:.4f}"),
+                   trainable=generated_only(g))
+        g, n_pruned = prune_visible_in(g, observed_cams, g.provenance == Provenance.generated("expand"),
+                                       backend=cfg.render_backend)
+        emit.preview_gaussians(g, f"expansion view {step + 1}")
+        emit.preview_image((painted.numpy() * 255).astype(np.uint8), f"inpainted view {idx}")
+        ratios = hole_ratios(g, probes, ec.hole_alpha, ec.erode, cfg.render_backend)
+        history.append({"pose": idx, "hole_ratio_before": round(float(hole.mean()), 5),
+                        "added": len(new), "pruned_over_photos": n_pruned, "depth_alignment": align, "path_hole_ratio_after": round(float(ratios.mean()), 5)})
+    # consolidate: one more fit in which every path pose asks to be covered, closing the
+    # cracks between splats that turning views open (they are too thin to inpaint)
+    sub = emit.sub(ec.max_views, 0, ec.max_views)
+    g, _ = fit(g, gt_frames + generated, cfg.fit_config(ec.fit_steps, seed=state.seed + 997),
+               progress=lambda s, n, loss: sub.progress(s, n, f"consolidating, loss {loss:.4f}"),
+               trainable=generated_only(g))
+    g, _ = prune_visible_in(g, observed_cams, g.provenance == Provenance.generated("expand"), backend=cfg.render_backend)
+    ratios = hole_ratios(g, probes, ec.hole_alpha, ec.erode, cfg.render_backend)
+    emit.preview_gaussians(g, "expansion consolidated")
+    emit.progress(ec.max_views, ec.max_views, "expansion done")
+    report = {
+        "views": history,
+        "path_hole_ratio": {"before": round(float(initial.mean()), 5), "after": round(float(ratios.mean()), 5)},
+        "worst_pose_hole_ratio": round(float(ratios.max()), 5),
+        "gaussians": len(g),
+        "seconds": round(time.perf_counter() - t0, 2),
+        "generated_frames": [{"pose": i, "camera": poses[i].to_dict()} for i in chosen],
+    }
+    return dataclasses.replace(state, gaussians=g, reports={**state.reports, "expand": report})
+
+
+SPEC = StageSpec(name="expand", title="Iterative context expansion", run=run, outputs=("gaussians", "reports"))

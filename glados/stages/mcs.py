@@ -1,7 +1,98 @@
-"""Stage: mcs (placeholder until its issue lands)."""
+"""Stage 3b — multi-view consistency sampling (MCS), after VistaDream.
+
+Render N views along the path, encode them and noise them to step T of the schedule.
+At each step the denoiser predicts the clean views; they are fused through 3D by
+fitting the scene to all of them plus the ground-truth views (weighted x N); the
+fused scene is rendered again, and its renders turned back into a corrected noise
+``eps_rect = (x_t - sqrt(a_t) z_rect) / sqrt(1 - a_t)`` (rescaled to the spread of the
+predicted noise) that is blended with the prediction, ``(1 - w) eps_pred + w eps_rect``,
+before the scheduler steps. Every view then moves towards what one scene can show.
+"""
 
 from __future__ import annotations
 
-from ..pipeline import StageSpec, _not_implemented
+import dataclasses
+import time
 
-SPEC = StageSpec(name="mcs", title="mcs", run=_not_implemented("Stage 3 — Multiview consistency sampling"), outputs=("gaussians", "reports"))
+import numpy as np
+import torch
+
+from ..camera import Camera
+from ..config import Config
+from ..events import Emitter
+from ..geometry.consistency import consistency_error
+from ..optim import Frame, fit
+from ..pipeline import StageSpec
+from ..render import render_many
+from ..state import SceneState
+from .common import scene_size
+from .expand import generated_only, path_cameras, supervision
+
+__all__ = ["run", "mcs_views", "rectified_noise", "SPEC"]
+
+
+def mcs_views(state: SceneState, n: int, long_side: int) -> list[Camera]:
+    """N cameras evenly spread along the path, strictly between the input views."""
+    path = path_cameras(state, n + 2)[1:-1]
+    w, h = scene_size((path[0].width, path[0].height), long_side)
+    return [c.resized(w, h) if (c.width, c.height) != (w, h) else c for c in path]
+
+
+def rectified_noise(noisy: torch.Tensor, z_rect: torch.Tensor, eps_pred: torch.Tensor, alpha_bar: float) -> torch.Tensor:
+    """The noise that would turn the fused renders into the current noisy latents,
+    rescaled to the standard deviation of the predicted noise."""
+    eps = (noisy - np.sqrt(alpha_bar) * z_rect) / np.sqrt(1.0 - alpha_bar)
+    return eps * (eps_pred.std() / eps.std().clamp_min(1e-8))
+
+
+def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
+    mc = cfg.mcs
+    if not mc.enabled or mc.n_views < 1:
+        return dataclasses.replace(state, reports={**state.reports, "mcs": {"skipped": True}})
+    t0 = time.perf_counter()
+    den = priors.denoiser
+    views = mcs_views(state, mc.n_views, mc.resolution)
+    check = path_cameras(state, 24)
+    before = consistency_error(state.gaussians, check, cfg.render_backend)
+    gt = supervision(state, cfg)
+    gt_weight = float(mc.gt_weight if mc.gt_weight is not None else mc.n_views)
+    gt = [dataclasses.replace(f, weight=f.weight * gt_weight) for f in gt]
+
+    gen = torch.Generator().manual_seed(state.seed)
+    with torch.no_grad():
+        renders = torch.stack([o.rgb.clamp(0, 1) for o in render_many(state.gaussians, views, backend=cfg.render_backend)])
+    z = den.encode(renders)
+    steps = den.timesteps(mc.schedule_steps, mc.start_step)
+    ab0 = den.alpha_bar(steps[0])
+    latents = np.sqrt(ab0) * z + np.sqrt(1 - ab0) * torch.randn(z.shape, generator=gen)
+    base = state.gaussians
+    g = base
+    history = []
+    for k, t in enumerate(steps):
+        emit.progress(k, len(steps), f"MCS step {k + 1}/{len(steps)} (t={t})")
+        x0, eps_pred = den.predict(latents, t, state.prompt or "")
+        clean = den.decode(x0)
+        frames = gt + [Frame(clean[i].float().contiguous(), cam, weight=1.0, name=f"mcs{i}") for i, cam in enumerate(views)]
+        start = base if mc.restart else g
+        g, rep = fit(start, frames, cfg.fit_config(mc.fit_steps, seed=state.seed + k), trainable=generated_only(start))
+        with torch.no_grad():
+            fused = torch.stack([o.rgb.clamp(0, 1) for o in render_many(g, views, backend=cfg.render_backend)])
+        ab = den.alpha_bar(t)
+        eps_rect = rectified_noise(latents, den.encode(fused), eps_pred, ab)
+        eps = (1 - mc.blend) * eps_pred + mc.blend * eps_rect
+        latents = den.step(eps, t, latents, k, gen)
+        emit.preview_gaussians(g, f"MCS step {k + 1}")
+        emit.preview_image((fused[0].numpy() * 255).astype(np.uint8), f"MCS view 0 after step {k + 1}")
+        history.append({"t": int(t), "fit_loss": rep.losses[-1] if rep.losses else None})
+    after = consistency_error(g, check, cfg.render_backend)
+    emit.progress(len(steps), len(steps), f"consistency error {before:.4f} -> {after:.4f}")
+    report = {
+        "views": len(views), "timesteps": [int(t) for t in steps], "blend": mc.blend, "restart": mc.restart,
+        "fit_steps_per_step": mc.fit_steps, "gt_weight": gt_weight, "steps": history,
+        "consistency_error": {"before": round(before, 5), "after": round(after, 5)},
+        "seconds": round(time.perf_counter() - t0, 2),
+    }
+    return dataclasses.replace(state, gaussians=g, reports={**state.reports, "mcs": report})
+
+
+SPEC = StageSpec(name="mcs", title="Multi-view consistency sampling", run=run, outputs=("gaussians", "reports"))

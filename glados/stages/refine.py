@@ -1,7 +1,188 @@
-"""Stage: refine (placeholder until its issue lands)."""
+"""Stage 4 — refinement by anchored grid inpainting, super-resolution and user masks.
+
+Per cycle: render views along the path (RGB, alpha, depth); holes are alpha below a
+threshold; pair the views into 2x2 grids beside the two untouched photos and inpaint
+each grid jointly, starting from the cycle's noise level (annealed linearly from
+``noise_start`` to ``noise_end``); super-resolve the filled views; estimate their depth
+and align it to the rendered depth; add Gaussians only inside the holes; fit only what
+is not observed. Stop early when no holes remain. A user mask painted on any view runs
+one such cycle for that view alone; masks are session inputs, replayed in order when
+the stage runs again.
+"""
 
 from __future__ import annotations
 
-from ..pipeline import StageSpec, _not_implemented
+import dataclasses
+import time
 
-SPEC = StageSpec(name="refine", title="refine", run=_not_implemented("Stage 4 — Refinement by anchored grid inpainting, super-resolution and user hole masks"), outputs=("gaussians", "reports"))
+import numpy as np
+import torch
+
+from ..camera import Camera
+from ..config import Config
+from ..events import Emitter
+from ..optim import Frame, fit
+from ..pipeline import StageSpec
+from ..render import render
+from ..splats import Gaussians, Provenance
+from ..state import SceneState, UserMask
+from .common import occludes_views, prune_visible_in, resize_image, view_weights
+from .expand import aligned_depth, generated_only, path_cameras, supervision
+
+__all__ = ["run", "noise_schedule", "grid_pairs", "fill_view", "apply_user_mask", "SPEC"]
+
+
+def noise_schedule(cycles: int, start: float, end: float) -> list[float]:
+    """Start noise per cycle, linear from ``start`` (first cycle) to ``end`` (last)."""
+    if cycles <= 1:
+        return [start][:cycles]
+    return [float(start + (end - start) * k / (cycles - 1)) for k in range(cycles)]
+
+
+def grid_pairs(indices: list[int]) -> list[tuple[int, int]]:
+    """Views two by two (the last one with itself when the count is odd)."""
+    out = [(indices[i], indices[i + 1]) for i in range(0, len(indices) - 1, 2)]
+    if len(indices) % 2:
+        out.append((indices[-1], indices[-1]))
+    return out
+
+
+@dataclasses.dataclass
+class Filled:
+    camera: Camera
+    image: torch.Tensor   # the filled view at the scene size
+    hole: np.ndarray      # where it was filled
+    gaussians: Gaussians  # the new Gaussians for it
+
+
+def _photo_cells(state: SceneState, size: tuple[int, int]) -> list[torch.Tensor]:
+    return [resize_image(state.view_a, size), resize_image(state.view_b, size)]
+
+
+def fill_view(state: SceneState, priors, cfg: Config, g: Gaussians, cams: list[Camera], holes: list[np.ndarray],
+              strength: float, seed: int, provenance: int) -> list[Filled]:
+    """Grid-inpaint the holes of two views beside the photos, upscale, lift to 3D."""
+    rc = cfg.refine
+    outs = []
+    with torch.no_grad():
+        renders = [render(g, c, backend=cfg.render_backend) for c in cams]
+    size = (cams[0].width, cams[0].height)
+    cells, masks = [], []
+    for out, hole in zip(renders, holes):
+        colour = (out.rgb / out.alpha.clamp_min(1e-6)[..., None]).clamp(0, 1)
+        cells.append(torch.where(torch.from_numpy(hole)[..., None], torch.full_like(colour, 0.5), colour))
+        masks.append(torch.from_numpy(hole))
+    photos = _photo_cells(state, size)
+    cells += photos
+    masks += [torch.zeros(size[1], size[0], dtype=torch.bool)] * 2
+    filled = priors.grid_inpaint.inpaint_grid(cells, masks, state.prompt or "", strength, seed)
+    observed_cams = [state.cameras["view_a"], state.cameras["view_b"]]
+    with torch.no_grad():
+        observed_depths = [render(g, c, backend=cfg.render_backend).depth.numpy() for c in observed_cams]
+    for k, (cam, out, hole) in enumerate(zip(cams, renders, holes)):
+        if not hole.any() or (k == 1 and cams[1] is cams[0]):
+            continue
+        image = filled[k]
+        factor = max(1, int(rc.upscale))
+        big = priors.upscale.upscale(image, factor)
+        big_cam = cam.resized(cam.width * factor, cam.height * factor) if factor > 1 else cam
+        with torch.no_grad():
+            big_render = render(g, big_cam, backend=cfg.render_backend)
+        big_hole = np.kron(hole, np.ones((factor, factor), bool)) if factor > 1 else hole
+        pred = priors.depth.depth(big, big_cam.K).numpy()
+        known = ~big_hole & (big_render.alpha.numpy() > 0.7)
+        depth, _ = aligned_depth(pred, big_render.depth.numpy(), known, cfg.expand.propagate_iters)
+        new = Gaussians.from_pixels(big, torch.from_numpy(depth), big_cam, provenance, mask=torch.from_numpy(big_hole))
+        if len(new):
+            keep = ~occludes_views(new.means.numpy(), observed_cams, observed_depths)
+            new = new.select(torch.from_numpy(keep))
+        outs.append(Filled(cam, image, hole, new))
+    return outs
+
+
+def _holes(g: Gaussians, cams: list[Camera], threshold: float, backend) -> list[np.ndarray]:
+    with torch.no_grad():
+        return [(render(g, c, backend=backend).alpha < threshold).numpy() for c in cams]
+
+
+def apply_user_mask(state: SceneState, priors, cfg: Config, g: Gaussians, mask: UserMask, seed: int,
+                    replace_observed: bool = False) -> tuple[Gaussians, dict]:
+    """One refinement cycle for the view the user painted on: what the mask covers is
+    removed (generated content; observed too if asked) and filled anew; only the new
+    Gaussians are fitted, so the rest of the scene stays exactly as it was."""
+    cam = mask.camera
+    m = np.asarray(mask.mask, bool)
+    if m.shape != (cam.height, cam.width):
+        raise ValueError(f"the mask is {m.shape[1]}x{m.shape[0]}, the view {cam.width}x{cam.height}")
+    if not m.any():
+        return g, {"mask": mask.id, "removed": 0, "added": 0}
+    # what shows inside the mask goes
+    uv, z = cam.project(g.means.detach().numpy().astype(np.float64))
+    u, v = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+    inside = (z > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+    in_mask = np.zeros(len(g), bool)
+    in_mask[inside] = m[v[inside], u[inside]]
+    shows = view_weights(g, cam, cfg.render_backend).numpy() > 0.05
+    removable = torch.ones(len(g), dtype=torch.bool) if replace_observed else ~Provenance.is_observed(g.provenance)
+    drop = torch.from_numpy(in_mask & shows) & removable
+    g = g.select(~drop)
+    filled = fill_view(state, priors, cfg, g, [cam, cam], [m, m], cfg.refine.noise_end, seed,
+                       Provenance.generated("user"))
+    if not filled:
+        return g, {"mask": mask.id, "removed": int(drop.sum()), "added": 0}
+    new = filled[0].gaussians
+    merged = Gaussians.concat([g, new])
+    trainable = torch.zeros(len(merged), dtype=torch.bool)
+    trainable[len(g):] = True
+    frame = Frame(filled[0].image, cam, mask=torch.from_numpy(m), name=f"user:{mask.id}")
+    merged, _ = fit(merged, [frame], cfg.fit_config(cfg.refine.fit_steps, seed=seed), trainable=trainable)
+    return merged, {"mask": mask.id, "removed": int(drop.sum()), "added": len(new)}
+
+
+def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
+    rc = cfg.refine
+    t0 = time.perf_counter()
+    path = path_cameras(state, max(rc.n_views, 2) + 2)[1:-1]
+    gt = supervision(state, cfg)
+    observed_cams = [state.cameras["view_a"], state.cameras["view_b"]]
+    g = state.gaussians
+    schedule = noise_schedule(rc.cycles, rc.noise_start, rc.noise_end)
+    cycles = []
+    for c, strength in enumerate(schedule):
+        holes = _holes(g, path, rc.hole_alpha, cfg.render_backend)
+        ratio = float(np.mean([h.mean() for h in holes]))
+        emit.progress(c, len(schedule) + len(state.user_masks), f"cycle {c + 1}: {100 * ratio:.3f}% holes")
+        if ratio == 0.0:
+            cycles.append({"cycle": c + 1, "strength": strength, "holes_before": 0.0, "added": 0, "stopped": True})
+            break
+        with_holes = [i for i, h in enumerate(holes) if h.any()]
+        filled: list[Filled] = []
+        for k, (i, j) in enumerate(grid_pairs(with_holes)):
+            filled += fill_view(state, priors, cfg, g, [path[i], path[j]], [holes[i], holes[j]], strength,
+                                state.seed + 101 * c + k, Provenance.generated("refine"))
+        new = [f.gaussians for f in filled if len(f.gaussians)]
+        if new:
+            g = Gaussians.concat([g] + new)
+        frames = gt + [Frame(f.image, f.camera, mask=torch.from_numpy(f.hole), name="refined") for f in filled]
+        sub = emit.sub(c, 1, len(schedule) + len(state.user_masks))
+        g, _ = fit(g, frames, cfg.fit_config(rc.fit_steps, seed=state.seed + c), trainable=generated_only(g),
+                   progress=lambda s, n, loss: sub.progress(s, n, f"fit loss {loss:.4f}"))
+        g, pruned = prune_visible_in(g, observed_cams, g.provenance == Provenance.generated("refine"),
+                                     backend=cfg.render_backend)
+        emit.preview_gaussians(g, f"refinement cycle {c + 1}")
+        cycles.append({"cycle": c + 1, "strength": round(strength, 6), "holes_before": round(ratio, 6),
+                       "views_filled": len(filled), "added": int(sum(len(x) for x in new)), "pruned": pruned})
+    user = []
+    for k, mask in enumerate(state.user_masks):
+        emit.progress(len(schedule) + k, len(schedule) + len(state.user_masks), f"user mask {mask.id}")
+        g, info = apply_user_mask(state, priors, cfg, g, mask, state.seed + 7000 + k)
+        user.append(info)
+        emit.preview_gaussians(g, f"user mask {mask.id}")
+    final_holes = float(np.mean([h.mean() for h in _holes(g, path, rc.hole_alpha, cfg.render_backend)]))
+    report = {"cycles": cycles, "schedule": schedule, "user_masks": user, "final_hole_ratio": round(final_holes, 6),
+              "gaussians": len(g), "seconds": round(time.perf_counter() - t0, 2)}
+    return dataclasses.replace(state, gaussians=g, reports={**state.reports, "refine": report})
+
+
+SPEC = StageSpec(name="refine", title="Refinement by anchored grid inpainting", run=run,
+                 outputs=("gaussians", "reports"))

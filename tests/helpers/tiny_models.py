@@ -71,3 +71,44 @@ def save_tiny_sd_inpaint(folder: Path) -> Path:
     )
     pipe.save_pretrained(str(folder))
     return folder
+
+
+def save_tiny_lcm(folder: Path) -> Path:
+    """A tiny SD1.5-layout folder with an LCM-distilled-style UNet (time_cond_proj_dim)."""
+    import torch
+    from diffusers import LCMScheduler, StableDiffusionPipeline
+
+    torch.manual_seed(0)
+    enc, tok = tiny_text_encoder_and_tokenizer(folder.parent / (folder.name + "_parts"))
+    pipe = StableDiffusionPipeline(
+        vae=tiny_vae(), text_encoder=enc, tokenizer=tok, unet=tiny_unet(4, time_cond_proj_dim=8),
+        scheduler=LCMScheduler(steps_offset=1), safety_checker=None, feature_extractor=None, requires_safety_checker=False,
+    )
+    pipe.save_pretrained(str(folder))
+    return folder
+
+
+def save_tiny_esrgan(path: Path, scale: int = 4) -> Path:
+    """A Real-ESRGAN-layout state dict (nf=8, gc=32, one block) that spandrel detects."""
+    import torch
+
+    nf, gc = 8, 32
+    g = torch.Generator().manual_seed(0)
+    sd = {}
+
+    def conv(name, out_c, in_c):
+        sd[f"{name}.weight"] = 0.02 * torch.randn(out_c, in_c, 3, 3, generator=g)
+        sd[f"{name}.bias"] = torch.zeros(out_c)
+
+    conv("conv_first", nf, 3)
+    for r in (1, 2, 3):
+        for k in range(1, 5):
+            conv(f"body.0.rdb{r}.conv{k}", gc, nf + (k - 1) * gc)
+        conv(f"body.0.rdb{r}.conv5", nf, nf + 4 * gc)
+    conv("conv_body", nf, nf)
+    conv("conv_up1", nf, nf)
+    conv("conv_up2", nf, nf)
+    conv("conv_hr", nf, nf)
+    conv("conv_last", 3, nf)
+    torch.save({"params_ema": sd}, str(path))
+    return path

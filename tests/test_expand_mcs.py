@@ -1,0 +1,136 @@
+"""Stage 3: view selection, hole cleaning, depth alignment, the MCS loop and its LCM adapter."""
+
+import numpy as np
+import pytest
+import torch
+
+from glados.config import load_config, preset
+from glados.pipeline import Pipeline
+from glados.priors import build_priors
+from glados.priors.classical.denoiser import ClassicalDenoiser, lcm_timesteps
+from glados.session import SessionStore
+from glados.stages import mcs as mcs_stage
+from glados.stages.expand import aligned_depth, clean_holes, pick_next_view
+
+from helpers.images import textured, write
+from helpers.tiny_models import save_tiny_lcm
+
+
+def test_next_view_skips_mostly_empty_poses_and_neighbours():
+    ratios = np.array([0.0, 0.1, 0.7, 0.3, 0.25, 0.05, 0.2])
+    assert pick_next_view(ratios, [], 0.6, 1) == 3          # 0.7 is mostly holes: skipped
+    assert pick_next_view(ratios, [3], 0.6, 1) == 6         # 2 and 4 neighbour the chosen pose
+    assert pick_next_view(ratios, [3, 6], 0.6, 1) == 1
+    assert pick_next_view(np.array([0.9, 0.8]), [], 0.6, 1) is None
+
+
+def test_hole_cleaning():
+    alpha = np.ones((40, 40), np.float32)
+    alpha[10:20, 10:20] = 0.0   # a real hole
+    alpha[30, 30] = 0.0         # a speck
+    eroded = clean_holes(alpha, 0.7, erode=True)
+    assert eroded[15, 15] and not eroded[30, 30]
+    assert eroded[10:20, 10:20].all() and eroded[5:25, 5:25].sum() > 100  # grown back and beyond
+    strip = np.ones((40, 40), np.float32)
+    strip[0:2, :] = 0.0  # a two-pixel strip at the border, as turning views leave
+    assert not clean_holes(strip, 0.7, erode=True).any()
+    assert clean_holes(strip, 0.7, erode=False)[0].all()
+
+
+def test_aligned_depth_recovers_scale_shift_and_fills_the_hole():
+    rng = np.random.default_rng(0)
+    truth = rng.uniform(2, 6, (30, 40)).astype(np.float32)
+    pred = (truth - 1.0) / 2.0  # wrong scale and shift
+    known = np.ones_like(truth, bool)
+    known[10:20, 15:25] = False
+    depth, info = aligned_depth(pred, truth, known, iterations=20)
+    assert info["method"] == "least-squares"
+    assert info["scale"] == pytest.approx(2.0, rel=1e-4) and info["shift"] == pytest.approx(1.0, abs=1e-3)
+    assert np.allclose(depth[~known], truth[~known], atol=1e-3)
+
+
+def test_classical_denoiser_schedule_and_steps():
+    den = ClassicalDenoiser()
+    assert lcm_timesteps(50, 10) == [199, 179, 159, 139, 119, 99, 79, 59, 39, 19]
+    assert den.timesteps(50, 4) == [79, 59, 39, 19]
+    imgs = torch.stack([torch.from_numpy(textured(40, 32, seed=s).astype(np.float32) / 255) for s in range(3)])
+    z = den.encode(imgs)
+    assert z.shape == (3, 3, 32, 40) and torch.allclose(den.decode(z), imgs, atol=1e-6)
+    gen = torch.Generator().manual_seed(0)
+    ab = den.alpha_bar(79)
+    noisy = ab**0.5 * z + (1 - ab) ** 0.5 * torch.randn(z.shape, generator=gen)
+    x0, eps = den.predict(noisy, 79, "")
+    assert x0.shape == z.shape and eps.shape == z.shape
+    assert (x0 - z).abs().mean() < (noisy / ab**0.5 - z).abs().mean()  # it denoises
+    last = den.step(eps, 19, noisy, 3, gen)
+    assert torch.allclose(last, (noisy - (1 - den.alpha_bar(19)) ** 0.5 * eps) / den.alpha_bar(19) ** 0.5)
+
+
+def test_rectified_noise_reproduces_the_latents():
+    z = torch.randn(2, 3, 8, 8)
+    eps_pred = 2.0 * torch.randn(2, 3, 8, 8)
+    ab = 0.8
+    noisy = ab**0.5 * z + (1 - ab) ** 0.5 * torch.randn(2, 3, 8, 8)
+    eps = mcs_stage.rectified_noise(noisy, z, eps_pred, ab)
+    assert eps.std() == pytest.approx(float(eps_pred.std()), rel=1e-4)
+    raw = (noisy - ab**0.5 * z) / (1 - ab) ** 0.5
+    assert torch.allclose(eps / eps.std(), raw / raw.std(), atol=1e-5)
+
+
+def _scene_after_expand(tmp_path, restart: bool):
+    a = write(tmp_path / "a.png", textured(192, 144, seed=61), format="PNG")
+    b = write(tmp_path / "b.png", textured(192, 144, seed=62), format="PNG")
+    cfg = preset("test")
+    cfg.inputs.working_long_side = 192
+    cfg.mcs.restart = restart
+    cfg.mcs.start_step = 3
+    session = SessionStore(tmp_path / f"s{int(restart)}").create(a, b, cfg, seed=2)
+    pipe = Pipeline(session)
+    pipe.run_all(until="expand")
+    return pipe
+
+
+@pytest.mark.parametrize("restart", [True, False])
+def test_mcs_restart_or_accumulate(tmp_path, monkeypatch, restart):
+    pipe = _scene_after_expand(tmp_path, restart)
+    starts = []
+    real_fit = mcs_stage.fit
+
+    def spy(g, frames, cfg, **kw):
+        starts.append(g)
+        out = real_fit(g, frames, cfg, **kw)
+        starts.append(out[0])
+        return out
+
+    monkeypatch.setattr(mcs_stage, "fit", spy)
+    state = pipe.run_stage("mcs")
+    inputs, outputs = starts[0::2], starts[1::2]
+    assert len(inputs) == 3  # one fusion per timestep
+    base = inputs[0]
+    if restart:
+        assert all(x is base for x in inputs)
+    else:
+        assert all(inputs[k] is outputs[k - 1] for k in range(1, 3))
+    rep = state.reports["mcs"]
+    assert rep["restart"] is restart and len(rep["timesteps"]) == 3
+
+
+def test_lcm_adapter_takes_one_scheduler_step_per_timestep_for_the_batch(tmp_path):
+    folder = save_tiny_lcm(tmp_path / "tiny-lcm")
+    cfg = load_config("cpu", priors=[f"denoiser=diffusers:{folder}"])
+    den = build_priors(cfg).denoiser
+    steps = den.timesteps(50, 4)
+    assert steps == [79, 59, 39, 19]
+    views = torch.rand(3, 32, 32, 3)
+    z = den.encode(views)
+    assert z.shape == (3, 4, 4, 4)
+    gen = torch.Generator().manual_seed(0)
+    ab = den.alpha_bar(steps[0])
+    lat = ab**0.5 * z + (1 - ab) ** 0.5 * torch.randn(z.shape, generator=gen)
+    for k, t in enumerate(steps):
+        x0, eps = den.predict(lat, t, "a room")
+        assert x0.shape == lat.shape and eps.shape == lat.shape
+        lat = den.step(eps, t, lat, k, gen)
+        assert den.scheduler.step_index == len(den.scheduler.timesteps) - len(steps) + k + 1
+    assert den.step_calls == len(steps)  # not one per view
+    assert den.decode(lat).shape == (3, 32, 32, 3)
