@@ -181,8 +181,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from .eval import bench_render
 
         table = bench_render.run(reps=args.reps)
-    else:  # pragma: no cover - argparse restricts the choices
-        raise SystemExit(f"unknown benchmark {args.what}")
+    else:
+        from .eval import bench_pipeline
+
+        pair = (Path(args.pair[0]), Path(args.pair[1])) if args.pair else (None, None)
+        if args.what == "fit":
+            table = bench_pipeline.run_fit()
+        elif args.what == "stages":
+            table = bench_pipeline.run_stages(*pair, preset=args.preset)
+        else:
+            table = bench_pipeline.run_e2e(*pair, preset=args.preset)
     print(f"\n{table.title}\n")
     print(table.markdown())
     for note in table.notes:
@@ -190,6 +198,38 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if not args.no_record:
         append_to_benchmarks(Path(args.record), table, "glados " + " ".join(sys.argv[1:]))
         print(f"\nappended to {args.record}")
+    return EXIT_OK
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    import datetime
+    import time
+
+    from .config import load_config
+    from .eval.bench import git_commit, machine_description
+    from .eval.protocol import evaluate_scene, find_scenes
+    from .eval.report import write_report
+    from .session import SessionStore
+
+    scenes = find_scenes(Path(args.scenes_dir), args.only.split(",") if args.only else None)
+    if not scenes:
+        print(f"glados eval: no scene folders (with view_a and view_b) under {args.scenes_dir}", file=sys.stderr)
+        return EXIT_INPUT
+    cfg = load_config(args.preset, args.config, args.set, args.prior)
+    out = Path(args.output)
+    store = SessionStore(out / "sessions")
+    results = []
+    t0 = time.perf_counter()
+    for scene in scenes:
+        print(f"{scene.name} ...", flush=True)
+        results.append(evaluate_scene(scene, store, cfg, seed=args.seed or 0))
+    wall = time.perf_counter() - t0
+    header = {"title": Path(args.scenes_dir).name, "date": datetime.date.today().isoformat(),
+              "command": "glados " + " ".join(sys.argv[1:]), "preset": args.preset, "machine": machine_description(),
+              "commit": git_commit(), "wall time": f"{wall / 60:.1f} min for {len(scenes)} scenes",
+              "intrinsics": "from scene.json where given (views whose K is unknown use the focal guess)"}
+    md = write_report(results, out, header=header, video=not args.no_video)
+    print(f"wrote {md} and {out / 'report.json'} ({wall / 60:.1f} min)")
     return EXIT_OK
 
 
@@ -241,9 +281,19 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--zip", action="store_true", help="also a zip of the whole session")
     e.set_defaults(func=_cmd_export)
 
+    ev = sub.add_parser("eval", help="the benchmark protocol on folders of photos with known cameras")
+    ev.add_argument("scenes_dir")
+    ev.add_argument("-o", "--output", default="eval-report")
+    ev.add_argument("--only", help="comma-separated scene names")
+    ev.add_argument("--no-video", action="store_true")
+    _add_config_args(ev)
+    ev.set_defaults(func=_cmd_eval)
+
     b = sub.add_parser("bench", help="speed and memory benchmarks")
-    b.add_argument("what", choices=["render"])
+    b.add_argument("what", choices=["render", "fit", "stages", "e2e"])
     b.add_argument("--reps", type=int, default=5)
+    b.add_argument("--preset", default="cpu")
+    b.add_argument("--pair", nargs=2, metavar=("VIEW_A", "VIEW_B"), help="photos to use (default: the bundled example)")
     b.add_argument("--record", default=str(DEFAULT_BENCH_FILE), help="markdown file the table is appended to")
     b.add_argument("--no-record", action="store_true", help="print only")
     b.set_defaults(func=_cmd_bench)

@@ -46,9 +46,10 @@ def _resize_map(arr: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return cv2.resize(arr, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
-def _pointmaps(state: SceneState, priors, emit: Emitter):
-    """The six ordered pairs at the working resolution, and the intrinsics used."""
+def _pointmaps(state: SceneState, priors, emit: Emitter, names=VIEWS):
+    """The ordered pairs (six with the anchor) at the working resolution, and the intrinsics used."""
     imgs = {"view_a": state.view_a, "anchor": state.anchor, "view_b": state.view_b}
+    imgs = {k: imgs[k] for k in names}
     pm = priors.pointmap
     ab = pm.pair(state.view_a, state.view_b, state.K_a, state.K_b)
     size = {k: (v.shape[1], v.shape[0]) for k, v in imgs.items()}
@@ -58,10 +59,10 @@ def _pointmaps(state: SceneState, priors, emit: Emitter):
         "view_b": np.array(ab.info.get("K_j")) if "K_j" in ab.info else
         (state.K_b if state.K_b is not None else default_K(*size["view_b"], 0.9)),
     }
-    # the bridge renders the anchor with view A's intrinsics (same size)
-    K["anchor"] = _scale_K(K["view_a"], size["view_a"], size["anchor"])
+    if "anchor" in names:  # the bridge renders the anchor with view A's intrinsics (same size)
+        K["anchor"] = _scale_K(K["view_a"], size["view_a"], size["anchor"])
     out = {("view_a", "view_b"): ab}
-    todo = [p for p in itertools.permutations(VIEWS, 2) if p != ("view_a", "view_b")]
+    todo = [p for p in itertools.permutations(names, 2) if p != ("view_a", "view_b")]
     for n, (i, j) in enumerate(todo):
         emit.progress(n + 1, len(todo) + 1, f"pointmaps {i} / {j}")
         out[(i, j)] = pm.pair(imgs[i], imgs[j], K[i], K[j])
@@ -78,9 +79,9 @@ def _support(pp) -> int:
     return int(min((pp.conf_i > 0.5).sum(), (pp.conf_j > 0.5).sum()))
 
 
-def _registration(pairs, result, cfg: Config) -> dict:
+def _registration(pairs, result, cfg: Config, names=VIEWS) -> dict:
     report = {}
-    for v_idx, v in enumerate(VIEWS):
+    for v_idx, v in enumerate(names):
         best = 0
         models = {}
         for (i, j), pp in pairs.items():
@@ -151,7 +152,8 @@ def _scaffold(images, cameras, depths, cfg: Config) -> tuple[Gaussians, dict]:
     """A's pixels, then B's and the anchor's where the scene does not show them yet."""
     parts: list[Gaussians] = []
     origins: list[str] = []
-    order = (("view_a", Provenance.observed(0)), ("view_b", Provenance.observed(1)), ("anchor", Provenance.anchor()))
+    order = [(n, p) for n, p in (("view_a", Provenance.observed(0)), ("view_b", Provenance.observed(1)),
+                                 ("anchor", Provenance.anchor())) if n in images]
     observed_cams = [cameras["view_a"], cameras["view_b"]]
     observed_depths = [depths["view_a"], depths["view_b"]]
     stats = {}
@@ -178,17 +180,19 @@ def _scaffold(images, cameras, depths, cfg: Config) -> tuple[Gaussians, dict]:
     return Gaussians.concat(parts), stats
 
 
-def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
-    if state.anchor is None:
+def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool = True) -> SceneState:
+    """``use_anchor=False`` is the paper's "no anchor" ablation: views A and B alone."""
+    if use_anchor and state.anchor is None:
         raise RuntimeError("the coarse stage needs an anchor: run the bridge stage first")
+    names = VIEWS if use_anchor else ("view_a", "view_b")
     t0 = time.perf_counter()
-    pairs, K_work, size_work = _pointmaps(state, priors, emit)
+    pairs, K_work, size_work = _pointmaps(state, priors, emit, names)
     t_pairs = time.perf_counter() - t0
 
     # alignment at the scene resolution
-    size = {k: scene_size(size_work[k], cfg.inputs.scene_long_side) for k in VIEWS}
-    K = {k: _scale_K(K_work[k], size_work[k], size[k]) for k in VIEWS}
-    index = {k: i for i, k in enumerate(VIEWS)}
+    size = {k: scene_size(size_work[k], cfg.inputs.scene_long_side) for k in names}
+    K = {k: _scale_K(K_work[k], size_work[k], size[k]) for k in names}
+    index = {k: i for i, k in enumerate(names)}
     align_pairs = []
     for (i, j), pp in pairs.items():
         align_pairs.append(AlignPair(
@@ -199,30 +203,30 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     # focal lengths stay put when known or measured; dense models that imply one refine it
     free_focal = {"view_a": state.K_a is None, "view_b": state.K_b is None, "anchor": state.K_a is None}
     dense = any(pp.info.get("estimates_focal") for pp in pairs.values())
-    views = [AlignView(k, *size[k], K[k], fix_focal=not (dense and free_focal[k])) for k in VIEWS]
+    views = [AlignView(k, *size[k], K[k], fix_focal=not (dense and free_focal[k])) for k in names]
     sub = emit.sub(6, 4, 10)
     t1 = time.perf_counter()
     result = global_align(views, align_pairs, iters=cfg.coarse.align_iters, lr=cfg.coarse.align_lr,
                           samples=cfg.coarse.align_samples, seed=state.seed,
                           progress=lambda i, n: sub.progress(i, n, "global alignment") if i % 25 == 0 else None)
     t_align = time.perf_counter() - t1
-    cameras = {k: Camera(result.K[i], result.world_to_cam[i], *size[k]) for i, k in enumerate(VIEWS)}
-    depths = {k: resize_depth(result.depth[i], size[k]) for i, k in enumerate(VIEWS)}
-    registration = _registration(pairs, result, cfg)
+    cameras = {k: Camera(result.K[i], result.world_to_cam[i], *size[k]) for i, k in enumerate(names)}
+    depths = {k: resize_depth(result.depth[i], size[k]) for i, k in enumerate(names)}
+    registration = _registration(pairs, result, cfg, names)
     failed = [v for v, r in registration.items() if not r["registered"]]
     for v in failed:
         emit.message(f"registration failure: {v}: {registration[v]['reason']}")
 
-    images = {k: resize_image(img, size[k]) for k, img in
-              (("view_a", state.view_a), ("view_b", state.view_b), ("anchor", state.anchor))}
+    sources = {"view_a": state.view_a, "view_b": state.view_b, "anchor": state.anchor}
+    images = {k: resize_image(sources[k], size[k]) for k in names}
     t2 = time.perf_counter()
     scaffold, scaffold_stats = _scaffold(images, cameras, depths, cfg)
     emit.preview_gaussians(scaffold, "coarse scaffold")
-    # the anchor supervises only what it adds: elsewhere it repeats the photos, resampled
-    anchor_own = unobserved_mask(scaffold, cameras["anchor"], cfg.coarse.cover_alpha, cfg.render_backend)
     frames = [Frame(images["view_a"], cameras["view_a"], weight=2.0, name="view_a"),
-              Frame(images["view_b"], cameras["view_b"], weight=2.0, name="view_b"),
-              Frame(images["anchor"], cameras["anchor"], mask=anchor_own, weight=1.0, name="anchor")]
+              Frame(images["view_b"], cameras["view_b"], weight=2.0, name="view_b")]
+    if use_anchor:  # the anchor supervises only what it adds: elsewhere it repeats the photos, resampled
+        anchor_own = unobserved_mask(scaffold, cameras["anchor"], cfg.coarse.cover_alpha, cfg.render_backend)
+        frames.append(Frame(images["anchor"], cameras["anchor"], mask=anchor_own, weight=1.0, name="anchor"))
     fit_emit = emit.sub(0, 10, 10)
     # the path between the views asks to stay covered: fitting only the photos thins and
     # fades splats until cracks open in every view between them
@@ -244,7 +248,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         "pairs": {f"{i}->{j}": {k: pp.info.get(k) for k in ("model", "n_inliers", "residual_px", "parallax_deg",
                                                              "verified", "trusted") if k in pp.info}
                   for (i, j), pp in pairs.items()},
-        "alignment": {"tree": [[VIEWS[a], VIEWS[b]] for a, b in result.tree], "final_loss": result.losses[-1]
+        "alignment": {"tree": [[names[a], names[b]] for a, b in result.tree], "final_loss": result.losses[-1]
                       if result.losses else None, "iterations": len(result.losses)},
         "gaussians": {"scaffold": len(scaffold), "after_fit": len(fitted), **scaffold_stats,
                       "observed": int(Provenance.is_observed(fitted.provenance).sum())},

@@ -1,0 +1,196 @@
+"""The paper's benchmark protocol on folders of real photos with known cameras.
+
+For each scene folder (``view_a``, ``view_b``, optional ``mid_*``, ``scene.json`` with
+optional intrinsics and poses) run the pipeline in a session, then measure on the
+200-pose path between the two input cameras, for the full pipeline and for the
+baselines ("coarse only", "no anchor").
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from ..camera import Camera, trajectory
+from ..config import Config
+from ..events import Emitter
+from ..pipeline import Pipeline
+from ..render import render
+from ..session import STAGES, InputSpec, SessionStore
+from ..stages import coarse as coarse_stage
+from ..stages.common import resize_image
+from ..state import SceneState
+from . import metrics as M
+
+__all__ = ["SceneData", "load_scene", "find_scenes", "scene_metrics", "evaluate_scene", "PATH_POSES"]
+
+PATH_POSES = 200
+
+
+@dataclass
+class SceneData:
+    name: str
+    folder: Path
+    view_a: Path
+    view_b: Path
+    K: dict[str, np.ndarray] = field(default_factory=dict)        # per view key, for the file's pixels
+    poses: dict[str, np.ndarray] = field(default_factory=dict)    # world-to-camera per view key
+    sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
+    mids: list[tuple[str, Path]] = field(default_factory=list)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+def _find(folder: Path, stem: str) -> Path | None:
+    for ext in (".jpg", ".jpeg", ".png", ".webp", ".JPG", ".PNG"):
+        if (folder / f"{stem}{ext}").is_file():
+            return folder / f"{stem}{ext}"
+    return None
+
+
+def load_scene(folder: Path) -> SceneData:
+    folder = Path(folder)
+    a, b = _find(folder, "view_a"), _find(folder, "view_b")
+    if a is None or b is None:
+        raise FileNotFoundError(f"{folder}: a scene folder needs view_a and view_b images")
+    meta = json.loads((folder / "scene.json").read_text()) if (folder / "scene.json").is_file() else {}
+    scene = SceneData(meta.get("name", folder.name), folder, a, b, meta=meta)
+    for key, v in (meta.get("views") or {}).items():
+        if "K" in v:
+            scene.K[key] = np.array(v["K"], dtype=np.float64)
+        if "world_to_camera" in v:
+            scene.poses[key] = np.array(v["world_to_camera"], dtype=np.float64)
+        if "resolution" in v:
+            scene.sizes[key] = tuple(v["resolution"])
+    for p in sorted(folder.glob("mid_*")):
+        if p.suffix.lower() in (".jpg", ".jpeg", ".png", ".webp"):
+            scene.mids.append((p.stem, p))
+    return scene
+
+
+def find_scenes(root: Path, names: list[str] | None = None) -> list[SceneData]:
+    root = Path(root)
+    if _find(root, "view_a") is not None:
+        return [load_scene(root)]
+    folders = sorted(p for p in root.iterdir() if p.is_dir() and _find(p, "view_a") is not None)
+    if names:
+        folders = [p for p in folders if p.name in names]
+    return [load_scene(p) for p in folders]
+
+
+def _image(path: Path) -> torch.Tensor:
+    from ..io.images import load_image
+
+    return torch.from_numpy(load_image(path).rgb.astype(np.float32) / 255.0)
+
+
+def scene_metrics(state: SceneState, scene: SceneData, cfg: Config, path: list[Camera] | None = None) -> dict[str, Any]:
+    """Every number of the protocol for one reconstructed scene."""
+    reg = state.reports.get("coarse", {})
+    out: dict[str, Any] = {"failed": bool(reg.get("failed")), "failures": reg.get("failures", {})}
+    cams = state.cameras
+    path = path or trajectory(cams["view_a"], cams["view_b"], PATH_POSES)
+    g = state.gaussians
+    backend = cfg.render_backend
+    with torch.no_grad():
+        renders = [render(g, c, backend=backend) for c in path]
+    holes = [M.hole_fraction(r.alpha, 0.5) for r in renders]
+    out["holes"] = float(np.mean(holes))
+    out["holes_along_path"] = [round(h, 6) for h in holes]
+    out["holes_alpha_0.7"] = float(np.mean([M.hole_fraction(r.alpha, 0.7) for r in renders]))
+    for key in ("view_a", "view_b"):
+        cam = cams[key]
+        target = resize_image(getattr(state, key), (cam.width, cam.height))
+        with torch.no_grad():
+            pred = render(g, cam, backend=backend).rgb.clamp(0, 1)
+        out[f"psnr_{key}"] = M.psnr(pred, target)
+        out[f"ssim_{key}"] = M.ssim(pred, target)
+    # Photo: every path view warped into both real cameras
+    total, count = 0.0, 0
+    photos = {k: resize_image(getattr(state, k), (cams[k].width, cams[k].height)).numpy() for k in ("view_a", "view_b")}
+    for r, c in zip(renders[::4], path[::4]):
+        rgb, depth, alpha = r.rgb.clamp(0, 1).numpy(), r.depth.numpy(), r.alpha.numpy()
+        for k in ("view_a", "view_b"):
+            mse, n = M.photo_error(rgb, depth, alpha, c, photos[k], cams[k])
+            if n:
+                total += mse * n
+                count += n
+    out["photo"] = total / count if count else float("nan")
+    out["consistency"] = M.consistency_error(g, path[::5], backend)
+    out["share"] = M.generated_share(g, path[::10], backend)
+    if "view_a" in scene.poses and "view_b" in scene.poses:
+        out["rotation_error_deg"] = M.rotation_error_deg(cams["view_a"].world_to_cam, cams["view_b"].world_to_cam,
+                                                         scene.poses["view_a"], scene.poses["view_b"])
+        out["dataset_rotation_deg"] = M.rotation_error_deg(np.eye(4), np.eye(4), scene.poses["view_a"],
+                                                           scene.poses["view_b"])
+        mids = {}
+        for name, p in scene.mids:
+            if name not in scene.poses or name not in scene.K:
+                continue
+            img = _image(p)
+            W, H = scene.sizes.get(name, (img.shape[1], img.shape[0]))
+            cam0 = Camera(scene.K[name], np.eye(4), W, H).resized(cams["view_a"].width,
+                                                                    round(cams["view_a"].width * H / W))
+            cam = M.place_relative(cams["view_a"], cams["view_b"], scene.poses["view_a"], scene.poses["view_b"],
+                                   scene.poses[name], cam0.K, cam0.width, cam0.height)
+            with torch.no_grad():
+                pred = render(g, cam, backend=backend).rgb.clamp(0, 1)
+            target = resize_image(img, (cam.width, cam.height))
+            mids[name] = {"psnr": M.psnr(pred, target), "ssim": M.ssim(pred, target)}
+        out["mid_frames"] = mids
+    out["clip_score"] = "n/a (no CLIP model given)"
+    out["fid"] = "n/a (needs Inception weights)"
+    out["met3r"] = "n/a (needs the MEt3R/DUSt3R weights)"
+    return out
+
+
+def _no_anchor(pipe: Pipeline, cfg: Config) -> SceneState:
+    """Views A and B alone through the coarse stage (the paper's "no anchor" ablation)."""
+    state = pipe.load_state("coarse")
+    return coarse_stage.run(state, pipe.priors, cfg, Emitter("coarse"), use_anchor=False)
+
+
+def evaluate_scene(scene: SceneData, store: SessionStore, cfg: Config, *, seed: int = 0,
+                   log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Run the pipeline on one scene and measure the full result and the baselines."""
+    spec = lambda key, path: InputSpec(path, scene.K.get(key))  # noqa: E731
+    session = store.create(spec("view_a", scene.view_a), spec("view_b", scene.view_b), cfg, seed=seed)
+    pipe = Pipeline(session)
+    timings = {}
+    t_all = time.perf_counter()
+    states = {}
+    for name in STAGES:
+        t = time.perf_counter()
+        log(f"  {scene.name}: {name}")
+        states[name] = pipe.run_stage(name)
+        timings[name] = round(time.perf_counter() - t, 2)
+    timings["pipeline"] = round(time.perf_counter() - t_all, 2)
+    final = states["refine"]
+    result: dict[str, Any] = {"scene": scene.name, "session": session.id, "timings_s": timings,
+                              "prompt": final.prompt, "anchor_index": final.anchor_index,
+                              "has_poses": bool(scene.poses), "has_intrinsics": bool(scene.K)}
+    t = time.perf_counter()
+    path = trajectory(final.cameras["view_a"], final.cameras["view_b"], PATH_POSES)
+    result["full"] = scene_metrics(final, scene, cfg, path)
+    result["coarse only"] = scene_metrics(states["coarse"], scene, cfg, path)
+    result["holes_after_stage"] = {name: round(float(np.mean(M.coverage_along(states[name].gaussians, path[::5], 0.5,
+                                                                              cfg.render_backend))), 6)
+                                   for name in ("coarse", "expand", "mcs", "refine")}
+    log(f"  {scene.name}: no-anchor baseline")
+    na = _no_anchor(pipe, cfg)
+    result["no anchor"] = scene_metrics(na, scene, cfg) if not na.reports["coarse"]["failed"] else \
+        {"failed": True, "failures": na.reports["coarse"]["failures"]}
+    result["timings_s"]["metrics"] = round(time.perf_counter() - t, 2)
+    result["_states"] = {"final": final, "coarse": states["coarse"], "path": path}
+    return result
+
+
+def finite_mean(values: list[float]) -> float:
+    vals = [v for v in values if isinstance(v, (int, float)) and math.isfinite(v)]
+    return float(np.mean(vals)) if vals else float("nan")

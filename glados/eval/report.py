@@ -1,0 +1,198 @@
+"""Writing the evaluation: markdown tables, a JSON file of every number, a contact
+sheet and a path video per scene, and plots drawn with Pillow (no plotting stack)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from PIL import Image, ImageDraw
+
+from ..io.video import render_path_video
+from ..render import render, to_uint8
+from ..stages.common import resize_image
+from .protocol import finite_mean
+
+__all__ = ["write_report", "contact_sheet", "line_plot", "VARIANTS"]
+
+VARIANTS = ("full", "coarse only", "no anchor")
+COLUMNS = [("fail", None), ("PSNR A", "psnr_view_a"), ("PSNR B", "psnr_view_b"), ("SSIM A", "ssim_view_a"),
+           ("SSIM B", "ssim_view_b"), ("holes %", "holes"), ("Photo", "photo"), ("consistency", "consistency"),
+           ("generated area", None), ("rot. err °", "rotation_error_deg"), ("mid PSNR", None)]
+
+
+def _fmt(v: Any, digits: int = 2) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, str):
+        return v
+    if isinstance(v, float) and not math.isfinite(v):
+        return "inf" if v > 0 else "n/a"
+    return f"{v:.{digits}f}"
+
+
+def _row_values(m: dict[str, Any]) -> list[str]:
+    if m.get("failed") and "psnr_view_a" not in m:
+        return ["yes"] + ["—"] * (len(COLUMNS) - 1)
+    mids = [v["psnr"] for v in (m.get("mid_frames") or {}).values()]
+    vals = []
+    for title, key in COLUMNS:
+        if title == "fail":
+            vals.append("yes" if m.get("failed") else "no")
+        elif title == "generated area":
+            vals.append(_fmt(m.get("share", {}).get("generated_area"), 3))
+        elif title == "mid PSNR":
+            vals.append(_fmt(finite_mean(mids)) if mids else "n/a")
+        elif key == "holes":
+            vals.append(_fmt(100 * m[key], 3))
+        elif key in ("photo", "consistency"):
+            vals.append(_fmt(m.get(key), 4))
+        else:
+            vals.append(_fmt(m.get(key)))
+    return vals
+
+
+def line_plot(series: dict[str, list[float]], path: Path, title: str, ylabel: str, size=(640, 300)) -> Path:
+    W, H = size
+    img = Image.new("RGB", size, "white")
+    d = ImageDraw.Draw(img)
+    left, right, top, bottom = 60, W - 20, 30, H - 40
+    d.rectangle([left, top, right, bottom], outline=(120, 120, 120))
+    d.text((left, 8), title, fill=(0, 0, 0))
+    d.text((4, top), ylabel, fill=(0, 0, 0))
+    vmax = max([max(v) for v in series.values() if v] + [1e-9])
+    d.text((4, top + 14), f"{vmax:.3g}", fill=(80, 80, 80))
+    d.text((4, bottom - 10), "0", fill=(80, 80, 80))
+    d.text((left, bottom + 8), "view A", fill=(80, 80, 80))
+    d.text((right - 40, bottom + 8), "view B", fill=(80, 80, 80))
+    palette = [(220, 60, 50), (50, 120, 220), (40, 160, 80), (150, 80, 200), (230, 150, 30)]
+    for k, (name, vals) in enumerate(series.items()):
+        if not vals:
+            continue
+        xs = np.linspace(left, right, len(vals))
+        ys = bottom - (np.asarray(vals) / vmax) * (bottom - top)
+        col = palette[k % len(palette)]
+        d.line(list(zip(xs.tolist(), ys.tolist())), fill=col, width=2)
+        d.text((right - 150, top + 6 + 14 * k), name, fill=col)
+    img.save(path)
+    return path
+
+
+def contact_sheet(state, path_cams, out: Path, n: int = 6) -> Path:
+    """Inputs, anchor, a few path renders and their holes."""
+    cams = state.cameras
+    tiles = []
+    h = cams["view_a"].height
+    for img in (state.view_a, state.anchor, state.view_b):
+        t = img if img.shape[0] == h else resize_image(img, (round(img.shape[1] * h / img.shape[0]), h))
+        tiles.append(to_uint8(t))
+    top = np.concatenate([np.pad(t, ((0, 0), (0, 4), (0, 0)), constant_values=255) for t in tiles], 1)
+    picks = [path_cams[i] for i in np.linspace(0, len(path_cams) - 1, n).round().astype(int)]
+    renders, holes = [], []
+    with torch.no_grad():
+        for c in picks:
+            o = render(state.gaussians, c)
+            renders.append(to_uint8(o.rgb))
+            mask = (o.alpha.numpy() < 0.5)
+            vis = to_uint8(o.rgb) // 3
+            vis[mask] = (255, 0, 255)
+            holes.append(vis)
+    pad = lambda row: np.concatenate([np.pad(t, ((0, 4), (0, 4), (0, 0)), constant_values=255) for t in row], 1)  # noqa: E731
+    rows = [pad(renders), pad(holes)]
+    width = max(top.shape[1], rows[0].shape[1])
+    grow = lambda a: np.pad(a, ((0, 4), (0, width - a.shape[1]), (0, 0)), constant_values=255)  # noqa: E731
+    Image.fromarray(np.concatenate([grow(top)] + [grow(r) for r in rows], 0)).save(out)
+    return out
+
+
+def _clean(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items() if not k.startswith("_")}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None if math.isnan(obj) else "inf"
+    if isinstance(obj, (np.floating, np.integer)):
+        return _clean(obj.item())
+    return obj
+
+
+def write_report(results: list[dict[str, Any]], out_dir: Path, *, header: dict[str, Any], video: bool = True) -> Path:
+    out_dir = Path(out_dir)
+    img_dir = out_dir / "images"
+    img_dir.mkdir(parents=True, exist_ok=True)
+    lines = [f"# GLADOS evaluation — {header.get('title', 'scenes')}", ""]
+    for k, v in header.items():
+        if k != "title":
+            lines.append(f"- {k}: {v}")
+    lines += ["", "Metrics on the 200-pose path between the two input cameras (LERP + SLERP); holes are "
+              "pixels with alpha < 0.5; PSNR/SSIM at the input views from their cameras; Photo is the "
+              "paper's reprojection MSE into the real cameras; consistency is the mean absolute error "
+              "between neighbouring path views warped into each other with their rendered depth. "
+              "Failed scenes are excluded from the means.", ""]
+    for variant in VARIANTS:
+        lines += [f"## {variant}", "", "| scene | " + " | ".join(t for t, _ in COLUMNS) + " |",
+                  "|---|" + "|".join("---" for _ in COLUMNS) + "|"]
+        ok = []
+        for r in results:
+            m = r.get(variant, {"failed": True})
+            lines.append(f"| {r['scene']} | " + " | ".join(_row_values(m)) + " |")
+            if not m.get("failed"):
+                ok.append(m)
+        if ok:
+            mean = {k: finite_mean([m.get(k) for m in ok]) for _, k in COLUMNS if k}
+            mean["share"] = {"generated_area": finite_mean([m["share"]["generated_area"] for m in ok])}
+            mean["mid_frames"] = {f"{i}": {"psnr": v} for i, v in enumerate(
+                [v["psnr"] for m in ok for v in (m.get("mid_frames") or {}).values()])}
+            vals = _row_values({**mean, "failed": False})
+            vals[0] = f"{len(results) - len(ok)}"
+            lines.append(f"| **mean ({len(ok)} ok)** | " + " | ".join(vals) + " |")
+        lines.append("")
+    lines += ["## Holes after each stage (alpha < 0.5, %, every 5th path pose)", "",
+              "| scene | coarse | expand | mcs | refine |", "|---|---|---|---|---|"]
+    for r in results:
+        h = r.get("holes_after_stage", {})
+        lines.append(f"| {r['scene']} | " + " | ".join(_fmt(100 * h.get(s, float("nan")), 3)
+                                                       for s in ("coarse", "expand", "mcs", "refine")) + " |")
+    lines += ["", "## Time per stage (s)", "", "| scene | " + " | ".join(["bridge", "coarse", "expand", "mcs",
+              "refine", "pipeline", "metrics"]) + " |", "|---|" + "---|" * 7]
+    for r in results:
+        t = r["timings_s"]
+        lines.append(f"| {r['scene']} | " + " | ".join(_fmt(t.get(k), 1) for k in
+                                                       ("bridge", "coarse", "expand", "mcs", "refine", "pipeline",
+                                                        "metrics")) + " |")
+    lines += ["", "## Per scene", ""]
+    for r in results:
+        name = r["scene"]
+        st = r.get("_states", {})
+        lines.append(f"### {name}")
+        lines.append("")
+        lines.append(f"Prompt: {r.get('prompt')}")
+        lines.append("")
+        if "full" in r and not r["full"].get("failed") and st:
+            sheet = contact_sheet(st["final"], st["path"], img_dir / f"{name}_contact.png")
+            plot = line_plot({"coarse only": r["coarse only"]["holes_along_path"], "full": r["full"]["holes_along_path"]},
+                             img_dir / f"{name}_holes.png", f"{name}: hole fraction along the path", "holes")
+            lines.append(f"![contact sheet](images/{sheet.name})")
+            lines.append("")
+            lines.append(f"![holes along the path](images/{plot.name})")
+            if video:
+                vid = render_path_video(st["final"].gaussians, st["path"], img_dir / f"{name}_path.mp4")
+                lines.append("")
+                lines.append(f"[path video](images/{vid.name})")
+            mids = r["full"].get("mid_frames") or {}
+            if mids:
+                lines.append("")
+                lines.append("Real in-between frames: " + ", ".join(
+                    f"{k} PSNR {_fmt(v['psnr'])} / SSIM {_fmt(v['ssim'], 3)}" for k, v in mids.items()))
+        else:
+            lines.append(f"Reconstruction failed: {r.get('full', {}).get('failures')}")
+        lines.append("")
+    md = out_dir / "report.md"
+    md.write_text("\n".join(lines) + "\n")
+    (out_dir / "report.json").write_text(json.dumps(_clean({"header": header, "scenes": results}), indent=1))
+    return md
