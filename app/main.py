@@ -1,0 +1,64 @@
+"""``glados-app``: the Gradio page and the viser viewers, in one process."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+STATIC = Path(__file__).resolve().parents[1] / "static"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="glados-app", description="GLADOS in the browser.")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default: this machine only)")
+    p.add_argument("--port", type=int, default=7860, help="Gradio port")
+    p.add_argument("--viser-ports", default="8100-8163", help="port range for the per-tab 3D viewers")
+    p.add_argument("--sessions", default=os.environ.get("GLADOS_SESSIONS", "sessions"), help="sessions folder")
+    p.add_argument("--preset", default="cpu")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--prior", action="append", default=[], metavar="ROLE=BACKEND[:PATH]")
+    p.add_argument("--queue-size", type=int, default=16, help="jobs that may wait for the one worker")
+    p.add_argument("--share", action="store_true", help="open a public Gradio share link (off by default)")
+    return p.parse_args(argv)
+
+
+def make_app(args: argparse.Namespace):
+    os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from glados.session import SessionStore
+
+    from .ui import build_ui
+    from .viewer import ViewerPool
+    from .workflow import Workflow
+
+    lo, hi = (int(x) for x in args.viser_ports.split("-"))
+    pool = ViewerPool(host=args.host, ports=range(lo, hi + 1))
+    root = Path(args.sessions).resolve()
+    root.mkdir(parents=True, exist_ok=True)
+    workflow = Workflow(SessionStore(root), preset=args.preset, overrides=args.set, priors=args.prior)
+    workflow.config  # fail now on a bad --set or --prior, not at the first click
+    demo = build_ui(workflow, pool)
+    demo.queue(max_size=args.queue_size, default_concurrency_limit=1)
+    return demo, pool, root
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        demo, pool, root = make_app(args)
+    except Exception as exc:  # one clear line for a bad setting
+        print(f"glados-app: error: {exc}", file=sys.stderr)
+        return 3
+    try:
+        demo.launch(server_name=args.host, server_port=args.port, share=args.share, allowed_paths=[str(root)],
+                    css_paths=[str(STATIC / "app.css")], favicon_path=str(STATIC / "icon.svg"), ssr_mode=False,
+                    show_error=True, footer_links=["api"])
+    finally:
+        pool.release_all()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

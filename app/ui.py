@@ -1,0 +1,327 @@
+"""The Gradio page: the workflow panels, their events and the embedded viser viewer.
+
+No pipeline logic lives here: every handler calls the Workflow (sessions and pipeline)
+and turns its answers into components. Every handler takes the session id explicitly,
+so the named API endpoints work for gradio_client as they do for the page.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import gradio as gr
+import numpy as np
+
+from glados.camera import Camera
+from glados.io.images import ImageInputError
+from glados.session import InvalidSessionId, SessionBusyError, SessionError, StageStatus
+
+from .viewer import ViewerPool
+from .workflow import BUILD_STAGES, EXAMPLES, Workflow
+
+__all__ = ["build_ui"]
+
+STATIC = Path(__file__).resolve().parents[1] / "static"
+EXAMPLE = EXAMPLES / "tum_office_desk"
+CAPTURE_LONG_SIDE = 256
+
+URL_JS = """(sid) => { if (sid) { const u = new URL(window.location); u.searchParams.set('session', sid);
+ window.history.replaceState(null, '', u); } return []; }"""
+OPEN_JS = """(sid) => { if (sid) { const u = new URL(window.location); u.searchParams.set('session', sid);
+ window.location.assign(u); } return []; }"""
+
+
+def _bars(fractions: dict[str, float], message: str = "") -> str:
+    rows = []
+    for name in BUILD_STAGES:
+        f = fractions.get(name, 0.0)
+        rows.append(f'<div class="stage-bar" data-stage="{name}"><span class="stage-name">{name}</span>'
+                    f'<progress value="{f:.3f}" max="1"></progress><span class="stage-pct">{100 * f:.0f}%</span></div>')
+    msg = f'<div class="stage-message">{html.escape(message)}</div>'
+    return '<div class="stage-bars">' + "".join(rows) + msg + "</div>"
+
+
+def _score_table(cands: dict) -> str:
+    lines = ["| # | score | support | consistency | seam | colour | texture | matches A / B |", "|---|---|---|---|---|---|---|---|"]
+    for i, s in enumerate(cands["scores"]):
+        t, d = s.get("terms", {}), s.get("details", {})
+        mark = " **(chosen)**" if i == cands["anchor"] else (" (judge)" if i == cands["judge_pick"] else "")
+        cells = [f"{t.get(k, float('nan')):.2f}" if k in t else "—" for k in ("support", "consistency", "seam",
+                                                                                "colour", "texture")]
+        match = f"{d.get('matches_a', '—')} / {d.get('matches_b', '—')}"
+        lines.append(f"| {i}{mark} | {s['total']:.3f} | " + " | ".join(cells) + f" | {match} |")
+    return "\n".join(lines)
+
+
+def _gallery(cands: dict) -> list[tuple[np.ndarray, str]]:
+    return [(img, f"#{i}  score {s['total']:.2f}") for i, (img, s) in enumerate(zip(cands["images"], cands["scores"]))]
+
+
+def _status_of(workflow: Workflow, sid: str) -> str:
+    summary = workflow.summary(sid)
+    stages = " · ".join(f"{n}: {st}" for n, st in summary["stages"].items())
+    return f"Session `{sid}` — {' + '.join(summary['inputs'])} — {stages}"
+
+
+def _fail(exc: Exception) -> gr.Error:
+    return gr.Error(str(exc), print_exception=False)
+
+
+def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
+    def viewer_html(request: gr.Request | None) -> str:
+        if request is None:
+            return ""
+        viewer = pool.get(request.session_hash)
+        host = (request.headers.get("host") or "127.0.0.1").split(":")[0]
+        if host.startswith("["):  # IPv6 literal
+            host = request.headers.get("host").rsplit(":", 1)[0]
+        return (f'<iframe id="viser-frame" src="http://{host}:{viewer.port}/?hideViserLogo" '
+                f'style="width:100%;height:480px;border:0" allow="fullscreen"></iframe>')
+
+    def push(sid: str, request: gr.Request | None, gaussians=None) -> None:
+        viewer = pool.existing(request.session_hash) if request is not None else None
+        if viewer is None:
+            return
+        if gaussians is None:
+            gaussians, cams = workflow.scene(sid)
+            if gaussians is None:
+                return
+            viewer.show(gaussians, cams["view_a"])
+        else:
+            viewer.show(gaussians)
+
+    # --- handlers ------------------------------------------------------------------------------
+    def on_load(recent: list, request: gr.Request):
+        sid = (request.query_params.get("session") or "").strip()
+        html = viewer_html(request)
+        choices = [r for r in (recent or []) if isinstance(r, str)]
+        empty = (sid, html, "Upload two photos of one place (they need not overlap), or use the example.",
+                 None, None, "", [], "", gr.Dropdown(choices=choices))
+        if not sid:
+            return ("",) + empty[1:]
+        try:
+            workflow.open(sid)
+        except (InvalidSessionId, SessionError) as exc:
+            return ("", html, f"Could not open session from the link: {exc}", None, None, "", [], "",
+                    gr.Dropdown(choices=choices))
+        a, b = workflow.working_images(sid)
+        cands = workflow.candidates(sid)
+        push(sid, request)
+        return (sid, html, _status_of(workflow, sid), a, b, cands["prompt"] if cands else "",
+                _gallery(cands) if cands else [], _score_table(cands) if cands else "", gr.Dropdown(choices=choices))
+
+    def create_session(path_a: str | None, path_b: str | None, recent: list):
+        if not path_a or not path_b:
+            raise gr.Error("Upload both photos first (view A and view B).", print_exception=False)
+        try:
+            session = workflow.create(path_a, path_b)
+        except ImageInputError as exc:
+            raise _fail(exc) from None
+        a, b = workflow.working_images(session.id)
+        recent = [session.id] + [r for r in (recent or []) if r != session.id][:9]
+        return (session.id, _status_of(workflow, session.id), a, b, "", [], "", recent,
+                gr.Dropdown(choices=recent, value=None))
+
+    def use_example(recent: list):
+        return create_session(str(EXAMPLE / "view_a.jpg"), str(EXAMPLE / "view_b.jpg"), recent)
+
+    def _need(sid: str) -> str:
+        if not sid:
+            raise gr.Error("Start a session first: upload two photos (or use the example).", print_exception=False)
+        return sid
+
+    def generate_anchors(sid: str, prompt: str, new_seed: bool = False):
+        sid = _need(sid)
+        try:
+            cands = workflow.generate(sid, prompt, new_seed=new_seed)
+        except (SessionBusyError, SessionError) as exc:
+            raise _fail(exc) from None
+        return _gallery(cands), _score_table(cands), cands["prompt"], _status_of(workflow, sid)
+
+    def regenerate(sid: str, prompt: str):
+        return generate_anchors(sid, prompt, new_seed=True)
+
+    def choose_anchor(sid: str, index: int) -> tuple[str, str]:
+        """Pick anchor candidate ``index``; returns the score table and the status."""
+        sid = _need(sid)
+        try:
+            workflow.choose(sid, int(index))
+        except SessionError as exc:
+            raise _fail(exc) from None
+        cands = workflow.candidates(sid)
+        return _score_table(cands), f"Anchor {int(index)} picked. " + _status_of(workflow, sid)
+
+    def select_anchor(sid: str, evt: gr.SelectData):
+        return choose_anchor(sid, evt.index)
+
+    def build_scene(sid: str, request: gr.Request):
+        sid = _need(sid)
+        s = workflow.open(sid)
+        if s.status("bridge") != StageStatus.DONE:
+            raise gr.Error("Generate the anchors first (stage 1).", print_exception=False)
+        last = None
+        for p in workflow.build(sid):
+            if p.gaussians is not None:
+                push(sid, request, p.gaussians)
+            if p.preview is not None:
+                last = p.preview
+            yield _bars(p.fractions, p.message), last, _status_of(workflow, sid) if p.done or p.error else p.message
+            if p.error:
+                raise gr.Error(f"The build stopped: {p.error}", print_exception=False)
+        push(sid, request)
+
+    def capture_view(sid: str, path_position: float, request: gr.Request):
+        sid = _need(sid)
+        g, cams = workflow.scene(sid)
+        if g is None:
+            raise gr.Error("Build the scene first: there is nothing to look at yet.", print_exception=False)
+        ref = cams["view_a"]
+        w = CAPTURE_LONG_SIDE if ref.width >= ref.height else round(CAPTURE_LONG_SIDE * ref.width / ref.height)
+        h = round(w * ref.height / ref.width)
+        viewer = pool.existing(request.session_hash) if request is not None else None
+        cam = viewer.camera(w, h) if (viewer is not None and path_position < 0) else None
+        if cam is None:
+            cam = workflow.path_camera(sid, 0.5 if path_position < 0 else path_position).resized(w, h)
+        image = workflow.render_view(sid, cam)
+        rgba = np.concatenate([image, np.full(image.shape[:2] + (1,), 255, np.uint8)], -1)
+        editor = {"background": rgba, "layers": [], "composite": rgba}
+        return editor, json.dumps(cam.to_dict()), "Paint over what should be filled, then press Fill."
+
+    def fill_mask(sid: str, editor: dict, camera_json: str, request: gr.Request):
+        sid = _need(sid)
+        if not camera_json:
+            raise gr.Error("Capture a view first.", print_exception=False)
+        cam = Camera.from_dict(json.loads(camera_json))
+        layers = (editor or {}).get("layers") or []
+        if not layers:
+            raise gr.Error("Nothing is painted: brush over the holes to fill.", print_exception=False)
+        mask = np.zeros((cam.height, cam.width), bool)
+        for layer in layers:
+            arr = np.asarray(layer)
+            if arr.ndim == 3 and arr.shape[2] == 4:
+                m = arr[..., 3] > 0
+                if m.shape != mask.shape:
+                    import cv2
+
+                    m = cv2.resize(m.astype(np.uint8), (cam.width, cam.height), interpolation=cv2.INTER_NEAREST) > 0
+                mask |= m
+        if not mask.any():
+            raise gr.Error("Nothing is painted: brush over the holes to fill.", print_exception=False)
+        try:
+            g, info = workflow.fill(sid, cam, mask)
+        except (SessionBusyError, SessionError, ValueError) as exc:
+            raise _fail(exc) from None
+        push(sid, request, g)
+        after = workflow.render_view(sid, cam)
+        added = info[0]["added"] if info else 0
+        return f"Filled: {added} new Gaussians where you painted. " + _status_of(workflow, sid), after
+
+    def toggle_provenance(sid: str, on: bool, request: gr.Request):
+        viewer = pool.existing(request.session_hash) if request is not None else None
+        if viewer is not None:
+            viewer.colour_by_provenance(on)
+        legend = ("Blue: observed in the photos · amber: anchor · pink: generated" if on else "True colours")
+        return legend
+
+    def export(sid: str):
+        sid = _need(sid)
+        try:
+            paths = workflow.export(sid)
+        except SessionError as exc:
+            raise _fail(exc) from None
+        files = [str(paths[k]) for k in ("ply", "splat", "cameras", "zip") if k in paths]
+        return files, gr.DownloadButton(value=str(paths["ply"]), interactive=True), \
+            "Exported: scene.ply (INRIA 3DGS layout), scene.splat, cameras.json and a zip of the session."
+
+    def path_video(sid: str):
+        sid = _need(sid)
+        paths = workflow.export(sid, video=True)
+        return str(paths["video"]), "Rendered the 200-pose path from view A to view B."
+
+    def release(request: gr.Request):
+        pool.release(request.session_hash)
+
+    # --- layout --------------------------------------------------------------------------------------
+    with gr.Blocks(title="GLADOS — generative 3D from disjoint views") as demo:
+        session_id = gr.Textbox(visible=False, elem_id="session-id", label="session id")
+        camera_json = gr.Textbox(visible=False, elem_id="camera-json", label="captured camera")
+        path_position = gr.Number(value=-1, visible=False, label="path position (-1: the viewer's camera)")
+        recent = gr.BrowserState([], storage_key="glados-recent-sessions")
+        gr.Markdown("# GLADOS\nTwo photos of one place that share no pixels in, one 3D Gaussian Splatting "
+                    "scene out: it reproduces both photos and fills the space between them.", elem_id="title")
+        status = gr.Markdown(elem_id="status")
+
+        with gr.Group(elem_id="panel-inputs"):
+            gr.Markdown("### 1 · Photos")
+            with gr.Row():
+                img_a = gr.Image(type="filepath", label="View A", sources=["upload"], elem_id="view-a", height=240)
+                img_b = gr.Image(type="filepath", label="View B", sources=["upload"], elem_id="view-b", height=240)
+            with gr.Row():
+                start = gr.Button("Start a session", variant="primary", elem_id="start")
+                example = gr.Button("Use the example (TUM RGB-D office, CC BY 4.0)", elem_id="example")
+            with gr.Row():
+                recent_dd = gr.Dropdown(label="Your recent sessions", choices=[], elem_id="recent", scale=3)
+                open_btn = gr.Button("Open", elem_id="open-recent", scale=1)
+
+        with gr.Group(elem_id="panel-anchors"):
+            gr.Markdown("### 2 · Anchors: views that bridge the photos")
+            prompt = gr.Textbox(label="Prompt for the space between the photos (edit it, then generate)", lines=2,
+                                elem_id="prompt")
+            with gr.Row():
+                gen = gr.Button("Generate anchors", variant="primary", elem_id="generate")
+                regen = gr.Button("Regenerate (new seed)", elem_id="regenerate")
+            gallery = gr.Gallery(label="Candidates (click one to pick it)", columns=3, allow_preview=False,
+                                 object_fit="contain", height=220, elem_id="gallery")
+            scores = gr.Markdown(elem_id="scores")
+
+        with gr.Group(elem_id="panel-build"):
+            gr.Markdown("### 3 · Scene")
+            build = gr.Button("Build scene", variant="primary", elem_id="build")
+            progress = gr.HTML(_bars({}), elem_id="progress")
+            with gr.Row():
+                viewer = gr.HTML(elem_id="viewer")
+                preview = gr.Image(label="Latest preview", interactive=False, elem_id="preview", height=240)
+            prov = gr.Checkbox(label="Colour the Gaussians by provenance", elem_id="provenance")
+            legend = gr.Markdown(elem_id="legend")
+
+        with gr.Group(elem_id="panel-masks"):
+            gr.Markdown("### 4 · Holes: paint where the scene should be filled")
+            capture = gr.Button("Capture view", elem_id="capture")
+            editor = gr.ImageEditor(type="numpy", image_mode="RGBA", sources=(), transforms=(),
+                                    brush=gr.Brush(colors=["#ff0055"], color_mode="fixed", default_size=16),
+                                    eraser=gr.Eraser(default_size=16), layers=gr.LayerOptions(allow_additional_layers=False),
+                                    height=360, elem_id="editor", label="Captured view")
+            fill = gr.Button("Fill the painted holes", variant="primary", elem_id="fill")
+
+        with gr.Group(elem_id="panel-export"):
+            gr.Markdown("### 5 · Export")
+            with gr.Row():
+                export_btn = gr.Button("Export", elem_id="export")
+                dl_ply = gr.DownloadButton("Download scene.ply", interactive=False, elem_id="download-ply")
+                video_btn = gr.Button("Render the path video (mp4)", elem_id="video-button")
+            files = gr.File(label="Downloads", file_count="multiple", elem_id="downloads")
+            video = gr.Video(label="Path from view A to view B", elem_id="path-video")
+
+        gpu = {"concurrency_id": "gpu", "concurrency_limit": 1}
+        demo.load(on_load, [recent], [session_id, viewer, status, img_a, img_b, prompt, gallery, scores, recent_dd],
+                  api_visibility="private")
+        outs = [session_id, status, img_a, img_b, prompt, gallery, scores, recent, recent_dd]
+        start.click(create_session, [img_a, img_b, recent], outs, api_name="create_session").then(
+            None, [session_id], None, js=URL_JS)
+        example.click(use_example, [recent], outs, api_name="use_example").then(None, [session_id], None, js=URL_JS)
+        open_btn.click(None, [recent_dd], None, js=OPEN_JS)
+        gen.click(generate_anchors, [session_id, prompt], [gallery, scores, prompt, status], api_name="generate_anchors",
+                  **gpu)
+        regen.click(regenerate, [session_id, prompt], [gallery, scores, prompt, status], api_name="regenerate", **gpu)
+        gallery.select(select_anchor, [session_id], [scores, status], api_visibility="private")
+        gr.api(choose_anchor, api_name="choose_anchor")
+        build.click(build_scene, [session_id], [progress, preview, status], api_name="build_scene", **gpu)
+        prov.change(toggle_provenance, [session_id, prov], [legend], api_visibility="private")
+        capture.click(capture_view, [session_id, path_position], [editor, camera_json, status], api_name="capture_view")
+        fill.click(fill_mask, [session_id, editor, camera_json], [status, preview], api_name="fill", **gpu)
+        export_btn.click(export, [session_id], [files, dl_ply, status], api_name="export")
+        video_btn.click(path_video, [session_id], [video, status], api_name="path_video", **gpu)
+        demo.unload(release)
+    return demo

@@ -1,0 +1,170 @@
+"""The 3D viewer: one viser server per browser tab, fed with a session's Gaussians.
+
+viser's scene is shared by every browser connected to a server, so a demo booth gets
+one server per tab, from a pool of ports, stopped when the tab closes. Splats are
+sent scaled up (fp16 covariances lose tiny splats) under a node scaled back down, so
+camera poses read from the browser are in the scene's own coordinates.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from glados.camera import Camera
+from glados.splats import Gaussians, Provenance
+
+__all__ = ["ViewerPool", "Viewer", "provenance_colours", "splat_arrays", "camera_from_viser"]
+
+DATA_SCALE = 100.0  # splats are sent this much larger, under a node scaled by its inverse
+CATEGORY_RGB = {"observed": (0.20, 0.55, 0.95), "anchor": (0.98, 0.70, 0.15), "generated": (0.90, 0.25, 0.45)}
+
+
+def provenance_colours(codes: torch.Tensor) -> np.ndarray:
+    out = np.empty((len(codes), 3), np.float32)
+    c = codes.numpy()
+    out[c < 100] = CATEGORY_RGB["observed"]
+    out[(c >= 100) & (c < 200)] = CATEGORY_RGB["anchor"]
+    out[c >= 200] = CATEGORY_RGB["generated"]
+    return out
+
+
+def splat_arrays(g: Gaussians, by_provenance: bool = False, max_splats: int = 400_000) -> dict[str, np.ndarray]:
+    """What viser's ``add_gaussian_splats`` takes (activated values), scaled by DATA_SCALE."""
+    if len(g) > max_splats:  # keep the most opaque: the browser sorts every splat each frame
+        keep = torch.argsort(g.opacities(), descending=True)[:max_splats]
+        g = g.select(keep)
+    with torch.no_grad():
+        cov = g.covariances().numpy().astype(np.float32) * DATA_SCALE**2
+        rgb = provenance_colours(g.provenance) if by_provenance else g.rgb().numpy().astype(np.float32)
+        return {
+            "centers": g.means.numpy().astype(np.float32) * DATA_SCALE,
+            "covariances": cov,
+            "rgbs": rgb,
+            "opacities": g.opacities().numpy().astype(np.float32)[:, None],
+        }
+
+
+def _quat_wxyz_to_R(q) -> np.ndarray:
+    w, x, y, z = (float(v) for v in q)
+    n = np.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _R_to_wxyz(R: np.ndarray) -> tuple[float, float, float, float]:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    return float(w), float(x), float(y), float(z)
+
+
+def camera_from_viser(wxyz, position, fov_y: float, width: int, height: int) -> Camera:
+    """viser's camera (OpenCV axes, camera-to-world pose, vertical fov) as our Camera."""
+    R_c2w = _quat_wxyz_to_R(wxyz)
+    c2w = np.eye(4)
+    c2w[:3, :3] = R_c2w
+    c2w[:3, 3] = np.asarray(position, dtype=np.float64)
+    f = 0.5 * height / np.tan(0.5 * fov_y)
+    K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
+    return Camera(K, np.linalg.inv(c2w), width, height)
+
+
+@dataclass
+class Viewer:
+    """One viser server and the splats it shows."""
+
+    server: object
+    port: int
+    home: Camera | None = None
+    handle: object | None = None
+    last: Gaussians | None = None
+    by_provenance: bool = False
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def show(self, g: Gaussians, home: Camera | None = None) -> None:
+        with self.lock:
+            self.last = g
+            if home is not None:
+                self.home = home
+            arrays = splat_arrays(g, self.by_provenance)
+            if self.handle is None:
+                self.handle = self.server.scene.add_gaussian_splats("/scene/splats", scale=1.0 / DATA_SCALE, **arrays)
+            else:
+                self.handle.set_gaussians(**arrays)
+            for client in list(self.server.get_clients().values()):
+                self._home_client(client)
+
+    def colour_by_provenance(self, on: bool) -> None:
+        self.by_provenance = bool(on)
+        if self.last is not None:
+            self.show(self.last)
+
+    def _home_client(self, client) -> None:
+        if self.home is None or getattr(client, "_glados_homed", False):
+            return
+        cam = client.camera
+        cam.wxyz = _R_to_wxyz(self.home.cam_to_world[:3, :3])
+        cam.position = tuple(float(v) for v in self.home.center)
+        client._glados_homed = True
+
+    def camera(self, width: int, height: int) -> Camera | None:
+        """The view of the browser that moved its camera last (None: nobody connected)."""
+        clients = list(self.server.get_clients().values())
+        if not clients:
+            return None
+        client = max(clients, key=lambda c: getattr(c.camera, "update_timestamp", 0.0))
+        cam = client.camera
+        return camera_from_viser(cam.wxyz, cam.position, cam.fov, width, height)
+
+    def stop(self) -> None:
+        try:
+            self.server.stop()
+        except Exception:  # the server thread may already be gone
+            pass
+
+
+class ViewerPool:
+    """Viser servers by key (a browser tab), on ports from a range."""
+
+    def __init__(self, host: str = "127.0.0.1", ports: range = range(8100, 8164)):
+        self.host = host
+        self.ports = ports
+        self._viewers: dict[str, Viewer] = {}
+        self._lock = threading.Lock()
+
+    def get(self, key: str) -> Viewer:
+        with self._lock:
+            if key in self._viewers:
+                return self._viewers[key]
+            import viser
+
+            used = {v.port for v in self._viewers.values()}
+            port = next((p for p in self.ports if p not in used), 0)
+            server = viser.ViserServer(host=self.host, port=port, verbose=False)
+            server.scene.set_up_direction("-y")
+            server.gui.configure_theme(control_layout="collapsible", show_logo=False, show_share_button=False)
+            viewer = Viewer(server=server, port=server.get_port())
+            server.on_client_connect(lambda client: viewer._home_client(client))
+            self._viewers[key] = viewer
+            return viewer
+
+    def existing(self, key: str) -> Viewer | None:
+        return self._viewers.get(key)
+
+    def release(self, key: str) -> None:
+        with self._lock:
+            viewer = self._viewers.pop(key, None)
+        if viewer is not None:
+            viewer.stop()
+
+    def release_all(self) -> None:
+        for key in list(self._viewers):
+            self.release(key)

@@ -1,0 +1,199 @@
+"""What the app does, in plain Python over glados sessions (no Gradio, no viser).
+
+The UI module turns these calls into panels and events; tests can drive them directly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import queue
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+import torch
+
+from glados.camera import Camera, interpolate
+from glados.config import load_config
+from glados.events import Event
+from glados.export import export_scene, zip_session
+from glados.io.artefacts import image_to_uint8
+from glados.pipeline import Pipeline
+from glados.render import render, to_uint8
+from glados.session import STAGES, InputSpec, Session, SessionStore, StageStatus
+
+__all__ = ["Workflow", "BuildProgress", "EXAMPLES"]
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "static" / "examples"
+BUILD_STAGES = ("coarse", "expand", "mcs", "refine")
+
+
+@dataclass
+class BuildProgress:
+    """What the UI shows while the scene is built."""
+
+    fractions: dict[str, float]
+    message: str
+    preview: np.ndarray | None = None
+    gaussians: Any = None
+    done: bool = False
+    error: str | None = None
+
+
+class Workflow:
+    def __init__(self, store: SessionStore, preset: str = "cpu", overrides: list[str] | None = None,
+                 priors: list[str] | None = None):
+        self.store = store
+        self.preset = preset
+        self.overrides = overrides or []
+        self.prior_specs = priors or []
+        self._priors = None
+        self._priors_lock = threading.Lock()
+
+    # --- priors are shared by every session of the process (models load once) --------------
+    @property
+    def config(self):
+        return load_config(self.preset, None, self.overrides, self.prior_specs)
+
+    def priors(self):
+        with self._priors_lock:
+            if self._priors is None:
+                from glados.priors import build_priors
+
+                self._priors = build_priors(self.config)
+            return self._priors
+
+    def pipeline(self, session: Session, on_event=None) -> Pipeline:
+        return Pipeline(session, priors=self.priors(), on_event=on_event)
+
+    # --- sessions ----------------------------------------------------------------------------
+    def create(self, path_a: str | Path, path_b: str | Path) -> Session:
+        """A new session from two uploads (raises ImageInputError with a readable message)."""
+        return self.store.create(InputSpec(Path(path_a)), InputSpec(Path(path_b)), self.config)
+
+    def open(self, session_id: str) -> Session:
+        return self.store.open(session_id)
+
+    def summary(self, session_id: str) -> dict[str, Any]:
+        s = self.open(session_id)
+        return {"id": s.id, "stages": {n: s.status(n) for n in STAGES},
+                "inputs": [s.manifest["inputs"][k]["original_name"] for k in ("view_a", "view_b")],
+                "notes": {k: s.manifest["inputs"][k]["transforms"] for k in ("view_a", "view_b")}}
+
+    def working_images(self, session_id: str) -> tuple[np.ndarray, np.ndarray]:
+        s = self.open(session_id)
+        return image_to_uint8(s.input_image("view_a")), image_to_uint8(s.input_image("view_b"))
+
+    # --- stage 1 -------------------------------------------------------------------------------
+    def generate(self, session_id: str, prompt: str | None = None, new_seed: bool = False):
+        """Run the bridge (with the user's prompt if it was edited); the candidates and scores."""
+        s = self.open(session_id)
+        pipe = self.pipeline(s)
+        with s.locked():
+            if prompt is not None and prompt.strip() and s.status("bridge") == StageStatus.DONE:
+                current = pipe.final_state().prompt
+                if prompt.strip() != (current or "").strip():
+                    s.set_choice("prompt", prompt.strip())
+            elif prompt is not None and prompt.strip() and s.status("bridge") != StageStatus.DONE:
+                s.set_choice("prompt", prompt.strip())
+            if new_seed:
+                s.set_choice("bridge_seed", int(s.choices.get("bridge_seed", 0)) + 1)
+        state = pipe.run_stage("bridge")
+        return self.candidates(session_id) if state else None
+
+    def candidates(self, session_id: str) -> dict[str, Any] | None:
+        s = self.open(session_id)
+        if s.status("bridge") != StageStatus.DONE:
+            return None
+        out = s.read_outputs("bridge")
+        chosen = s.choices.get("anchor")
+        return {
+            "images": [image_to_uint8(c) for c in out["candidates"]],
+            "scores": out["scores"],
+            "judge_pick": int(out["anchor_index"]),
+            "anchor": int(chosen) if chosen is not None else int(out["anchor_index"]),
+            "prompt": s.choices.get("prompt") or out["prompt"],
+        }
+
+    def choose(self, session_id: str, index: int) -> int:
+        s = self.open(session_id)
+        with s.locked():
+            s.set_choice("anchor", int(index))
+        return int(index)
+
+    # --- stages 2-4 --------------------------------------------------------------------------------
+    def build(self, session_id: str) -> Iterator[BuildProgress]:
+        """Run every stage after the bridge that is not done; progress as it happens."""
+        s = self.open(session_id)
+        events: queue.Queue = queue.Queue()
+        fractions = {n: (1.0 if s.status(n) == StageStatus.DONE else 0.0) for n in BUILD_STAGES}
+        pipe = self.pipeline(s, on_event=events.put)
+        result: dict[str, Any] = {}
+
+        def work():
+            try:
+                for name in STAGES:
+                    if s.status(name) != StageStatus.DONE:
+                        pipe.run_stage(name)
+                        s.reload()
+            except Exception as exc:  # reported to the UI as a message, and kept in the manifest
+                result["error"] = str(exc)
+            finally:
+                events.put(None)
+
+        thread = threading.Thread(target=work, daemon=True)
+        thread.start()
+        message = "starting"
+        while True:
+            ev: Event | None = events.get()
+            if ev is None:
+                break
+            if ev.stage in fractions:
+                if ev.kind == "progress" and ev.total:
+                    fractions[ev.stage] = min(1.0, ev.step / ev.total)
+                elif ev.kind == "stage_done":
+                    fractions[ev.stage] = 1.0
+            if ev.message:
+                message = f"{ev.stage}: {ev.message}"
+            preview = ev.image if ev.kind == "preview" and ev.image is not None else None
+            gaussians = ev.gaussians if ev.kind == "preview" else None
+            yield BuildProgress(dict(fractions), message, preview, gaussians)
+        thread.join()
+        error = result.get("error")
+        yield BuildProgress(dict(fractions), error or "the scene is built", done=error is None, error=error)
+
+    def scene(self, session_id: str):
+        """The newest finished scene and the cameras of its session (None before coarse)."""
+        from glados.export import latest_gaussians
+
+        s = self.open(session_id)
+        if s.status("coarse") != StageStatus.DONE:
+            return None, None
+        g, _ = latest_gaussians(s)
+        return g, s.read_outputs("coarse")["cameras"]
+
+    def path_camera(self, session_id: str, t: float) -> Camera:
+        """The camera a fraction ``t`` of the way from view A to view B."""
+        _, cams = self.scene(session_id)
+        return interpolate(cams["view_a"], cams["view_b"], float(np.clip(t, 0.0, 1.0)))
+
+    def render_view(self, session_id: str, camera: Camera) -> np.ndarray:
+        g, _ = self.scene(session_id)
+        with torch.no_grad():
+            return to_uint8(render(g, camera).rgb)
+
+    def fill(self, session_id: str, camera: Camera, mask: np.ndarray):
+        s = self.open(session_id)
+        state = self.pipeline(s).fill_user_mask(camera, mask)
+        return state.gaussians, state.reports.get("refine", {}).get("user_masks", [])[-1:]
+
+    def export(self, session_id: str, video: bool = False) -> dict[str, Path]:
+        s = self.open(session_id)
+        out = s.path / "exports"
+        paths = export_scene(s, out, video=video)
+        paths.pop("stage", None)
+        if not video:
+            paths["zip"] = zip_session(s, out / f"glados-session-{s.id}.zip")
+        return paths

@@ -1,0 +1,73 @@
+"""Start the real app (``python -m app.main``) on free ports for a test, and stop it."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+ROOT = Path(__file__).resolve().parents[2]
+APP_ARGS = ["--preset", "test", "--set", "inputs.working_long_side=256", "--set", "inputs.scene_long_side=96"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_range(n: int = 8) -> tuple[int, int]:
+    for _ in range(50):
+        start = free_port()
+        if start + n < 65000 and all(_free(p) for p in range(start, start + n)):
+            return start, start + n - 1
+    raise RuntimeError("no free port range")
+
+
+def _free(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+            return True
+        except OSError:
+            return False
+
+
+@contextmanager
+def running_app(sessions: Path, extra: list[str] | None = None, port: int | None = None) -> Iterator[dict]:
+    port = port or free_port()
+    lo, hi = free_range()
+    env = dict(os.environ, GRADIO_ANALYTICS_ENABLED="False", PYTHONPATH=str(ROOT), HF_HUB_OFFLINE="1")
+    cmd = [sys.executable, "-m", "app.main", "--port", str(port), "--viser-ports", f"{lo}-{hi}",
+           "--sessions", str(sessions), *APP_ARGS, *(extra or [])]
+    log = open(sessions.parent / f"app-{port}.log", "w")
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}/"
+    try:
+        deadline = time.time() + 90
+        while time.time() < deadline:
+            if proc.poll() is not None:
+                raise RuntimeError(f"the app exited: {(sessions.parent / f'app-{port}.log').read_text()[-2000:]}")
+            try:
+                if urllib.request.urlopen(url, timeout=2).status == 200:
+                    break
+            except OSError:
+                time.sleep(0.25)
+        else:
+            raise RuntimeError("the app did not answer in 90 s")
+        yield {"url": url, "proc": proc, "port": port, "startup_s": time.perf_counter() - t0, "sessions": sessions}
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        log.close()

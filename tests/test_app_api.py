@@ -1,0 +1,97 @@
+"""The app's named API endpoints through gradio_client, against the real server."""
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from glados.io.ply import read_ply
+
+from helpers.app_server import running_app
+from helpers.images import textured, write
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    root = tmp_path_factory.mktemp("app")
+    with running_app(root / "sessions") as info:
+        yield info
+
+
+def _client(app):
+    from gradio_client import Client
+
+    return Client(app["url"], verbose=False)
+
+
+def test_the_whole_flow_through_the_api(app, tmp_path):
+    from gradio_client import handle_file
+
+    c = _client(app)
+    a = write(tmp_path / "a.png", textured(320, 240, seed=91), format="PNG")
+    b = write(tmp_path / "b.png", textured(320, 240, seed=92), format="PNG")
+    sid, status, *_ = c.predict(handle_file(str(a)), handle_file(str(b)), [], api_name="/create_session")
+    assert len(sid) == 22 and "Session" in status
+    gallery, scores, prompt, status = c.predict(sid, "", api_name="/generate_anchors")
+    assert len(gallery) == 3 and "score" in gallery[0]["caption"]
+    assert "support" in scores and prompt
+    table, status = c.predict(sid, 1, api_name="/choose_anchor")
+    assert "Anchor 1 picked" in status and "1 **(chosen)**" in table
+    job = c.submit(sid, api_name="/build_scene")
+    outputs = job.outputs() if job.result(timeout=300) is not None else job.outputs()
+    assert len(outputs) > 3  # progress streamed
+    assert "refine: done" in job.result()[2]
+    editor, cam_json, _ = c.predict(sid, 0.5, api_name="/capture_view")
+    cam = json.loads(cam_json)
+    bg = np.asarray(Image.open(editor["background"]))
+    assert bg.shape[:2] == (cam["height"], cam["width"])
+    layer = np.zeros(bg.shape[:2] + (4,), np.uint8)
+    layer[10:30, 20:50] = (255, 0, 80, 255)
+    Image.fromarray(layer, "RGBA").save(tmp_path / "layer.png")
+    value = {"background": handle_file(editor["background"]), "layers": [handle_file(str(tmp_path / "layer.png"))],
+             "composite": handle_file(editor["background"]), "id": None}
+    status, after = c.predict(sid, value, cam_json, api_name="/fill")
+    assert "Filled:" in status
+    files, dl, status = c.predict(sid, api_name="/export")
+    ply = [f for f in files if str(f).endswith(".ply")][0]
+    assert len(read_ply(ply)) > 100
+    session = app["sessions"] / sid
+    manifest = json.loads((session / "manifest.json").read_text())
+    assert manifest["choices"]["anchor"] == 1 and len(manifest["choices"]["masks"]) == 1
+
+
+@pytest.mark.parametrize("kind", ["text", "truncated", "huge"])
+def test_malformed_uploads_say_why_and_leave_no_session(app, tmp_path, kind):
+    from gradio_client import handle_file
+    from gradio_client.exceptions import AppError
+
+    good = write(tmp_path / "good.png", textured(200, 150, seed=93), format="PNG")
+    bad = tmp_path / f"bad_{kind}.png"
+    if kind == "text":
+        bad.write_text("not an image at all")
+    elif kind == "truncated":
+        raw = (tmp_path / "good.png").read_bytes()
+        bad.write_bytes(raw[: len(raw) // 3])
+    else:
+        import struct
+        import zlib
+
+        ihdr = struct.pack(">IIBBBBB", 40000, 40000, 8, 2, 0, 0, 0)
+        bad.write_bytes(b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr +
+                        struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)))
+    before = set(p.name for p in app["sessions"].iterdir())
+    with pytest.raises(AppError) as err:
+        _client(app).predict(handle_file(str(good)), handle_file(str(bad)), [], api_name="/create_session")
+    assert str(err.value)  # a message, not a traceback
+    assert any(w in str(err.value) for w in ("not an image", "truncated", "MP", "cannot"))
+    assert set(p.name for p in app["sessions"].iterdir()) == before
+
+
+def test_two_clients_get_their_own_sessions(app):
+    c1, c2 = _client(app), _client(app)
+    s1 = c1.predict([], api_name="/use_example")[0]
+    s2 = c2.predict([], api_name="/use_example")[0]
+    assert s1 != s2 and (app["sessions"] / s1).is_dir() and (app["sessions"] / s2).is_dir()
