@@ -88,3 +88,21 @@ def test_overlapping_real_pair_uses_the_direct_pair(shared_scenes, tmp_path):
     err = rotation_angle_deg(Tb[:3, :3] @ Ta[:3, :3].T, state.cameras["view_b"].R @ state.cameras["view_a"].R.T)
     assert err < 5.0
     _check_views(state, 30.0)
+
+
+def test_no_anchor_ablation_fails_to_register_disjoint_photos(tmp_path):
+    """Without the bridge, two photos that share nothing cannot be put in one frame."""
+    from glados.events import Emitter
+    from glados.stages import coarse
+
+    a = write(tmp_path / "a.png", textured(256, 192, seed=51), format="PNG")
+    b = write(tmp_path / "b.png", textured(256, 192, seed=52), format="PNG")
+    cfg = preset("test")
+    cfg.inputs.working_long_side = 256
+    session = SessionStore(tmp_path / "s").create(a, b, cfg)
+    pipe = Pipeline(session)
+    pipe.run_stage("bridge")
+    state = coarse.run(pipe.load_state("coarse"), pipe.priors, cfg, Emitter("coarse"), use_anchor=False)
+    rep = state.reports["coarse"]
+    assert rep["failed"] and set(rep["failures"]) == {"view_a", "view_b"}
+    assert "anchor" not in state.cameras

@@ -280,7 +280,7 @@ def global_align(
         return out
 
     losses = []
-    for it in range(iters):
+    for it in range(iters if terms else 0):  # nothing to align without a single confident pair
         opt.zero_grad()
         rs = residuals()
         num = sum((t["C"] * r).sum() for t, r in zip(terms, rs))
