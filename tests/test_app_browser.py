@@ -1,0 +1,203 @@
+"""The app in headless Debian Chromium, driven by Playwright (no browser download)."""
+
+import re
+import shutil
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from glados.io.ply import read_ply
+
+from helpers.app_server import running_app
+from helpers.images import textured, write
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+BROWSER_SET = ["--set", "inputs.scene_long_side=64"]  # small scenes: software WebGL is slow
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+if not Path(CHROMIUM).exists():
+    pytestmark.append(pytest.mark.skip(reason="Debian's chromium is not installed (apt-get install chromium)"))
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+        yield b
+        b.close()
+
+
+def _page(browser, url):
+    ctx = browser.new_context(viewport={"width": 1400, "height": 2600}, accept_downloads=True)
+    page = ctx.new_page()
+    page.goto(url)
+    page.wait_for_selector("#start")
+    page.add_style_tag(content=".mantine-Notifications-root{display:none!important}")
+    return ctx, page
+
+
+def _session_of(page) -> str:
+    m = re.search(r"session=([A-Za-z0-9_-]{22})", page.url)
+    assert m, page.url
+    return m.group(1)
+
+
+def _upload(page, a: Path, b: Path):
+    page.set_input_files("#view-a input[type=file]", str(a))
+    page.locator("#view-a img").first.wait_for(timeout=30_000)  # one upload at a time, each landed
+    page.set_input_files("#view-b input[type=file]", str(b))
+    page.locator("#view-b img").first.wait_for(timeout=30_000)
+    page.wait_for_timeout(1500)  # the preview shows before the component's value is updated
+    page.click("#start")
+    page.wait_for_function("() => /session=/.test(location.search)", timeout=60_000)
+
+
+def _build(page):
+    page.click("#build")
+    page.wait_for_function(
+        "() => [...document.querySelectorAll('#progress progress')].every(p => p.value >= 0.999)", timeout=240_000)
+    page.locator("#status").filter(has_text="refine: done").wait_for(timeout=60_000)
+
+
+def test_the_whole_workflow_in_a_browser(browser, tmp_path):
+    a = write(tmp_path / "a.png", textured(320, 240, seed=101), format="PNG")
+    b = write(tmp_path / "b.png", textured(320, 240, seed=102), format="PNG")
+    with running_app(tmp_path / "sessions", BROWSER_SET) as app:
+        ctx, page = _page(browser, app["url"])
+        _upload(page, a, b)
+        sid = _session_of(page)
+        page.click("#generate")
+        thumbs = page.locator("#gallery button.thumbnail-item")
+        thumbs.first.wait_for(timeout=120_000)
+        assert thumbs.count() == 3
+        page.locator("#scores").filter(has_text="support").wait_for()
+        thumbs.nth(1).click()
+        page.locator("#status").filter(has_text="Anchor 1 picked").wait_for(timeout=30_000)
+        _build(page)
+        # the viser viewer shows the splats
+        frame = page.frame_locator("#viser-frame")
+        frame.locator("canvas").first.wait_for(timeout=60_000)
+        shot = None
+        for _ in range(20):
+            page.wait_for_timeout(1500)
+            shot = np.asarray(Image.open(__import__("io").BytesIO(page.locator("#viser-frame").screenshot())))
+            if shot[..., :3].std() > 8:
+                break
+        assert shot is not None and shot[..., :3].std() > 8, "the viewer stayed blank"
+        page.evaluate("document.querySelector('#viser-frame').style.display='none'")  # one live WebGL view at a time
+        # capture, paint, fill
+        page.click("#capture")
+        page.locator("#status").filter(has_text="Paint over").wait_for(timeout=60_000)
+        canvas = page.locator("#editor canvas").first
+        canvas.wait_for()
+        page.wait_for_timeout(1000)
+        box = canvas.bounding_box()
+        # the picture sits in the middle of the editor's canvas: stroke across its centre
+        page.mouse.move(box["x"] + box["width"] * 0.44, box["y"] + box["height"] * 0.5)
+        page.mouse.down()
+        for k in range(12):
+            page.mouse.move(box["x"] + box["width"] * (0.44 + 0.01 * k), box["y"] + box["height"] * 0.52, steps=2)
+        page.mouse.up()
+        page.click("#fill")
+        page.locator("#status").filter(has_text="Filled:").wait_for(timeout=180_000)
+        # export and download
+        page.click("#export")
+        page.wait_for_selector("#download-ply:not([disabled])", timeout=60_000)
+        with page.expect_download(timeout=60_000) as dl:
+            page.click("#download-ply")
+        path = tmp_path / "downloaded.ply"
+        dl.value.save_as(path)
+        assert len(read_ply(path)) > 100
+        manifest = (app["sessions"] / sid / "manifest.json").read_text()
+        assert '"anchor": 1' in manifest and '"masks": [' in manifest and "choices/m0_" in manifest
+        # a reload with the session id resumes where it was
+        page.reload()
+        page.locator("#status").filter(has_text=sid).wait_for(timeout=60_000)
+        page.locator("#status").filter(has_text="refine: done").wait_for()
+        assert page.locator("#gallery button.thumbnail-item").count() == 3
+        ctx.close()
+
+
+def test_two_visitors_never_share_a_session(browser, tmp_path):
+    pairs = []
+    for k in (0, 1):
+        pairs.append((write(tmp_path / f"a{k}.png", textured(320, 240, seed=110 + 2 * k), format="PNG"),
+                      write(tmp_path / f"b{k}.png", textured(320, 240, seed=111 + 2 * k), format="PNG")))
+    with running_app(tmp_path / "sessions", BROWSER_SET) as app:
+        (c1, p1), (c2, p2) = _page(browser, app["url"]), _page(browser, app["url"])
+        _upload(p1, *pairs[0])
+        _upload(p2, *pairs[1])
+        s1, s2 = _session_of(p1), _session_of(p2)
+        assert s1 != s2
+        assert s2 not in p1.locator("#status").inner_text() and s1 not in p2.locator("#status").inner_text()
+        src1 = p1.locator("#viser-frame").get_attribute("src")
+        src2 = p2.locator("#viser-frame").get_attribute("src")
+        assert src1 != src2  # one viewer each
+        # their working copies are their own photos
+        inputs1 = (app["sessions"] / s1 / "inputs" / "original_a.png").read_bytes()
+        assert inputs1 == pairs[0][0].read_bytes()
+        assert (app["sessions"] / s2 / "inputs" / "original_a.png").read_bytes() == pairs[1][0].read_bytes()
+        c1.close()
+        c2.close()
+
+
+def test_a_bad_upload_shows_a_message_and_leaves_no_session(browser, tmp_path):
+    good = write(tmp_path / "good.png", textured(200, 150, seed=120), format="PNG")
+    bad = tmp_path / "broken.png"
+    raw = good.read_bytes()
+    bad.write_bytes(raw[: len(raw) // 4])
+    with running_app(tmp_path / "sessions", BROWSER_SET) as app:
+        ctx, page = _page(browser, app["url"])
+        page.set_input_files("#view-a input[type=file]", str(good))
+        page.locator("#view-a img").first.wait_for(timeout=30_000)
+        page.set_input_files("#view-b input[type=file]", str(bad))
+        page.locator("#view-b img").first.wait_for(timeout=30_000)
+        page.wait_for_timeout(1500)
+        page.click("#start")
+        toast = page.locator(".toast-body").filter(has_text=re.compile("broken.png: is truncated or corrupt"))
+        toast.first.wait_for(timeout=30_000)
+        assert "Traceback" not in toast.first.inner_text()
+        assert "session=" not in page.url
+        assert list((app["sessions"]).iterdir()) == []
+        ctx.close()
+
+
+def test_killing_the_server_mid_build_keeps_the_finished_stages(browser, tmp_path):
+    a = write(tmp_path / "a.png", textured(320, 240, seed=131), format="PNG")
+    b = write(tmp_path / "b.png", textured(320, 240, seed=132), format="PNG")
+    sessions = tmp_path / "sessions"
+    slow = BROWSER_SET + ["--set", "expand.fit_steps=400"]  # a long expansion to kill it in
+    with running_app(sessions, slow) as app:
+        ctx, page = _page(browser, app["url"])
+        _upload(page, a, b)
+        sid = _session_of(page)
+        page.click("#generate")
+        page.locator("#gallery button.thumbnail-item").first.wait_for(timeout=120_000)
+        page.click("#build")
+        manifest = sessions / sid / "manifest.json"
+        deadline = time.time() + 180
+        while time.time() < deadline and '"expand": {\n      "status": "running"' not in manifest.read_text():
+            time.sleep(0.2)
+        app["proc"].send_signal(signal.SIGKILL)
+        app["proc"].wait()
+        ctx.close()
+    import json
+
+    m = json.loads(manifest.read_text())
+    assert m["stages"]["coarse"]["status"] == "done" and m["stages"]["expand"]["status"] == "running"
+    with running_app(sessions, BROWSER_SET) as app:
+        ctx, page = _page(browser, app["url"] + f"?session={sid}")
+        page.locator("#status").filter(has_text=sid).wait_for(timeout=60_000)
+        assert "coarse: done" in page.locator("#status").inner_text()
+        _build(page)
+        m = json.loads(manifest.read_text())
+        assert all(st["status"] == "done" for st in m["stages"].values())
+        ctx.close()
