@@ -201,6 +201,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _report_path(output: Path) -> Path:
+    """``-o report/`` writes report/report.md; ``-o docs/eval/x.md`` writes that file."""
+    return output if output.suffix == ".md" else output / "report.md"
+
+
 def _cmd_eval(args: argparse.Namespace) -> int:
     import datetime
     import time
@@ -216,8 +221,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         print(f"glados eval: no scene folders (with view_a and view_b) under {args.scenes_dir}", file=sys.stderr)
         return EXIT_INPUT
     cfg = load_config(args.preset, args.config, args.set, args.prior)
-    out = Path(args.output)
-    store = SessionStore(out / "sessions")
+    md_path = _report_path(Path(args.output))
+    out = md_path.parent
+    # the eval's own sessions stay beside the report unless --sessions puts them elsewhere
+    store = SessionStore(Path(args.sessions) if args.sessions else out / f"{md_path.stem}-sessions")
     results = []
     t0 = time.perf_counter()
     for scene in scenes:
@@ -228,8 +235,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
               "command": "glados " + " ".join(sys.argv[1:]), "preset": args.preset, "machine": machine_description(),
               "commit": git_commit(), "wall time": f"{wall / 60:.1f} min for {len(scenes)} scenes",
               "intrinsics": "from scene.json where given (views whose K is unknown use the focal guess)"}
-    md = write_report(results, out, header=header, video=not args.no_video)
-    print(f"wrote {md} and {out / 'report.json'} ({wall / 60:.1f} min)")
+    md = write_report(results, md_path, header=header, video=not args.no_video)
+    print(f"wrote {md} and {md.with_suffix('.json')} ({wall / 60:.1f} min)")
     return EXIT_OK
 
 
@@ -283,7 +290,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("eval", help="the benchmark protocol on folders of photos with known cameras")
     ev.add_argument("scenes_dir")
-    ev.add_argument("-o", "--output", default="eval-report")
+    ev.add_argument("-o", "--output", default="eval-report",
+                    help="report folder, or the report's .md path (images go in a folder of its name)")
     ev.add_argument("--only", help="comma-separated scene names")
     ev.add_argument("--no-video", action="store_true")
     _add_config_args(ev)

@@ -161,10 +161,10 @@ def _cpu() -> Config:
     cfg.expand.probe_scale = 1.0   # thin holes vanish in smaller renders
     cfg.expand.erode = False       # at 256 px the leftover holes are thin strips
     cfg.expand.stop_ratio = 0.0005  # keep going until the path is nearly hole-free
-    cfg.mcs.n_views = 4
+    cfg.mcs.n_views = 8
     cfg.mcs.resolution = 256
     cfg.mcs.start_step = 4
-    cfg.mcs.fit_steps = 16
+    cfg.mcs.fit_steps = 32
     cfg.mcs.gt_weight = 1.0  # the observed splats are frozen: the photos only guard their own pixels
     cfg.refine.cycles = 3
     cfg.refine.fit_steps = 40

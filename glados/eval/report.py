@@ -121,9 +121,12 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
-def write_report(results: list[dict[str, Any]], out_dir: Path, *, header: dict[str, Any], video: bool = True) -> Path:
-    out_dir = Path(out_dir)
-    img_dir = out_dir / "images"
+def write_report(results: list[dict[str, Any]], md: Path, *, header: dict[str, Any], video: bool = True) -> Path:
+    """Writes ``md``, the same numbers as ``md.json`` and the images in a folder beside it
+    (``images/`` for ``report.md``, ``<stem>/`` for any other name)."""
+    md = Path(md)
+    img_rel = "images" if md.stem == "report" else md.stem
+    img_dir = md.parent / img_rel
     img_dir.mkdir(parents=True, exist_ok=True)
     lines = [f"# GLADOS evaluation — {header.get('title', 'scenes')}", ""]
     for k, v in header.items():
@@ -177,13 +180,13 @@ def write_report(results: list[dict[str, Any]], out_dir: Path, *, header: dict[s
             sheet = contact_sheet(st["final"], st["path"], img_dir / f"{name}_contact.png")
             plot = line_plot({"coarse only": r["coarse only"]["holes_along_path"], "full": r["full"]["holes_along_path"]},
                              img_dir / f"{name}_holes.png", f"{name}: hole fraction along the path", "holes")
-            lines.append(f"![contact sheet](images/{sheet.name})")
+            lines.append(f"![contact sheet]({img_rel}/{sheet.name})")
             lines.append("")
-            lines.append(f"![holes along the path](images/{plot.name})")
+            lines.append(f"![holes along the path]({img_rel}/{plot.name})")
             if video:
                 vid = render_path_video(st["final"].gaussians, st["path"], img_dir / f"{name}_path.mp4")
                 lines.append("")
-                lines.append(f"[path video](images/{vid.name})")
+                lines.append(f"[path video]({img_rel}/{vid.name})")
             mids = r["full"].get("mid_frames") or {}
             if mids:
                 lines.append("")
@@ -192,7 +195,6 @@ def write_report(results: list[dict[str, Any]], out_dir: Path, *, header: dict[s
         else:
             lines.append(f"Reconstruction failed: {r.get('full', {}).get('failures')}")
         lines.append("")
-    md = out_dir / "report.md"
     md.write_text("\n".join(lines) + "\n")
-    (out_dir / "report.json").write_text(json.dumps(_clean({"header": header, "scenes": results}), indent=1))
+    md.with_suffix(".json").write_text(json.dumps(_clean({"header": header, "scenes": results}), indent=1))
     return md

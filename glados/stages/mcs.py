@@ -26,7 +26,7 @@ from ..pipeline import StageSpec
 from ..render import render_many
 from ..state import SceneState
 from .common import scene_size
-from .expand import generated_only, path_cameras, supervision
+from .expand import not_observed, path_cameras, supervision
 
 __all__ = ["run", "mcs_views", "rectified_noise", "SPEC"]
 
@@ -74,7 +74,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         clean = den.decode(x0)
         frames = gt + [Frame(clean[i].float().contiguous(), cam, weight=1.0, name=f"mcs{i}") for i, cam in enumerate(views)]
         start = base if mc.restart else g
-        g, rep = fit(start, frames, cfg.fit_config(mc.fit_steps, seed=state.seed + k), trainable=generated_only(start))
+        g, rep = fit(start, frames, cfg.fit_config(mc.fit_steps, seed=state.seed + k), trainable=not_observed(start))
         with torch.no_grad():
             fused = torch.stack([o.rgb.clamp(0, 1) for o in render_many(g, views, backend=cfg.render_backend)])
         ab = den.alpha_bar(t)

@@ -27,7 +27,7 @@ from ..render import render
 from ..splats import Gaussians, Provenance
 from ..state import SceneState, UserMask
 from .common import occludes_views, prune_visible_in, resize_image, view_weights
-from .expand import aligned_depth, generated_only, path_cameras, supervision
+from .expand import aligned_depth, made_by, path_cameras, supervision
 
 __all__ = ["run", "noise_schedule", "grid_pairs", "fill_view", "apply_user_mask", "SPEC"]
 
@@ -165,7 +165,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
             g = Gaussians.concat([g] + new)
         frames = gt + [Frame(f.image, f.camera, mask=torch.from_numpy(f.hole), name="refined") for f in filled]
         sub = emit.sub(c, 1, len(schedule) + len(state.user_masks))
-        g, _ = fit(g, frames, cfg.fit_config(rc.fit_steps, seed=state.seed + c), trainable=generated_only(g),
+        g, _ = fit(g, frames, cfg.fit_config(rc.fit_steps, seed=state.seed + c), trainable=made_by(g, "refine"),
                    progress=lambda s, n, loss: sub.progress(s, n, f"fit loss {loss:.4f}"))
         g, pruned = prune_visible_in(g, observed_cams, g.provenance == Provenance.generated("refine"),
                                      backend=cfg.render_backend)

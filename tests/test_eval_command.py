@@ -1,0 +1,55 @@
+"""`glados eval` end to end on a scene folder the test makes: the report, its JSON and images."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from glados.cli import main
+from glados.io.images import save_png
+from glados.render import render
+
+from helpers.synthetic_scene import textured_room, three_cameras
+
+
+def _write_scene(folder):
+    scene, cams = textured_room(), three_cameras(width=256, height=192)
+    folder.mkdir(parents=True)
+    views = {}
+    for key, cam in zip(("view_a", "mid_1", "view_b"), cams):
+        with torch.no_grad():
+            rgb = render(scene, cam).rgb.clamp(0, 1).numpy()
+        save_png(folder / f"{key}.png", (255 * rgb).round().astype(np.uint8))
+        views[key] = {"K": cam.K.tolist(), "world_to_camera": cam.world_to_cam.tolist(), "resolution": [256, 192]}
+    (folder / "scene.json").write_text(json.dumps({"name": "room", "views": views}))
+
+
+@pytest.mark.slow
+def test_eval_writes_a_report_with_every_variant_and_its_images(tmp_path, capsys):
+    _write_scene(tmp_path / "scenes" / "room")
+    report = tmp_path / "docs" / "room-eval.md"
+    code = main(["--sessions", str(tmp_path / "sessions"), "eval", str(tmp_path / "scenes"), "-o", str(report),
+                 "--preset", "test", "--no-video"])
+    assert code == 0, capsys.readouterr().err
+    text = report.read_text()
+    assert "wall time:" in text
+    for variant in ("full", "coarse only", "no anchor"):
+        assert f"## {variant}" in text
+    data = json.loads(report.with_suffix(".json").read_text())
+    full = data["scenes"][0]["full"]
+    assert not full["failed"]
+    # the views were rendered from the scene the cameras see, so the inputs come back closely
+    assert full["psnr_view_a"] > 25 and full["psnr_view_b"] > 25
+    assert 0.0 <= full["holes"] <= 1.0
+    assert math.isfinite(full["rotation_error_deg"]) and full["rotation_error_deg"] < 5.0
+    assert "mid_1" in full["mid_frames"]
+    # images live in a folder named after the report, linked relative to it
+    sheet = tmp_path / "docs" / "room-eval" / "room_contact.png"
+    assert sheet.is_file() and "(room-eval/room_contact.png)" in text
+    # the eval's sessions went where --sessions said, not beside the report
+    assert any((tmp_path / "sessions").iterdir())
+    assert not (tmp_path / "docs" / "room-eval-sessions").exists()
