@@ -151,7 +151,7 @@ def _cpu() -> Config:
     # fewer, bolder steps than the paper's schedule (INRIA's colour rate, 10x its means rate)
     cfg.fit.lr_means = 1e-3
     cfg.fit.lr_colour = 2.5e-3
-    cfg.coarse.fit_steps = 170
+    cfg.coarse.fit_steps = 150
     cfg.coarse.align_iters = 150
     cfg.coarse.align_samples = 2048
     cfg.expand.fit_steps = 40

@@ -16,6 +16,8 @@ coarse stage recovers from the same matches.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -133,6 +135,20 @@ def turned_anchor(a: np.ndarray, b: np.ndarray, pair, tau: float) -> tuple[np.nd
                        "hole": float(hole.mean())}
 
 
+def _fill_all(jobs: list[tuple[np.ndarray, np.ndarray, int, int]]) -> list[torch.Tensor]:
+    """Inpaint the candidates side by side: PatchMatch runs in C without the GIL, and each
+    call is deterministic on its own, so the threads change the time, not the images."""
+    def one(job):
+        img, hole, patch, s = job
+        return torch.from_numpy(fill_holes(img, hole, patch_size=patch, seed=s).astype(np.float32) / 255.0)
+
+    workers = max(1, min(len(jobs), os.cpu_count() or 1))
+    if workers == 1:
+        return [one(j) for j in jobs]
+    with ThreadPoolExecutor(workers) as pool:
+        return list(pool.map(one, jobs))
+
+
 class PanoramicBridge(AnchorGenerator):
     def __init__(self, gaps: tuple[float, ...] = (0.25, 0.4, 0.55), focal_guess: float = 0.9, pointmaps=None,
                  min_matches: int = 80):
@@ -154,20 +170,19 @@ class PanoramicBridge(AnchorGenerator):
         a, b = to_uint8_rgb(image_a), to_uint8_rgb(image_b)
         pair = self.pointmaps.pair(a, b, K_a, K_b)
         self.last_layouts = []
-        out = []
         if pair.info.get("model") in ("essential", "rotation"):
             taus = [TURNS[i % len(TURNS)] for i in np.random.default_rng(seed).permutation(max(m, 3))[:m]]
+            jobs = []
             for i, tau in enumerate(taus):
                 img, hole, geo = turned_anchor(a, b, pair, tau)
-                filled = fill_holes(img, hole, patch_size=3, seed=seed * 7919 + i)
-                out.append(torch.from_numpy(filled.astype(np.float32) / 255.0))
+                jobs.append((img, hole, 3, seed * 7919 + i))
                 self.last_layouts.append({"layout": f"A turned {tau:.2f} of the way to B (the views overlap)", **geo})
-            return out
+            return _fill_all(jobs)
         K_a = default_K(a.shape[1], a.shape[0], self.focal_guess) if K_a is None else K_a
         K_b = default_K(b.shape[1], b.shape[0], self.focal_guess) if K_b is None else K_b
+        jobs = []
         for i, lay in enumerate(layouts(self.gaps, seed, m)):
             img, hole, geo = compose_anchor(a, b, K_a, K_b, lay)
-            filled = fill_holes(img, hole, patch_size=lay.patch_size, seed=seed * 7919 + i)
-            out.append(torch.from_numpy(filled.astype(np.float32) / 255.0))
+            jobs.append((img, hole, lay.patch_size, seed * 7919 + i))
             self.last_layouts.append({"layout": lay.describe(), **geo})
-        return out
+        return _fill_all(jobs)
