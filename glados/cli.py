@@ -181,6 +181,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from .eval import bench_render
 
         table = bench_render.run(reps=args.reps)
+    elif args.what == "app":
+        from .eval import bench_app
+
+        table = bench_app.run_app_startup(reps=min(args.reps, 3))
     else:
         from .eval import bench_pipeline
 
@@ -226,6 +230,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     # the eval's own sessions stay beside the report unless --sessions puts them elsewhere
     store = SessionStore(Path(args.sessions) if args.sessions else out / f"{md_path.stem}-sessions")
     results = []
+    commit = git_commit()  # the code the numbers come from, before anyone edits it mid-run
     t0 = time.perf_counter()
     for scene in scenes:
         print(f"{scene.name} ...", flush=True)
@@ -233,7 +238,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     header = {"title": Path(args.scenes_dir).name, "date": datetime.date.today().isoformat(),
               "command": "glados " + " ".join(sys.argv[1:]), "preset": args.preset, "machine": machine_description(),
-              "commit": git_commit(), "wall time": f"{wall / 60:.1f} min for {len(scenes)} scenes",
+              "commit": commit, "wall time": f"{wall / 60:.1f} min for {len(scenes)} scenes",
               "intrinsics": "from scene.json where given (views whose K is unknown use the focal guess)"}
     md = write_report(results, md_path, header=header, video=not args.no_video)
     print(f"wrote {md} and {md.with_suffix('.json')} ({wall / 60:.1f} min)")
@@ -298,7 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(func=_cmd_eval)
 
     b = sub.add_parser("bench", help="speed and memory benchmarks")
-    b.add_argument("what", choices=["render", "fit", "stages", "e2e"])
+    b.add_argument("what", choices=["render", "fit", "stages", "e2e", "app"])
     b.add_argument("--reps", type=int, default=5)
     b.add_argument("--preset", default="cpu")
     b.add_argument("--pair", nargs=2, metavar=("VIEW_A", "VIEW_B"), help="photos to use (default: the bundled example)")
