@@ -47,6 +47,13 @@ def test_eval_writes_a_report_with_every_variant_and_its_images(tmp_path, capsys
     assert 0.0 <= full["holes"] <= 1.0
     assert math.isfinite(full["rotation_error_deg"]) and full["rotation_error_deg"] < 5.0
     assert "mid_1" in full["mid_frames"]
+    # every stage measured after it ran; later stages never repaint what the photos show
+    after = data["scenes"][0]["after_stage"]
+    assert list(after) == ["coarse", "expand", "mcs", "refine"]
+    assert after["refine"]["holes"] <= after["coarse"]["holes"]
+    assert all(math.isfinite(m["consistency"]) for m in after.values())
+    assert data["scenes"][0]["observed_colour_change"] < 1e-6
+    assert "## After each stage" in text
     # images live in a folder named after the report, linked relative to it
     sheet = tmp_path / "docs" / "room-eval" / "room_contact.png"
     assert sheet.is_file() and "(room-eval/room_contact.png)" in text

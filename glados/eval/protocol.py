@@ -24,12 +24,14 @@ from ..events import Emitter
 from ..pipeline import Pipeline
 from ..render import render
 from ..session import STAGES, InputSpec, SessionStore
+from ..splats import SH_C0, Gaussians, Provenance
 from ..stages import coarse as coarse_stage
 from ..stages.common import resize_image
 from ..state import SceneState
 from . import metrics as M
 
-__all__ = ["SceneData", "load_scene", "find_scenes", "scene_metrics", "evaluate_scene", "PATH_POSES"]
+__all__ = ["SceneData", "load_scene", "find_scenes", "scene_metrics", "evaluate_scene", "stage_metrics",
+           "observed_colour_change", "PATH_POSES"]
 
 PATH_POSES = 200
 
@@ -150,6 +152,37 @@ def scene_metrics(state: SceneState, scene: SceneData, cfg: Config, path: list[C
     return out
 
 
+GAUSSIAN_STAGES = ("coarse", "expand", "mcs", "refine")
+
+
+def stage_metrics(state: SceneState, path: list[Camera], cfg: Config) -> dict[str, float]:
+    """What each stage is answerable for, after it: holes at both thresholds the stages use,
+    consistency along the path, and the input views."""
+    g, backend = state.gaussians, cfg.render_backend
+    with torch.no_grad():
+        alphas = [render(g, c, backend=backend).alpha for c in path]
+    out = {"holes": float(np.mean([M.hole_fraction(a, 0.5) for a in alphas])),
+           "holes_alpha_0.7": float(np.mean([M.hole_fraction(a, 0.7) for a in alphas])),
+           "consistency": M.consistency_error(g, path, backend)}
+    for key in ("view_a", "view_b"):
+        cam = state.cameras[key]
+        with torch.no_grad():
+            pred = render(g, cam, backend=backend).rgb.clamp(0, 1)
+        out[f"psnr_{key}"] = M.psnr(pred, resize_image(getattr(state, key), (cam.width, cam.height)))
+    return out
+
+
+def observed_colour_change(before: Gaussians, after: Gaussians) -> float:
+    """Largest change of an observed Gaussian's base colour (0..1 RGB) between two scenes;
+    later stages keep observed Gaussians in order, so they pair up by position."""
+    ob, oa = Provenance.is_observed(before.provenance), Provenance.is_observed(after.provenance)
+    if int(ob.sum()) != int(oa.sum()):
+        return float("nan")  # some were removed: no pairing
+    if not bool(ob.any()):
+        return 0.0
+    return float((before.sh[ob, 0] - after.sh[oa, 0]).abs().max() * SH_C0)
+
+
 def _no_anchor(pipe: Pipeline, cfg: Config) -> SceneState:
     """Views A and B alone through the coarse stage (the paper's "no anchor" ablation)."""
     state = pipe.load_state("coarse")
@@ -179,9 +212,8 @@ def evaluate_scene(scene: SceneData, store: SessionStore, cfg: Config, *, seed: 
     path = trajectory(final.cameras["view_a"], final.cameras["view_b"], PATH_POSES)
     result["full"] = scene_metrics(final, scene, cfg, path)
     result["coarse only"] = scene_metrics(states["coarse"], scene, cfg, path)
-    result["holes_after_stage"] = {name: round(float(np.mean(M.coverage_along(states[name].gaussians, path[::5], 0.5,
-                                                                              cfg.render_backend))), 6)
-                                   for name in ("coarse", "expand", "mcs", "refine")}
+    result["after_stage"] = {name: stage_metrics(states[name], path[::5], cfg) for name in GAUSSIAN_STAGES}
+    result["observed_colour_change"] = observed_colour_change(states["coarse"].gaussians, final.gaussians)
     log(f"  {scene.name}: no-anchor baseline")
     na = _no_anchor(pipe, cfg)
     result["no anchor"] = scene_metrics(na, scene, cfg) if not na.reports["coarse"]["failed"] else \

@@ -155,12 +155,18 @@ def write_report(results: list[dict[str, Any]], md: Path, *, header: dict[str, A
             vals[0] = f"{len(results) - len(ok)}"
             lines.append(f"| **mean ({len(ok)} ok)** | " + " | ".join(vals) + " |")
         lines.append("")
-    lines += ["## Holes after each stage (alpha < 0.5, %, every 5th path pose)", "",
-              "| scene | coarse | expand | mcs | refine |", "|---|---|---|---|---|"]
+    lines += ["## After each stage", "",
+              "Every 5th path pose. Holes at alpha < 0.5 (the benchmark's threshold) and < 0.7 (the one "
+              "expansion works to); consistency as above; PSNR at the input views. Observed Δ is the largest "
+              "change of an observed Gaussian's colour from the coarse scaffold to the final scene.", "",
+              "| scene | stage | holes % | holes α<0.7 % | consistency | PSNR A | PSNR B |", "|---|---|---|---|---|---|---|"]
     for r in results:
-        h = r.get("holes_after_stage", {})
-        lines.append(f"| {r['scene']} | " + " | ".join(_fmt(100 * h.get(s, float("nan")), 3)
-                                                       for s in ("coarse", "expand", "mcs", "refine")) + " |")
+        for stage, m in r.get("after_stage", {}).items():
+            lines.append(f"| {r['scene']} | {stage} | {_fmt(100 * m['holes'], 3)} | {_fmt(100 * m['holes_alpha_0.7'], 3)} | "
+                         f"{_fmt(m['consistency'], 5)} | {_fmt(m['psnr_view_a'])} | {_fmt(m['psnr_view_b'])} |")
+    lines += ["", "| scene | observed Δ colour (max) |", "|---|---|"]
+    for r in results:
+        lines.append(f"| {r['scene']} | {_fmt(r.get('observed_colour_change'), 6)} |")
     lines += ["", "## Time per stage (s)", "", "| scene | " + " | ".join(["bridge", "coarse", "expand", "mcs",
               "refine", "pipeline", "metrics"]) + " |", "|---|" + "---|" * 7]
     for r in results:
