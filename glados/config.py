@@ -150,7 +150,8 @@ def _cpu() -> Config:
     cfg.inputs.scene_long_side = 256
     # fewer, bolder steps than the paper's schedule (INRIA's colour rate, 10x its means rate)
     cfg.fit.lr_means = 1e-3
-    cfg.fit.lr_colour = 2.5e-3
+    cfg.fit.lr_colour = 1e-2
+    cfg.fit.lr_scales = 2e-2
     cfg.coarse.fit_steps = 150
     cfg.coarse.align_iters = 150
     cfg.coarse.align_samples = 2048
