@@ -240,7 +240,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
               "command": "glados " + " ".join(sys.argv[1:]), "preset": args.preset, "machine": machine_description(),
               "commit": commit, "wall time": f"{wall / 60:.1f} min for {len(scenes)} scenes",
               "intrinsics": "from scene.json where given (views whose K is unknown use the focal guess)"}
-    md = write_report(results, md_path, header=header, video=not args.no_video)
+    pictures = set(args.pictures_for.split(",")) if args.pictures_for is not None else None
+    if pictures is not None:
+        header["pictures"] = f"contact sheets and videos only for {', '.join(sorted(pictures)) or 'no scene'} (licences)"
+    md = write_report(results, md_path, header=header, video=not args.no_video, pictures_for=pictures)
     print(f"wrote {md} and {md.with_suffix('.json')} ({wall / 60:.1f} min)")
     return EXIT_OK
 
@@ -299,6 +302,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="report folder, or the report's .md path (images go in a folder of its name)")
     ev.add_argument("--only", help="comma-separated scene names")
     ev.add_argument("--no-video", action="store_true")
+    ev.add_argument("--pictures-for", metavar="NAMES",
+                    help="comma-separated scenes whose contact sheet and video may be written (default: all); "
+                         "for reports you publish, name only scenes whose photos you may pass on")
     _add_config_args(ev)
     ev.set_defaults(func=_cmd_eval)
 

@@ -60,3 +60,15 @@ def test_eval_writes_a_report_with_every_variant_and_its_images(tmp_path, capsys
     # the eval's sessions went where --sessions said, not beside the report
     assert any((tmp_path / "sessions").iterdir())
     assert not (tmp_path / "docs" / "room-eval-sessions").exists()
+
+
+@pytest.mark.slow
+def test_pictures_of_photos_only_for_the_scenes_named(tmp_path, capsys):
+    _write_scene(tmp_path / "scenes" / "room")
+    report = tmp_path / "out" / "report.md"
+    code = main(["--sessions", str(tmp_path / "sessions"), "eval", str(tmp_path / "scenes"), "-o", str(report.parent),
+                 "--preset", "test", "--pictures-for", "other_scene"])
+    assert code == 0, capsys.readouterr().err
+    images = {p.name for p in (tmp_path / "out" / "images").iterdir()}
+    assert images == {"room_holes.png"}  # the plot shows no photo; the sheet and the video would
+    assert "licence does not allow" in report.read_text()

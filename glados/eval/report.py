@@ -121,9 +121,13 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
-def write_report(results: list[dict[str, Any]], md: Path, *, header: dict[str, Any], video: bool = True) -> Path:
+def write_report(results: list[dict[str, Any]], md: Path, *, header: dict[str, Any], video: bool = True,
+                 pictures_for: set[str] | None = None) -> Path:
     """Writes ``md``, the same numbers as ``md.json`` and the images in a folder beside it
-    (``images/`` for ``report.md``, ``<stem>/`` for any other name)."""
+    (``images/`` for ``report.md``, ``<stem>/`` for any other name).
+
+    ``pictures_for``: the scenes whose contact sheet and path video may be written (None: all).
+    They show the input photos, which most datasets' licences forbid passing on."""
     md = Path(md)
     img_rel = "images" if md.stem == "report" else md.stem
     img_dir = md.parent / img_rel
@@ -183,13 +187,18 @@ def write_report(results: list[dict[str, Any]], md: Path, *, header: dict[str, A
         lines.append(f"Prompt: {r.get('prompt')}")
         lines.append("")
         if "full" in r and not r["full"].get("failed") and st:
-            sheet = contact_sheet(st["final"], st["path"], img_dir / f"{name}_contact.png")
+            pictures = pictures_for is None or name in pictures_for
             plot = line_plot({"coarse only": r["coarse only"]["holes_along_path"], "full": r["full"]["holes_along_path"]},
                              img_dir / f"{name}_holes.png", f"{name}: hole fraction along the path", "holes")
-            lines.append(f"![contact sheet]({img_rel}/{sheet.name})")
+            if pictures:
+                sheet = contact_sheet(st["final"], st["path"], img_dir / f"{name}_contact.png")
+                lines.append(f"![contact sheet]({img_rel}/{sheet.name})")
+            else:
+                lines.append("No contact sheet or video here: they show this scene's photos, whose licence does not "
+                             "allow passing them on. `glados eval` on your own copy writes them.")
             lines.append("")
             lines.append(f"![holes along the path]({img_rel}/{plot.name})")
-            if video:
+            if video and pictures:
                 vid = render_path_video(st["final"].gaussians, st["path"], img_dir / f"{name}_path.mp4")
                 lines.append("")
                 lines.append(f"[path video]({img_rel}/{vid.name})")
