@@ -95,3 +95,20 @@ def test_two_clients_get_their_own_sessions(app):
     s1 = c1.predict([], api_name="/use_example")[0]
     s2 = c2.predict([], api_name="/use_example")[0]
     assert s1 != s2 and (app["sessions"] / s1).is_dir() and (app["sessions"] / s2).is_dir()
+
+
+def test_a_full_queue_says_so(tmp_path):
+    """One worker, room for one waiting job: a third visitor is told the queue is full."""
+    with running_app(tmp_path / "sessions", extra=["--queue-size", "1"]) as small:
+        clients = [_client(small) for _ in range(3)]
+        sids = [c.predict([], api_name="/use_example")[0] for c in clients]
+        jobs = [c.submit(sid, "", api_name="/generate_anchors") for c, sid in zip(clients, sids)]
+        outcomes = []
+        for job in jobs:
+            try:
+                job.result(timeout=300)
+                outcomes.append("done")
+            except Exception as exc:  # gradio_client raises its own error types
+                outcomes.append(str(exc))
+    assert outcomes.count("done") >= 2, outcomes
+    assert any("full" in o.lower() for o in outcomes if o != "done"), outcomes
