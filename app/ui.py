@@ -281,8 +281,10 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
             build = gr.Button("Build scene", variant="primary", elem_id="build")
             progress = gr.HTML(_bars({}), elem_id="progress")
             with gr.Row():
-                viewer = gr.HTML(elem_id="viewer")
-                preview = gr.Image(label="Latest preview", interactive=False, elem_id="preview", height=240)
+                with gr.Column(scale=3):  # the 3D view is what the user watches; the preview is a glance
+                    viewer = gr.HTML(elem_id="viewer")
+                with gr.Column(scale=1, min_width=220):
+                    preview = gr.Image(label="Latest preview", interactive=False, elem_id="preview", height=240)
             prov = gr.Checkbox(label="Colour the Gaussians by provenance", elem_id="provenance")
             legend = gr.Markdown(elem_id="legend")
 

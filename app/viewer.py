@@ -150,7 +150,8 @@ class ViewerPool:
             port = next((p for p in self.ports if p not in used), 0)
             server = viser.ViserServer(host=self.host, port=port, verbose=False)
             server.scene.set_up_direction("-y")
-            server.gui.configure_theme(control_layout="collapsible", show_logo=False, show_share_button=False)
+            server.gui.configure_theme(control_layout="collapsible", control_width="small", show_logo=False,
+                                       show_share_button=False)
             viewer = Viewer(server=server, port=server.get_port())
             server.on_client_connect(lambda client: viewer._home_client(client))
             self._viewers[key] = viewer
