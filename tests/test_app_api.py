@@ -9,7 +9,7 @@ from PIL import Image
 from glados.io.ply import read_ply
 
 from helpers.app_server import running_app
-from helpers.images import textured, write
+from helpers.images import textured, write, write_pair
 
 pytestmark = pytest.mark.slow
 
@@ -31,8 +31,7 @@ def test_the_whole_flow_through_the_api(app, tmp_path):
     from gradio_client import handle_file
 
     c = _client(app)
-    a = write(tmp_path / "a.png", textured(320, 240, seed=91), format="PNG")
-    b = write(tmp_path / "b.png", textured(320, 240, seed=92), format="PNG")
+    a, b = write_pair(tmp_path, 320, 240, seed=91)
     sid, status, *_ = c.predict(handle_file(str(a)), handle_file(str(b)), [], api_name="/create_session")
     assert len(sid) == 22 and "Session" in status
     gallery, scores, prompt, status = c.predict(sid, "", api_name="/generate_anchors")

@@ -13,7 +13,7 @@ from PIL import Image
 from glados.io.ply import read_ply
 
 from helpers.app_server import running_app
-from helpers.images import textured, write
+from helpers.images import textured, write, write_pair
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -68,8 +68,7 @@ def _build(page):
 
 
 def test_the_whole_workflow_in_a_browser(browser, tmp_path):
-    a = write(tmp_path / "a.png", textured(320, 240, seed=101), format="PNG")
-    b = write(tmp_path / "b.png", textured(320, 240, seed=102), format="PNG")
+    a, b = write_pair(tmp_path, 320, 240, seed=101)
     with running_app(tmp_path / "sessions", BROWSER_SET) as app:
         ctx, page = _page(browser, app["url"])
         _upload(page, a, b)
@@ -171,8 +170,7 @@ def test_a_bad_upload_shows_a_message_and_leaves_no_session(browser, tmp_path):
 
 
 def test_killing_the_server_mid_build_keeps_the_finished_stages(browser, tmp_path):
-    a = write(tmp_path / "a.png", textured(320, 240, seed=131), format="PNG")
-    b = write(tmp_path / "b.png", textured(320, 240, seed=132), format="PNG")
+    a, b = write_pair(tmp_path, 320, 240, seed=131)
     sessions = tmp_path / "sessions"
     slow = BROWSER_SET + ["--set", "expand.fit_steps=400"]  # a long expansion to kill it in
     with running_app(sessions, slow) as app:

@@ -15,7 +15,7 @@ from glados.priors.classical.prompt import ClassicalPromptWriter
 from glados.geometry.panorama import default_K
 from glados.session import SessionStore
 
-from helpers.images import textured, write
+from helpers.images import textured, write_pair
 
 SCENES = ["vggt_bedroom", "tum_office_desk", "mipnerf360_kitchen", "strecha_castle_courtyard", "strecha_fountain",
           "nle_tower", "tnt_family"]
@@ -100,8 +100,7 @@ def test_every_candidate_bridges_both_views_and_broken_ones_rank_last(shared_sce
 
 
 def test_bridge_stage_in_a_session_records_scores_and_the_users_pick(tmp_path):
-    a = write(tmp_path / "a.png", textured(200, 150, seed=7), format="PNG")
-    b = write(tmp_path / "b.png", textured(200, 150, seed=8), format="PNG")
+    a, b = write_pair(tmp_path, 200, 150, seed=7)
     cfg = preset("test")
     cfg.inputs.working_long_side = 192
     session = SessionStore(tmp_path / "s").create(a, b, cfg, seed=3)

@@ -14,7 +14,7 @@ from glados.session import InputSpec, SessionStore
 from glados.splats import Provenance
 from glados.stages.common import psnr, resize_image
 
-from helpers.images import textured, write
+from helpers.images import write_pair
 
 
 def _check_views(state, min_psnr):
@@ -26,8 +26,7 @@ def _check_views(state, min_psnr):
 
 
 def test_coarse_stage_on_disjoint_made_up_photos(tmp_path):
-    a = write(tmp_path / "a.png", textured(256, 192, seed=31), format="PNG")
-    b = write(tmp_path / "b.png", textured(256, 192, seed=32), format="PNG")
+    a, b = write_pair(tmp_path, 256, 192, seed=31)
     cfg = preset("test")
     cfg.inputs.working_long_side = 256
     cfg.inputs.scene_long_side = 96
@@ -53,8 +52,7 @@ def test_coarse_stage_on_disjoint_made_up_photos(tmp_path):
 
 
 def test_a_view_without_support_is_a_registration_failure(tmp_path):
-    a = write(tmp_path / "a.png", textured(256, 192, seed=41), format="PNG")
-    b = write(tmp_path / "b.png", textured(256, 192, seed=42), format="PNG")
+    a, b = write_pair(tmp_path, 256, 192, seed=41)
     cfg = preset("test")
     cfg.inputs.working_long_side = 256
     cfg.coarse.min_matches = 10**6  # no pair can ever have that many
@@ -95,8 +93,7 @@ def test_no_anchor_ablation_fails_to_register_disjoint_photos(tmp_path):
     from glados.events import Emitter
     from glados.stages import coarse
 
-    a = write(tmp_path / "a.png", textured(256, 192, seed=51), format="PNG")
-    b = write(tmp_path / "b.png", textured(256, 192, seed=52), format="PNG")
+    a, b = write_pair(tmp_path, 256, 192, seed=51)
     cfg = preset("test")
     cfg.inputs.working_long_side = 256
     session = SessionStore(tmp_path / "s").create(a, b, cfg)

@@ -12,7 +12,7 @@ from glados.session import SessionStore
 from glados.stages import mcs as mcs_stage
 from glados.stages.expand import aligned_depth, clean_holes, pick_next_view
 
-from helpers.images import textured, write
+from helpers.images import textured, write_pair
 from helpers.tiny_models import save_tiny_lcm
 
 
@@ -78,8 +78,7 @@ def test_rectified_noise_reproduces_the_latents():
 
 
 def _scene_after_expand(tmp_path, restart: bool):
-    a = write(tmp_path / "a.png", textured(192, 144, seed=61), format="PNG")
-    b = write(tmp_path / "b.png", textured(192, 144, seed=62), format="PNG")
+    a, b = write_pair(tmp_path, 192, 144, seed=61)
     cfg = preset("test")
     cfg.inputs.working_long_side = 192
     cfg.mcs.restart = restart

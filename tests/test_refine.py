@@ -18,7 +18,7 @@ from glados.splats import Provenance
 from glados.stages.common import psnr
 from glados.stages.refine import grid_pairs, noise_schedule
 
-from helpers.images import textured, write
+from helpers.images import textured, write_pair
 from helpers.tiny_models import save_tiny_esrgan, save_tiny_sd_inpaint
 
 
@@ -120,8 +120,7 @@ def test_onnx_upscaler(tmp_path):
 
 
 def _refined_pipeline(tmp_path):
-    a = write(tmp_path / "a.png", textured(192, 144, seed=71), format="PNG")
-    b = write(tmp_path / "b.png", textured(192, 144, seed=72), format="PNG")
+    a, b = write_pair(tmp_path, 192, 144, seed=71)
     cfg = preset("test")
     cfg.inputs.working_long_side = 192
     cfg.inputs.scene_long_side = 64

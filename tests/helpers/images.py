@@ -33,3 +33,9 @@ def textured(width: int, height: int, seed: int = 0) -> np.ndarray:
 def write(path: Path, rgb: np.ndarray, **save_kwargs) -> Path:
     Image.fromarray(rgb).save(path, **save_kwargs)
     return path
+
+
+def write_pair(folder: Path, width: int, height: int, seed: int) -> tuple[Path, Path]:
+    """Two unrelated made-up photos ``a.png`` (seed) and ``b.png`` (seed + 1) in ``folder``."""
+    return (write(folder / "a.png", textured(width, height, seed=seed), format="PNG"),
+            write(folder / "b.png", textured(width, height, seed=seed + 1), format="PNG"))
