@@ -1,4 +1,4 @@
-"""numba kernels of the CPU rasteriser: binning, forward and backward compositing.
+"""numba kernels of the CPU rasteriser: compositing, forward and backward.
 
 The trick that makes a 2-core CPU fast enough: for each Gaussian in a tile, solve the
 conic's quadratic once for its row range and once per row for the x-span where
@@ -10,6 +10,7 @@ same as a whole-tile evaluation's.
 Backward walks each tile back to front, recovering the transmittance by division (as
 the CUDA kernels do) and writing gradients into one slot per (tile, Gaussian)
 intersection, so threads never share an output and no atomics are needed.
+Binning and packing live in ``_binning``; the viewer's projection in ``_project_kernel``.
 """
 
 from __future__ import annotations
@@ -19,11 +20,9 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from ._binning import P_B, P_CA, P_CB, P_CC, P_G, P_MX, P_MY, P_OP, P_R, P_Z
 from .conventions import ALPHA_MAX, ALPHA_MIN, T_MIN, TILE
 
-# Packed per-intersection record: mean (2), conic (3), opacity, colour (3), depth.
-P_MX, P_MY, P_CA, P_CB, P_CC, P_OP, P_R, P_G, P_B, P_Z = range(10)
-PACK = 10
 SPAN_PAD = 0.01  # px, so rounding never drops a pixel the alpha test would keep
 
 _F_HALF = np.float32(0.5)
@@ -33,80 +32,6 @@ _F_AMAX = np.float32(ALPHA_MAX)
 _F_AMIN = np.float32(ALPHA_MIN)
 _F_TMIN = np.float32(T_MIN)
 _LOG255 = math.log(255.0)
-
-
-@njit(cache=True)
-def bin_by_tile(means2d, radii, order, tiles_x, tiles_y):
-    """Sort (tile, Gaussian) intersections by tile, then depth.
-
-    ``order`` is the front-to-back order of the Gaussians (one argsort by depth);
-    a stable counting sort by tile then gives the same order as sorting (tile, depth)
-    keys, without an M log M sort. Returns tile_start [n_tiles+1] and the Gaussian id
-    of each intersection [M].
-    """
-    n = means2d.shape[0]
-    n_tiles = tiles_x * tiles_y
-    rect = np.zeros((n, 4), np.int32)
-    tile_start = np.zeros(n_tiles + 1, np.int64)
-    for g in range(n):
-        rx = radii[g, 0]
-        ry = radii[g, 1]
-        if rx <= 0 or ry <= 0:
-            continue
-        mx = means2d[g, 0]
-        my = means2d[g, 1]
-        x0 = min(max(0, int(math.floor((mx - rx) / TILE))), tiles_x)
-        x1 = min(max(0, int(math.ceil((mx + rx) / TILE))), tiles_x)
-        y0 = min(max(0, int(math.floor((my - ry) / TILE))), tiles_y)
-        y1 = min(max(0, int(math.ceil((my + ry) / TILE))), tiles_y)
-        rect[g, 0] = x0
-        rect[g, 1] = x1
-        rect[g, 2] = y0
-        rect[g, 3] = y1
-        for ty in range(y0, y1):
-            for tx in range(x0, x1):
-                tile_start[ty * tiles_x + tx + 1] += 1
-    for t in range(n_tiles):
-        tile_start[t + 1] += tile_start[t]
-    cursor = tile_start[:n_tiles].copy()
-    gid = np.empty(tile_start[n_tiles], np.int32)
-    for idx in range(order.shape[0]):
-        g = order[idx]
-        for ty in range(rect[g, 2], rect[g, 3]):
-            for tx in range(rect[g, 0], rect[g, 1]):
-                t = ty * tiles_x + tx
-                gid[cursor[t]] = g
-                cursor[t] += 1
-    return tile_start, gid
-
-
-@njit(parallel=True, cache=True)
-def pack(gid, means2d, conics, opacities, colors, depths):
-    """Copy each intersection's Gaussian data next to its neighbours in the tile list,
-    so the compositor streams through memory."""
-    m = gid.shape[0]
-    packed = np.empty((m, PACK), np.float32)
-    for k in prange(m):
-        g = gid[k]
-        packed[k, 0] = means2d[g, 0]
-        packed[k, 1] = means2d[g, 1]
-        packed[k, 2] = conics[g, 0]
-        packed[k, 3] = conics[g, 1]
-        packed[k, 4] = conics[g, 2]
-        packed[k, 5] = opacities[g]
-        packed[k, 6] = colors[g, 0]
-        packed[k, 7] = colors[g, 1]
-        packed[k, 8] = colors[g, 2]
-        packed[k, 9] = depths[g]
-    return packed
-
-
-def bin_and_pack(means2d, conics, opacities, colors, depths, radii, tiles_x, tiles_y):
-    """Binning plus packing: tile_start [n_tiles+1], Gaussian ids [M], packed [M,10]."""
-    visible = np.flatnonzero((radii[:, 0] > 0) & (radii[:, 1] > 0))
-    order = visible[np.argsort(depths[visible], kind="stable")]  # numpy's sort is ~7x numba's
-    tile_start, gid = bin_by_tile(means2d, radii, order, tiles_x, tiles_y)
-    return tile_start, gid, pack(gid, means2d, conics, opacities, colors, depths)
 
 
 @njit(cache=True, inline="always")
@@ -352,81 +277,3 @@ def reduce_slots(slots, gid, n):
         for c in range(10):
             out[g, c] += slots[k, c]
     return out
-
-
-@njit(parallel=True, cache=True)
-def project_forward_only(means, quats, scales, opacities, viewmat, fx, fy, cx, cy, width, height, eps2d, near, extent,
-                         out_means2d, out_conics, out_depths, out_radii):
-    """The projection of ``projection.project`` without autograd, for the viewer path."""
-    n = means.shape[0]
-    tan_x = 0.5 * width / fx
-    tan_y = 0.5 * height / fy
-    lim_xp = (width - cx) / fx + 0.3 * tan_x
-    lim_xn = cx / fx + 0.3 * tan_x
-    lim_yp = (height - cy) / fy + 0.3 * tan_y
-    lim_yn = cy / fy + 0.3 * tan_y
-    for g in prange(n):
-        out_radii[g, 0] = 0
-        out_radii[g, 1] = 0
-        px, py, pz = means[g, 0], means[g, 1], means[g, 2]
-        x = viewmat[0, 0] * px + viewmat[0, 1] * py + viewmat[0, 2] * pz + viewmat[0, 3]
-        y = viewmat[1, 0] * px + viewmat[1, 1] * py + viewmat[1, 2] * pz + viewmat[1, 3]
-        z = viewmat[2, 0] * px + viewmat[2, 1] * py + viewmat[2, 2] * pz + viewmat[2, 3]
-        out_depths[g] = z
-        if z <= near or opacities[g] < ALPHA_MIN:
-            continue
-        qw, qx, qy, qz = quats[g, 0], quats[g, 1], quats[g, 2], quats[g, 3]
-        qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        if qn < 1e-12:
-            qn = 1e-12
-        qw /= qn
-        qx /= qn
-        qy /= qn
-        qz /= qn
-        r = np.empty(9)
-        r[0] = 1 - 2 * (qy * qy + qz * qz)
-        r[1] = 2 * (qx * qy - qw * qz)
-        r[2] = 2 * (qx * qz + qw * qy)
-        r[3] = 2 * (qx * qy + qw * qz)
-        r[4] = 1 - 2 * (qx * qx + qz * qz)
-        r[5] = 2 * (qy * qz - qw * qx)
-        r[6] = 2 * (qx * qz - qw * qy)
-        r[7] = 2 * (qy * qz + qw * qx)
-        r[8] = 1 - 2 * (qx * qx + qy * qy)
-        s = (scales[g, 0], scales[g, 1], scales[g, 2])
-        A = np.empty((3, 3))
-        for i in range(3):
-            for kk in range(3):
-                A[i, kk] = (viewmat[i, 0] * r[kk] + viewmat[i, 1] * r[3 + kk] + viewmat[i, 2] * r[6 + kk]) * s[kk]
-        rz = 1.0 / z
-        tx = z * min(lim_xp, max(-lim_xn, x * rz))
-        ty = z * min(lim_yp, max(-lim_yn, y * rz))
-        j00 = fx * rz
-        j02 = -fx * tx * rz * rz
-        j11 = fy * rz
-        j12 = -fy * ty * rz * rz
-        a = eps2d
-        b = 0.0
-        c = eps2d
-        for kk in range(3):
-            t0 = j00 * A[0, kk] + j02 * A[2, kk]
-            t1 = j11 * A[1, kk] + j12 * A[2, kk]
-            a += t0 * t0
-            b += t0 * t1
-            c += t1 * t1
-        det = a * c - b * b
-        if det <= 0:
-            continue
-        mx = fx * x * rz + cx
-        my = fy * y * rz + cy
-        rx = math.ceil(extent * math.sqrt(a))
-        ry = math.ceil(extent * math.sqrt(c))
-        if mx + rx <= 0 or mx - rx >= width or my + ry <= 0 or my - ry >= height:
-            continue
-        out_means2d[g, 0] = mx
-        out_means2d[g, 1] = my
-        out_conics[g, 0] = c / det
-        out_conics[g, 1] = -b / det
-        out_conics[g, 2] = a / det
-        out_radii[g, 0] = int(rx)
-        out_radii[g, 1] = int(ry)

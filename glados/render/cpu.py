@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from . import _binning as binning
 from . import _kernels as kern
+from ._project_kernel import project_forward_only
 from . import conventions as cv
 from .projection import Projected, project
 from .types import RasterResult
@@ -22,7 +24,7 @@ class _Composite(torch.autograd.Function):
     def forward(ctx, means2d, conics, opacities, colors, depths, background, radii, width, height):  # type: ignore[override]
         tiles_x = (width + cv.TILE - 1) // cv.TILE
         tiles_y = (height + cv.TILE - 1) // cv.TILE
-        tile_start, gid, packed = kern.bin_and_pack(
+        tile_start, gid, packed = binning.bin_and_pack(
             _np32(means2d), _np32(conics), _np32(opacities), _np32(colors), _np32(depths),
             np.ascontiguousarray(radii.cpu().numpy().astype(np.int32)), tiles_x, tiles_y,
         )
@@ -42,7 +44,7 @@ class _Composite(torch.autograd.Function):
         v_rgb = _np32(v_rgb) if v_rgb is not None else np.zeros((height, width, 3), np.float32)
         v_depth = _np32(v_depth) if v_depth is not None else np.zeros((height, width), np.float32)
         v_alpha = _np32(v_alpha) if v_alpha is not None else np.zeros((height, width), np.float32)
-        slots = np.zeros((packed.shape[0], kern.PACK), np.float32)
+        slots = np.zeros((packed.shape[0], binning.PACK), np.float32)
         v_bg_tiles = np.zeros((tile_start.shape[0] - 1, 3), np.float64)
         kern.raster_backward(
             packed, tile_start, width, height, tiles_x, bg, T, last, v_rgb, v_depth, v_alpha, slots, v_bg_tiles
@@ -61,7 +63,7 @@ def _project_no_grad(means, quats, scales, opacities, viewmat, K, width, height)
     dep = np.zeros(n, np.float32)
     rad = np.zeros((n, 2), np.int32)
     Kn = K.detach().double().cpu().numpy()
-    kern.project_forward_only(
+    project_forward_only(
         _np32(means), _np32(quats), _np32(scales), _np32(opacities),
         viewmat.detach().double().cpu().numpy(), Kn[0, 0], Kn[1, 1], Kn[0, 2], Kn[1, 2],
         width, height, cv.EPS2D, cv.NEAR, cv.EXTENT, m2, con, dep, rad,
