@@ -194,7 +194,7 @@ class Pipeline:
         """Record a painted hole mask (non-zero = fill) on a view and, if the scene is
         refined already, run one refinement cycle for it now. The mask is a session
         input: re-running the refine stage replays every recorded mask in order."""
-        from .stages.refine import apply_user_mask
+        from .stages.refine import apply_user_mask, user_mask_seed
 
         mask = np.asarray(mask)
         if mask.ndim == 3:
@@ -211,7 +211,7 @@ class Pipeline:
                 return self.final_state()
             state = self.final_state()
             t0 = time.perf_counter()
-            seed = stage_seed(session.seed, "refine", 7000 + len(session.choices["masks"]))
+            seed = user_mask_seed(stage_seed(session.seed, "refine"), len(session.choices["masks"]) - 1)
             user = UserMask(camera=camera, mask=mask, id=mask_id)
             self._emit(Event("stage_started", "refine", message=f"filling the painted mask {mask_id}"))
             g, info = apply_user_mask(state, self.priors, session.config, state.gaussians, user, seed)

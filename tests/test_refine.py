@@ -169,3 +169,5 @@ def test_refine_leaves_observed_content_alone_and_user_masks_stay_local(tmp_path
     assert len(session.choices["masks"]) == 1
     replay = pipe.run_stage("refine")
     assert replay.reports["refine"]["user_masks"][0]["mask"] == info["mask"]
+    # with the same seed, so the replay is the scene the user saw after the fill
+    assert torch.equal(replay.gaussians.means, after_state.gaussians.means)

@@ -29,7 +29,7 @@ from ..state import SceneState, UserMask
 from .common import occludes_views, prune_visible_in, resize_image, view_weights
 from .expand import aligned_depth, made_by, path_cameras, supervision
 
-__all__ = ["run", "noise_schedule", "grid_pairs", "fill_view", "apply_user_mask", "SPEC"]
+__all__ = ["run", "noise_schedule", "grid_pairs", "fill_view", "apply_user_mask", "user_mask_seed", "SPEC"]
 
 
 def noise_schedule(cycles: int, start: float, end: float) -> list[float]:
@@ -139,6 +139,12 @@ def apply_user_mask(state: SceneState, priors, cfg: Config, g: Gaussians, mask: 
     return merged, {"mask": mask.id, "removed": int(drop.sum()), "added": len(new)}
 
 
+def user_mask_seed(refine_seed: int, index: int) -> int:
+    """The seed of the user's ``index``-th mask: the same whether it is filled the moment
+    it is painted or replayed when the stage runs again."""
+    return refine_seed + 7000 + index
+
+
 def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     rc = cfg.refine
     t0 = time.perf_counter()
@@ -175,7 +181,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     user = []
     for k, mask in enumerate(state.user_masks):
         emit.progress(len(schedule) + k, len(schedule) + len(state.user_masks), f"user mask {mask.id}")
-        g, info = apply_user_mask(state, priors, cfg, g, mask, state.seed + 7000 + k)
+        g, info = apply_user_mask(state, priors, cfg, g, mask, user_mask_seed(state.seed, k))
         user.append(info)
         emit.preview_gaussians(g, f"user mask {mask.id}")
     final_holes = float(np.mean([h.mean() for h in _holes(g, path, rc.hole_alpha, cfg.render_backend)]))
