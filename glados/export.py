@@ -65,6 +65,7 @@ def zip_session(session: Session, out_path: str | os.PathLike) -> Path:
     out_path = Path(out_path)
     with zipfile.ZipFile(out_path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         for p in sorted(session.path.rglob("*")):
-            if p.is_file() and p.name != ".lock" and not p.name.endswith(".tmp") and "exports" not in p.parts:
-                zf.write(p, f"{session.id}/{p.relative_to(session.path)}")
+            rel = p.relative_to(session.path)  # only the session's own exports/ is left out
+            if p.is_file() and p.name != ".lock" and not p.name.endswith(".tmp") and "exports" not in rel.parts:
+                zf.write(p, f"{session.id}/{rel}")
     return out_path

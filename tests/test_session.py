@@ -258,3 +258,19 @@ def test_user_masks_are_recorded_inputs(store, photos):
     assert mid2 == mid and np.array_equal(mask2, mask) and np.allclose(cam2.K, cam.K)
     state = pipe.load_state("refine")
     assert len(state.user_masks) == 1 and state.user_masks[0].mask.sum() == mask.sum()
+
+
+def test_the_session_zip_holds_everything_but_its_own_exports(tmp_path, photos):
+    import zipfile
+
+    from glados.export import zip_session
+
+    # a sessions root that itself lies under a folder named "exports"
+    session = SessionStore(tmp_path / "exports" / "sessions").create(*photos, preset("test"), seed=1)
+    (session.path / "exports").mkdir()
+    (session.path / "exports" / "scene.ply").write_bytes(b"not part of the session's record")
+    with zipfile.ZipFile(zip_session(session, tmp_path / "s.zip")) as zf:
+        names = set(zf.namelist())
+    assert f"{session.id}/manifest.json" in names
+    assert any(n.startswith(f"{session.id}/inputs/original_a") for n in names)
+    assert not any("/exports/" in n for n in names)
