@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import html
 import json
-from pathlib import Path
 
 import gradio as gr
 import numpy as np
@@ -23,7 +22,6 @@ from .workflow import BUILD_STAGES, EXAMPLES, Workflow
 
 __all__ = ["build_ui"]
 
-STATIC = Path(__file__).resolve().parents[1] / "static"
 EXAMPLE = EXAMPLES / "tum_office_desk"
 CAPTURE_LONG_SIDE = 256
 

@@ -25,10 +25,9 @@ CATEGORY_RGB = {"observed": (0.20, 0.55, 0.95), "anchor": (0.98, 0.70, 0.15), "g
 
 def provenance_colours(codes: torch.Tensor) -> np.ndarray:
     out = np.empty((len(codes), 3), np.float32)
-    c = codes.numpy()
-    out[c < 100] = CATEGORY_RGB["observed"]
-    out[(c >= 100) & (c < 200)] = CATEGORY_RGB["anchor"]
-    out[c >= 200] = CATEGORY_RGB["generated"]
+    out[Provenance.is_observed(codes).numpy()] = CATEGORY_RGB["observed"]
+    out[Provenance.is_anchor(codes).numpy()] = CATEGORY_RGB["anchor"]
+    out[Provenance.is_generated(codes).numpy()] = CATEGORY_RGB["generated"]
     return out
 
 

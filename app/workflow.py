@@ -5,12 +5,11 @@ The UI module turns these calls into panels and events; tests can drive them dir
 
 from __future__ import annotations
 
-import dataclasses
 import queue
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Iterator
 
 import numpy as np
 import torch
@@ -18,7 +17,7 @@ import torch
 from glados.camera import Camera, interpolate
 from glados.config import load_config
 from glados.events import Event
-from glados.export import export_scene, zip_session
+from glados.export import export_scene, latest_gaussians, zip_session
 from glados.io.artefacts import image_to_uint8
 from glados.pipeline import Pipeline
 from glados.render import render, to_uint8
@@ -166,8 +165,6 @@ class Workflow:
 
     def scene(self, session_id: str):
         """The newest finished scene and the cameras of its session (None before coarse)."""
-        from glados.export import latest_gaussians
-
         s = self.open(session_id)
         if s.status("coarse") != StageStatus.DONE:
             return None, None

@@ -36,6 +36,9 @@ def sh_to_rgb(sh_dc: torch.Tensor) -> torch.Tensor:
     return sh_dc * SH_C0 + 0.5
 
 
+GENERATED_FROM = 200  # codes from here on were made by a stage
+
+
 class Provenance:
     """Integer codes saying where a Gaussian came from.
 
@@ -66,6 +69,14 @@ class Provenance:
     @staticmethod
     def is_observed(codes: torch.Tensor) -> torch.Tensor:
         return codes < Provenance.ANCHOR
+
+    @staticmethod
+    def is_anchor(codes: torch.Tensor) -> torch.Tensor:
+        return (codes >= Provenance.ANCHOR) & (codes < GENERATED_FROM)
+
+    @staticmethod
+    def is_generated(codes: torch.Tensor) -> torch.Tensor:
+        return codes >= GENERATED_FROM
 
     @staticmethod
     def name(code: int) -> str:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import cv2
 import numpy as np
 import torch
@@ -12,17 +10,13 @@ from ..camera import Camera, rotation_angle_deg
 from ..geometry.consistency import consistency_error
 from ..optim import ssim as _ssim
 from ..render import render
-from ..splats import Gaussians, Provenance
+from ..splats import Gaussians, Provenance, rgb_to_sh
+from ..stages.common import psnr  # one PSNR for stages, tests and the report (optionally masked)
 
 __all__ = [
     "psnr", "ssim", "hole_fraction", "coverage_along", "photo_error", "rotation_error_deg", "generated_share",
     "consistency_error", "place_relative",
 ]
-
-
-def psnr(a: torch.Tensor, b: torch.Tensor) -> float:
-    mse = float(((a.float() - b.float()) ** 2).mean())
-    return float("inf") if mse == 0 else -10.0 * math.log10(mse)
 
 
 def ssim(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -90,15 +84,14 @@ def generated_share(g: Gaussians, cameras: list[Camera], backend=None) -> dict[s
     codes = g.provenance
     counts = {
         "observed": float(Provenance.is_observed(codes).float().mean()) if len(g) else 0.0,
-        "anchor": float(((codes >= 100) & (codes < 200)).float().mean()) if len(g) else 0.0,
-        "generated": float((codes >= 200).float().mean()) if len(g) else 0.0,
+        "anchor": float(Provenance.is_anchor(codes).float().mean()) if len(g) else 0.0,
+        "generated": float(Provenance.is_generated(codes).float().mean()) if len(g) else 0.0,
     }
     tint = torch.zeros(len(g), 3)
     tint[Provenance.is_observed(codes), 0] = 1
-    tint[(codes >= 100) & (codes < 200), 1] = 1
-    tint[codes >= 200, 2] = 1
-    painted = Gaussians(g.means, g.log_scales, g.quats, g.opacity_logits,
-                        ((tint - 0.5) / 0.28209479177387814)[:, None, :], g.provenance)
+    tint[Provenance.is_anchor(codes), 1] = 1
+    tint[Provenance.is_generated(codes), 2] = 1
+    painted = Gaussians(g.means, g.log_scales, g.quats, g.opacity_logits, rgb_to_sh(tint)[:, None, :], g.provenance)
     totals = torch.zeros(3)
     with torch.no_grad():
         for c in cameras:

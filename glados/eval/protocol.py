@@ -21,6 +21,8 @@ import torch
 from ..camera import Camera, trajectory
 from ..config import Config
 from ..events import Emitter
+from ..io.artefacts import image_from_uint8
+from ..io.images import load_image
 from ..pipeline import Pipeline
 from ..render import render
 from ..session import STAGES, InputSpec, SessionStore
@@ -87,9 +89,7 @@ def find_scenes(root: Path, names: list[str] | None = None) -> list[SceneData]:
 
 
 def _image(path: Path) -> torch.Tensor:
-    from ..io.images import load_image
-
-    return torch.from_numpy(load_image(path).rgb.astype(np.float32) / 255.0)
+    return image_from_uint8(load_image(path).rgb)
 
 
 def scene_metrics(state: SceneState, scene: SceneData, cfg: Config, path: list[Camera] | None = None) -> dict[str, Any]:
