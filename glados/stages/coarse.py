@@ -23,12 +23,12 @@ from ..events import Emitter
 from ..geometry.alignment import AlignPair, AlignView, global_align
 from ..geometry.depth import resize_depth
 from ..geometry.panorama import default_K
-from ..optim import Frame, fit
+from ..optim import fit
 from ..pipeline import StageSpec
 from ..render import render
 from ..splats import Gaussians, Provenance
 from ..state import SceneState
-from .common import occludes_views, resize_image, scene_size, unobserved_mask
+from .common import occludes_views, resize_image, scene_size, supervision
 
 VIEWS = ("view_a", "anchor", "view_b")
 
@@ -222,11 +222,8 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
     t2 = time.perf_counter()
     scaffold, scaffold_stats = _scaffold(images, cameras, depths, cfg)
     emit.preview_gaussians(scaffold, "coarse scaffold")
-    frames = [Frame(images["view_a"], cameras["view_a"], weight=2.0, name="view_a"),
-              Frame(images["view_b"], cameras["view_b"], weight=2.0, name="view_b")]
-    if use_anchor:  # the anchor supervises only what it adds: elsewhere it repeats the photos, resampled
-        anchor_own = unobserved_mask(scaffold, cameras["anchor"], cfg.coarse.cover_alpha, cfg.render_backend)
-        frames.append(Frame(images["anchor"], cameras["anchor"], mask=anchor_own, weight=1.0, name="anchor"))
+    # the photos always; the anchor (when used) only where it adds to them
+    frames = supervision(dataclasses.replace(state, cameras=cameras, gaussians=scaffold), cfg)
     fit_emit = emit.sub(0, 10, 10)
     # the path between the views asks to stay covered: fitting only the photos thins and
     # fades splats until cracks open in every view between them

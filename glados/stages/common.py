@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import cv2
 import numpy as np
 import torch
 
 from ..camera import Camera
+from ..optim import Frame
 
-__all__ = ["scene_size", "resize_image", "occludes_views", "psnr", "view_weights", "prune_visible_in", "unobserved_mask"]
+if TYPE_CHECKING:
+    from ..config import Config
+    from ..state import SceneState
+
+__all__ = ["scene_size", "resize_image", "occludes_views", "psnr", "view_weights", "prune_visible_in", "unobserved_mask",
+           "supervision"]
 
 
 def scene_size(size: tuple[int, int], long_side: int) -> tuple[int, int]:
@@ -85,3 +93,18 @@ def unobserved_mask(gaussians, camera: Camera, threshold: float = 0.7, backend=N
     observed = gaussians.select(Provenance.is_observed(gaussians.provenance))
     with torch.no_grad():
         return render(observed, camera, backend=backend).alpha < threshold
+
+
+def supervision(state: "SceneState", cfg: "Config") -> list[Frame]:
+    """The ground-truth views, and the anchor where it shows what they do not, as
+    fitting frames at the scene size."""
+    frames = []
+    for key, weight in (("view_a", 2.0), ("view_b", 2.0)):
+        cam = state.cameras[key]
+        frames.append(Frame(resize_image(getattr(state, key), (cam.width, cam.height)), cam, weight=weight, name=key))
+    if state.anchor is not None and "anchor" in state.cameras:
+        cam = state.cameras["anchor"]
+        own = unobserved_mask(state.gaussians, cam, cfg.coarse.cover_alpha, cfg.render_backend)
+        frames.append(Frame(resize_image(state.anchor, (cam.width, cam.height)), cam, mask=own, weight=1.0,
+                            name="anchor"))
+    return frames

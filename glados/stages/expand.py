@@ -29,7 +29,7 @@ from ..pipeline import StageSpec
 from ..render import render, render_many
 from ..splats import Gaussians, Provenance
 from ..state import SceneState
-from .common import occludes_views, prune_visible_in, resize_image, unobserved_mask
+from .common import occludes_views, prune_visible_in, supervision
 
 _K5 = np.ones((5, 5), np.uint8)
 FILLED_ALPHA = 0.95  # pixels at least this opaque count as shown by the scene
@@ -109,21 +109,6 @@ def made_by(g: Gaussians, *stages: str) -> torch.Tensor:
 
 def path_cameras(state: SceneState, n: int) -> list[Camera]:
     return trajectory(state.cameras["view_a"], state.cameras["view_b"], n)
-
-
-def supervision(state: SceneState, cfg: Config) -> list[Frame]:
-    """The ground-truth views, and the anchor where it shows what they do not, as
-    fitting frames at the scene size."""
-    frames = []
-    for key, weight in (("view_a", 2.0), ("view_b", 2.0)):
-        cam = state.cameras[key]
-        frames.append(Frame(resize_image(getattr(state, key), (cam.width, cam.height)), cam, weight=weight, name=key))
-    if state.anchor is not None and "anchor" in state.cameras:
-        cam = state.cameras["anchor"]
-        own = unobserved_mask(state.gaussians, cam, cfg.coarse.cover_alpha, cfg.render_backend)
-        frames.append(Frame(resize_image(state.anchor, (cam.width, cam.height)), cam, mask=own, weight=1.0,
-                            name="anchor"))
-    return frames
 
 
 def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:

@@ -26,7 +26,8 @@ from ..pipeline import StageSpec
 from ..render import render_many
 from ..state import SceneState
 from .common import scene_size
-from .expand import not_observed, path_cameras, supervision
+from .common import supervision
+from .expand import not_observed, path_cameras
 
 __all__ = ["run", "mcs_views", "rectified_noise", "SPEC"]
 

@@ -26,8 +26,8 @@ from ..pipeline import StageSpec
 from ..render import render
 from ..splats import Gaussians, Provenance
 from ..state import SceneState, UserMask
-from .common import occludes_views, prune_visible_in, resize_image, view_weights
-from .expand import aligned_depth, made_by, path_cameras, supervision
+from .common import occludes_views, prune_visible_in, resize_image, supervision, view_weights
+from .expand import aligned_depth, made_by, path_cameras
 
 __all__ = ["run", "noise_schedule", "grid_pairs", "fill_view", "apply_user_mask", "user_mask_seed", "SPEC"]
 
