@@ -21,6 +21,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .two_view import pixel_rays
+
 __all__ = ["AlignView", "AlignPair", "AlignResult", "global_align", "umeyama"]
 
 
@@ -75,11 +77,6 @@ def umeyama(src: np.ndarray, dst: np.ndarray, w: np.ndarray | None = None) -> tu
     s = float(np.trace(np.diag(S) @ D) / max(var, 1e-12))
     t = mu_d - s * R @ mu_s
     return s, R, t
-
-
-def _pixel_rays(w: int, h: int, K: np.ndarray) -> np.ndarray:
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    return np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T
 
 
 def _maps_of(pairs: list[AlignPair], v: int) -> list[tuple[AlignPair, np.ndarray, np.ndarray]]:
@@ -157,12 +154,12 @@ def _initialise(views, pairs, tree):
         if not flip:
             # the child's points in the parent's frame (parent's depth units) <- its own points
             s_pair = _robust_ratio(depth[parent], e.pts_i[..., 2], e.conf_i)
-            src = _pixel_rays(cv.width, cv.height, cv.K) * depth[child][..., None]
+            src = pixel_rays(cv.width, cv.height, cv.K) * depth[child][..., None]
             dst, conf = s_pair * e.pts_j, e.conf_j
         else:
             # the parent's points in the child's frame (child's units) <- the parent's own points
             s_pair = _robust_ratio(depth[child], e.pts_i[..., 2], e.conf_i)
-            src = _pixel_rays(pv.width, pv.height, pv.K) * depth[parent][..., None]
+            src = pixel_rays(pv.width, pv.height, pv.K) * depth[parent][..., None]
             dst, conf = s_pair * e.pts_j, e.conf_j
         wgt = conf.reshape(-1)
         keep = wgt > 0

@@ -12,6 +12,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .two_view import pixel_rays
+
 __all__ = ["plane_sweep_refine"]
 
 
@@ -35,8 +37,7 @@ def plane_sweep_refine(
     H, W = depth_i.shape
     gi = cv2.cvtColor(image_i, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
     gj = cv2.cvtColor(image_j, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
-    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
-    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K_i).T
+    rays = pixel_rays(W, H, K_i)
     best = np.full((H, W), -2.0, np.float32)
     best_d = depth_i.astype(np.float32).copy()
     factors = np.exp(np.linspace(-np.log1p(span), np.log1p(span), hypotheses))

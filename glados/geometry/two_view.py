@@ -15,7 +15,7 @@ import numpy as np
 
 from .panorama import rotation_from_rays
 
-__all__ = ["TwoView", "relative_geometry", "rays", "estimate_shared_focal"]
+__all__ = ["TwoView", "relative_geometry", "rays", "pixel_rays", "estimate_shared_focal"]
 
 
 @dataclass
@@ -37,6 +37,12 @@ class TwoView:
 
 def rays(pts: np.ndarray, K: np.ndarray) -> np.ndarray:
     return np.c_[pts, np.ones(len(pts))] @ np.linalg.inv(K).T
+
+
+def pixel_rays(width: int, height: int, K: np.ndarray) -> np.ndarray:
+    """Camera-frame rays (z = 1) through every pixel of a width x height image, [H,W,3]."""
+    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    return np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T
 
 
 def _project(points: np.ndarray, K: np.ndarray) -> np.ndarray:

@@ -34,7 +34,9 @@ def _fixed(dim) -> int | None:
     return int(dim) if isinstance(dim, (int, np.integer)) and int(dim) > 0 else None
 
 
-class _OnnxBase:
+class OnnxSessionModel:
+    """A model run by onnxruntime from a local file; the session is loaded once, through the manager."""
+
     def __init__(self, location: str, options: dict, cfg, manager: ModelManager):
         self.path = str(Path(location).expanduser())
         self.options = options
@@ -45,7 +47,7 @@ class _OnnxBase:
         return self.manager.get(f"onnx:{self.path}", lambda: onnx_session(self.path))
 
 
-class OnnxDepth(_OnnxBase, DepthEstimator):
+class OnnxDepth(OnnxSessionModel, DepthEstimator):
     def _input_size(self, H: int, W: int, shape) -> tuple[int, int]:
         fh, fw = _fixed(shape[2]), _fixed(shape[3])
         if fh and fw:
@@ -73,7 +75,7 @@ class OnnxDepth(_OnnxBase, DepthEstimator):
         return torch.from_numpy((1.0 / (disp + 0.05 * max(float(disp.max()), 1e-6))).astype(np.float32))
 
 
-class OnnxInpainter(_OnnxBase, Inpainter):
+class OnnxInpainter(OnnxSessionModel, Inpainter):
     """LaMa exports: inputs ``image`` (1,3,H,W) in [0,1] and ``mask`` (1,1,H,W), 1 = hole."""
 
     def inpaint(self, image, mask, prompt="", seed=0) -> torch.Tensor:

@@ -21,7 +21,7 @@ import torch
 
 from ..base import PriorError, Upscaler
 from ..manager import ModelManager
-from .onnx_models import onnx_session
+from .onnx_models import OnnxSessionModel
 from .torch_device import pick_device
 
 __all__ = ["SpandrelUpscaler", "OnnxUpscaler", "import_spandrel", "tiled"]
@@ -135,21 +135,27 @@ class SpandrelUpscaler(Upscaler):
         return _resize_to(out, H, W)  # the model's own scale may differ from the one asked
 
 
-class OnnxUpscaler(Upscaler):
+class OnnxUpscaler(OnnxSessionModel, Upscaler):
     def __init__(self, location: str, options: dict, cfg, manager: ModelManager):
-        self.path = str(Path(location).expanduser())
+        super().__init__(location, options, cfg, manager)
         self.tile = int(options.get("tile", 256))
         self.overlap = int(options.get("overlap", 16))
-        self.manager = manager
+        self._scale: int | None = None
+
+    def _model_scale(self, session, name: str) -> int:
+        """The model's own factor, from one tiny probe the first time."""
+        if self._scale is None:
+            probe = np.asarray(session.run(None, {name: np.zeros((1, 3, 8, 8), np.float32)})[0])
+            self._scale = max(1, probe.shape[-1] // 8)
+        return self._scale
 
     def upscale(self, image: torch.Tensor, factor: int) -> torch.Tensor:
         if factor == 1:
             return image.detach().cpu().float().clone()
-        session = self.manager.get(f"onnx:{self.path}", lambda: onnx_session(self.path))
+        session = self.session
         name = session.get_inputs()[0].name
         x = image.detach().float().permute(2, 0, 1)[None]
-        probe = np.asarray(session.run(None, {name: np.zeros((1, 3, 8, 8), np.float32)})[0])
-        scale = max(1, probe.shape[-1] // 8)
+        scale = self._model_scale(session, name)
 
         def run(t: torch.Tensor) -> torch.Tensor:
             return torch.from_numpy(np.asarray(session.run(None, {name: t.numpy().astype(np.float32)})[0])).clamp(0, 1)

@@ -24,7 +24,7 @@ import torch
 from ...geometry.depth import align_scale_shift, densify_edge_aware, resize_depth
 from ...geometry.matching import Features, match, sift, to_uint8_rgb, verify
 from ...geometry.panorama import default_K
-from ...geometry.two_view import TwoView, estimate_shared_focal, rays, relative_geometry
+from ...geometry.two_view import TwoView, estimate_shared_focal, pixel_rays, rays, relative_geometry
 from ..base import PairPointmaps, PointmapModel
 from .depth import popup_depth
 
@@ -197,9 +197,9 @@ class ClassicalPointmaps(PointmapModel):
 
         Hi, Wi = depth_i.shape
         Hj, Wj = img_j.shape[:2]
-        dist_i = depth_i * np.linalg.norm(_pixel_rays(Wi, Hi, K_i), axis=-1)
+        dist_i = depth_i * np.linalg.norm(pixel_rays(Wi, Hi, K_i), axis=-1)
         dist_j, seen = warp_rotation(dist_i.astype(np.float32), K_i, np.eye(3), K_j, R, (Wj, Hj), cv2.INTER_NEAREST)
-        z_j = dist_j / np.linalg.norm(_pixel_rays(Wj, Hj, K_j), axis=-1)
+        z_j = dist_j / np.linalg.norm(pixel_rays(Wj, Hj, K_j), axis=-1)
         prior = self._prior(img_j, K_j)
         if not seen.any():
             return prior
@@ -274,12 +274,7 @@ class ClassicalPointmaps(PointmapModel):
             dj = dj * float(np.median(dist_i / np.maximum(dist_j, 1e-9)))
             ci = self._confidence((Hi, Wi), geo.pts_i, 0.05, 0.6)
             cj = self._confidence((Hj, Wj), geo.pts_j, 0.05, 0.6)
-        Pi = (_pixel_rays(Wi, Hi, Ki) * di[..., None]).astype(np.float32)
-        Xj_cam = _pixel_rays(Wj, Hj, Kj) * dj[..., None]
+        Pi = (pixel_rays(Wi, Hi, Ki) * di[..., None]).astype(np.float32)
+        Xj_cam = pixel_rays(Wj, Hj, Kj) * dj[..., None]
         Pj = ((Xj_cam - geo.t) @ geo.R).astype(np.float32)  # j's camera frame -> i's
         return PairPointmaps(Pi, Pj, ci, cj, info)
-
-
-def _pixel_rays(w: int, h: int, K: np.ndarray) -> np.ndarray:
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    return np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T
