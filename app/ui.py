@@ -25,6 +25,7 @@ __all__ = ["build_ui"]
 EXAMPLE = EXAMPLES / "tum_office_desk"
 CAPTURE_LONG_SIDE = 256
 
+UPLOAD_FIRST = "Upload two photos of one place (they need not overlap), or use the example."
 URL_JS = """(sid) => { if (sid) { const u = new URL(window.location); u.searchParams.set('session', sid);
  window.history.replaceState(null, '', u); } return []; }"""
 OPEN_JS = """(sid) => { if (sid) { const u = new URL(window.location); u.searchParams.set('session', sid);
@@ -95,10 +96,11 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         sid = (request.query_params.get("session") or "").strip()
         html = viewer_html(request)
         choices = [r for r in (recent or []) if isinstance(r, str)]
-        empty = (sid, html, "Upload two photos of one place (they need not overlap), or use the example.",
-                 None, None, "", [], "", gr.Dropdown(choices=choices))
         if not sid:
-            return ("",) + empty[1:]
+            # Leave the session, status and upload components alone: a visitor may have uploaded
+            # photos (or started a session) while this load, which starts a viewer, was running.
+            skip = gr.skip()
+            return (skip, html, skip, skip, skip, skip, skip, skip, gr.Dropdown(choices=choices))
         try:
             workflow.open(sid)
         except (InvalidSessionId, SessionError) as exc:
@@ -249,7 +251,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         recent = gr.BrowserState([], storage_key="glados-recent-sessions")
         gr.Markdown("# GLADOS\nTwo photos of one place that share no pixels in, one 3D Gaussian Splatting "
                     "scene out: it reproduces both photos and fills the space between them.", elem_id="title")
-        status = gr.Markdown(elem_id="status")
+        status = gr.Markdown(UPLOAD_FIRST, elem_id="status")
 
         with gr.Group(elem_id="panel-inputs"):
             gr.Markdown("### 1 · Photos")

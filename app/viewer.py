@@ -134,6 +134,8 @@ class ViewerPool:
     """Viser servers by key (a browser tab), on ports from a range."""
 
     def __init__(self, host: str = "127.0.0.1", ports: range = range(8100, 8164)):
+        import viser  # noqa: F401  (seconds on a cold start: paid at launch, not by the first visitor's page)
+
         self.host = host
         self.ports = ports
         self._viewers: dict[str, Viewer] = {}

@@ -50,14 +50,31 @@ def _session_of(page) -> str:
     return m.group(1)
 
 
+EARLY_START = "Upload both photos first"
+_TOASTS = "[...document.querySelectorAll('.toast-body')].map(t => t.textContent)"
+
+
 def _upload(page, a: Path, b: Path):
     page.set_input_files("#view-a input[type=file]", str(a))
-    page.locator("#view-a img").first.wait_for(timeout=30_000)  # one upload at a time, each landed
+    page.locator("#view-a img").first.wait_for(timeout=60_000)  # one upload at a time, each landed
     page.set_input_files("#view-b input[type=file]", str(b))
-    page.locator("#view-b img").first.wait_for(timeout=30_000)
-    page.wait_for_timeout(1500)  # the preview shows before the component's value is updated
-    page.click("#start")
-    page.wait_for_function("() => /session=/.test(location.search)", timeout=60_000)
+    page.locator("#view-b img").first.wait_for(timeout=60_000)
+    # The preview shows before the component's value reaches the server; a Start pressed in
+    # that gap is answered, as a user would see it, "Upload both photos first": press again.
+    for _ in range(6):
+        page.wait_for_timeout(750)
+        early = sum(EARLY_START in t for t in page.evaluate(f"() => {_TOASTS}"))
+        page.click("#start")
+        try:
+            page.wait_for_function(
+                f"""() => /session=/.test(location.search)
+                    || {_TOASTS}.filter(t => t.includes({EARLY_START!r})).length > {early}""", timeout=60_000)
+        except Exception as exc:  # say what the page showed, not just that it timed out
+            raise AssertionError(f"no session after Start: status={page.locator('#status').inner_text()!r}, "
+                                 f"toasts={page.evaluate(f'() => {_TOASTS}')}") from exc
+        if "session=" in page.url:
+            return
+    raise AssertionError("the uploads never reached the server: Start kept asking for both photos")
 
 
 def _build(page):
@@ -146,6 +163,29 @@ def test_two_visitors_never_share_a_session(browser, tmp_path):
         assert (app["sessions"] / s2 / "inputs" / "original_a.png").read_bytes() == pairs[1][0].read_bytes()
         c1.close()
         c2.close()
+
+
+def test_photos_uploaded_while_the_page_still_loads_are_kept(browser, tmp_path):
+    # The page-load handler starts this tab's viewer; it must not clear what was uploaded meanwhile.
+    a, b = write_pair(tmp_path, 320, 240, seed=141)
+    with running_app(tmp_path / "sessions", BROWSER_SET, module="helpers.slow_viewer_app") as app:
+        ctx = browser.new_context(viewport={"width": 1400, "height": 2600})
+        page = ctx.new_page()
+        page.goto(app["url"])
+        page.wait_for_selector("#start")
+        page.set_input_files("#view-a input[type=file]", str(a))
+        page.locator("#view-a img").first.wait_for(timeout=30_000)
+        page.set_input_files("#view-b input[type=file]", str(b))
+        page.locator("#view-b img").first.wait_for(timeout=30_000)
+        assert page.locator("#viser-frame").count() == 0, "the load finished before the uploads: no race tested"
+        page.wait_for_selector("#viser-frame", timeout=60_000)
+        page.wait_for_timeout(1000)
+        assert page.locator("#view-a img").count() == 1 and page.locator("#view-b img").count() == 1
+        page.click("#start")
+        page.wait_for_function("() => /session=/.test(location.search)", timeout=30_000)
+        sid = _session_of(page)
+        assert (app["sessions"] / sid / "inputs" / "original_a.png").read_bytes() == a.read_bytes()
+        ctx.close()
 
 
 def test_a_bad_upload_shows_a_message_and_leaves_no_session(browser, tmp_path):

@@ -40,11 +40,13 @@ def _free(port: int) -> bool:
 
 
 @contextmanager
-def running_app(sessions: Path, extra: list[str] | None = None, port: int | None = None) -> Iterator[dict]:
+def running_app(sessions: Path, extra: list[str] | None = None, port: int | None = None,
+                module: str = "app.main") -> Iterator[dict]:
     port = port or free_port()
     lo, hi = free_range()
-    env = dict(os.environ, GRADIO_ANALYTICS_ENABLED="False", PYTHONPATH=str(ROOT), HF_HUB_OFFLINE="1")
-    cmd = [sys.executable, "-m", "app.main", "--port", str(port), "--viser-ports", f"{lo}-{hi}",
+    path = os.pathsep.join([str(ROOT), str(ROOT / "tests")])  # tests/ for app variants in helpers
+    env = dict(os.environ, GRADIO_ANALYTICS_ENABLED="False", PYTHONPATH=path, HF_HUB_OFFLINE="1")
+    cmd = [sys.executable, "-m", module, "--port", str(port), "--viser-ports", f"{lo}-{hi}",
            "--sessions", str(sessions), *APP_ARGS, *(extra or [])]
     log = open(sessions.parent / f"app-{port}.log", "w")
     t0 = time.perf_counter()
@@ -63,6 +65,11 @@ def running_app(sessions: Path, extra: list[str] | None = None, port: int | None
         else:
             raise RuntimeError("the app did not answer in 90 s")
         yield {"url": url, "proc": proc, "port": port, "startup_s": time.perf_counter() - t0, "sessions": sessions}
+    except BaseException:
+        # pytest shows a failing test's stdout: the app's own log says what the server saw
+        log.flush()
+        print(f"--- app log (port {port}) ---\n{(sessions.parent / f'app-{port}.log').read_text()[-4000:]}")
+        raise
     finally:
         if proc.poll() is None:
             proc.terminate()
