@@ -8,6 +8,7 @@ camera poses read from the browser are in the scene's own coordinates.
 
 from __future__ import annotations
 
+import importlib
 import threading
 from dataclasses import dataclass, field
 
@@ -134,8 +135,9 @@ class ViewerPool:
     """Viser servers by key (a browser tab), on ports from a range."""
 
     def __init__(self, host: str = "127.0.0.1", ports: range = range(8100, 8164)):
-        import viser  # noqa: F401  (seconds on a cold start: paid at launch, not by the first visitor's page)
-
+        # viser takes seconds to import on a cold start: begin now, beside the launch, so that
+        # the first visitor's page load does not wait for it.
+        threading.Thread(target=importlib.import_module, args=("viser",), daemon=True).start()
         self.host = host
         self.ports = ports
         self._viewers: dict[str, Viewer] = {}
