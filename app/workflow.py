@@ -6,6 +6,7 @@ The UI module turns these calls into panels and events; tests can drive them dir
 from __future__ import annotations
 
 import queue
+from collections import OrderedDict
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +18,8 @@ import torch
 from glados.camera import Camera, interpolate
 from glados.config import load_config
 from glados.events import Event
-from glados.export import export_scene, latest_gaussians, zip_session
+from glados.export import export_scene, latest_gaussians_path, zip_session
+from glados.io.ply import read_ply
 from glados.io.artefacts import image_to_uint8
 from glados.pipeline import Pipeline
 from glados.render import render, to_uint8
@@ -27,6 +29,7 @@ __all__ = ["Workflow", "BuildProgress", "EXAMPLES"]
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "static" / "examples"
 BUILD_STAGES = ("coarse", "expand", "mcs", "refine")
+SCENE_CACHE_SIZE = 8  # scenes of the most recently viewed sessions kept in memory
 
 
 @dataclass
@@ -50,6 +53,8 @@ class Workflow:
         self.prior_specs = priors or []
         self._priors = None
         self._priors_lock = threading.Lock()
+        self._scenes: OrderedDict[str, tuple] = OrderedDict()  # session id -> (file key, gaussians, cameras)
+        self._scenes_lock = threading.Lock()
 
     # --- priors are shared by every session of the process (models load once) --------------
     @property
@@ -164,12 +169,28 @@ class Workflow:
         yield BuildProgress(dict(fractions), error or "the scene is built", done=error is None, error=error)
 
     def scene(self, session_id: str):
-        """The newest finished scene and the cameras of its session (None before coarse)."""
+        """The newest finished scene and the cameras of its session (None before coarse).
+
+        One capture asks for it three times and the viewer once more: the PLY is read once per
+        change of the file and shared, so callers must not modify what they get.
+        """
         s = self.open(session_id)
         if s.status("coarse") != StageStatus.DONE:
             return None, None
-        g, _ = latest_gaussians(s)
-        return g, s.read_outputs("coarse")["cameras"]
+        path, _ = latest_gaussians_path(s)
+        st = path.stat()
+        key = (str(path), st.st_mtime_ns, st.st_size, s.stage("coarse").get("run"))
+        with self._scenes_lock:
+            hit = self._scenes.get(session_id)
+            if hit is not None and hit[0] == key:
+                self._scenes.move_to_end(session_id)
+                return hit[1], hit[2]
+        g, cams = read_ply(path), s.read_output("coarse", "cameras")
+        with self._scenes_lock:
+            self._scenes[session_id] = (key, g, cams)
+            while len(self._scenes) > SCENE_CACHE_SIZE:
+                self._scenes.popitem(last=False)
+        return g, cams
 
     def path_camera(self, session_id: str, t: float) -> Camera:
         """The camera a fraction ``t`` of the way from view A to view B."""

@@ -13,23 +13,29 @@ from .io.splat import write_splat
 from .session import STAGES, Session, SessionError, StageStatus
 from .splats import Gaussians
 
-__all__ = ["latest_gaussians", "export_scene", "zip_session", "scene_cameras"]
+__all__ = ["latest_gaussians", "latest_gaussians_path", "export_scene", "zip_session", "scene_cameras"]
+
+
+def latest_gaussians_path(session: Session) -> tuple[Path, str]:
+    """The PLY of the last finished stage that produced Gaussians, and that stage's name."""
+    for name in reversed(STAGES):
+        if session.status(name) == StageStatus.DONE:
+            path = session.output_path(name, "gaussians")
+            if path is not None and path.is_file():
+                return path, name
+    raise SessionError(f"session {session.id} has no scene yet: run at least the coarse stage")
 
 
 def latest_gaussians(session: Session) -> tuple[Gaussians, str]:
     """The Gaussians of the last finished stage that produced any, and that stage's name."""
     from .io.ply import read_ply
 
-    for name in reversed(STAGES):
-        if session.status(name) == StageStatus.DONE:
-            path = session.output_path(name, "gaussians")
-            if path is not None and path.is_file():
-                return read_ply(path), name
-    raise SessionError(f"session {session.id} has no scene yet: run at least the coarse stage")
+    path, name = latest_gaussians_path(session)
+    return read_ply(path), name
 
 
 def scene_cameras(session: Session) -> list[tuple[str, Camera]]:
-    cams = session.read_outputs("coarse").get("cameras") or {}
+    cams = session.read_output("coarse", "cameras") or {}
     names = {"view_a": session.manifest["inputs"]["view_a"]["original_name"],
              "view_b": session.manifest["inputs"]["view_b"]["original_name"]}
     order = sorted(cams, key=lambda k: (k not in names, k != "view_a", k))  # the photos first, A then B
@@ -48,7 +54,7 @@ def export_scene(session: Session, out_dir: str | os.PathLike, *, video: bool = 
     if cams:
         paths["cameras"] = write_cameras_json(out / "cameras.json", cams)
     if video:
-        cam_map = dict(session.read_outputs("coarse").get("cameras") or {})
+        cam_map = dict(session.read_output("coarse", "cameras") or {})
         if "view_a" not in cam_map or "view_b" not in cam_map:
             raise SessionError("a video needs the coarse stage's cameras")
         from .io.video import render_path_video

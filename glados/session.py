@@ -249,6 +249,13 @@ class Session:
         folder = self.path / "stages" / name / st["run"]
         return {f: read_field(folder, entry) for f, entry in st["outputs"].items()}
 
+    def read_output(self, name: str, field: str) -> Any:
+        """One output field of a stage's current run (None if it has none)."""
+        st = self.stage(name)
+        if not st.get("run") or field not in st.get("outputs", {}):
+            return None
+        return read_field(self.path / "stages" / name / st["run"], st["outputs"][field])
+
     def output_path(self, name: str, field: str) -> Path | None:
         st = self.stage(name)
         if not st.get("run") or field not in st.get("outputs", {}):
