@@ -82,6 +82,10 @@ class MCSConfig:
     blend: float = 0.7               # w: weight of the rectified noise
     gt_weight: float | None = None   # ground-truth frames weighted x this (None: x n_views)
     restart: bool = False            # each step restarts from the pre-MCS scene
+    # The photos are a hard constraint: a Gaussian whose blending weights in a photo sum to
+    # more than this many pixels (before or after a fusion fit) keeps its pre-MCS parameters.
+    # None turns the guard off (the paper's plain fusion, which moves the photos' edges).
+    photo_guard: float | None = 0.05
     enabled: bool = True
 
 

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from glados.config import load_config, preset
+from glados.events import Emitter
 from glados.pipeline import Pipeline
 from glados.priors import build_priors
 from glados.priors.classical.denoiser import ClassicalDenoiser, lcm_timesteps
@@ -12,6 +13,7 @@ from glados.session import SessionStore
 from glados.stages import mcs as mcs_stage
 from glados.stages.expand import aligned_depth, clean_holes, pick_next_view
 
+from conftest import random_gaussians
 from helpers.images import textured, write_pair
 from helpers.tiny_models import save_tiny_lcm
 
@@ -77,11 +79,12 @@ def test_rectified_noise_reproduces_the_latents():
     assert torch.allclose(eps / eps.std(), raw / raw.std(), atol=1e-5)
 
 
-def _scene_after_expand(tmp_path, restart: bool):
+def _scene_after_expand(tmp_path, restart: bool, photo_guard: float | None = 0.05):
     a, b = write_pair(tmp_path, 192, 144, seed=61)
     cfg = preset("test")
     cfg.inputs.working_long_side = 192
     cfg.mcs.restart = restart
+    cfg.mcs.photo_guard = photo_guard
     cfg.mcs.start_step = 3
     session = SessionStore(tmp_path / f"s{int(restart)}").create(a, b, cfg, seed=2)
     pipe = Pipeline(session)
@@ -91,7 +94,7 @@ def _scene_after_expand(tmp_path, restart: bool):
 
 @pytest.mark.parametrize("restart", [True, False])
 def test_mcs_restart_or_accumulate(tmp_path, monkeypatch, restart):
-    pipe = _scene_after_expand(tmp_path, restart)
+    pipe = _scene_after_expand(tmp_path, restart, photo_guard=None)  # (the guard hands on restored copies)
     starts = []
     real_fit = mcs_stage.fit
 
@@ -133,3 +136,38 @@ def test_lcm_adapter_takes_one_scheduler_step_per_timestep_for_the_batch(tmp_pat
         assert den.scheduler.step_index == len(den.scheduler.timesteps) - len(steps) + k + 1
     assert den.step_calls == len(steps)  # not one per view
     assert den.decode(lat).shape == (3, 32, 32, 3)
+
+
+def test_mcs_leaves_what_the_photos_show_as_it_was(tmp_path):
+    from glados.render import render
+
+    pipe = _scene_after_expand(tmp_path, restart=False)
+    state = pipe.load_state("mcs")
+    cfg = pipe.session.config
+    photos = [state.cameras["view_a"], state.cameras["view_b"]]
+
+    def photo_renders(g):
+        with torch.no_grad():
+            return [render(g, cam, backend=cfg.render_backend).rgb for cam in photos]
+
+    before = photo_renders(state.gaussians)
+    guarded = mcs_stage.run(state, pipe.priors, cfg, Emitter("mcs"))
+    cfg.mcs.photo_guard = None
+    plain = mcs_stage.run(state, pipe.priors, cfg, Emitter("mcs"))
+    moved_plain = max(float((x - y).abs().max()) for x, y in zip(photo_renders(plain.gaussians), before))
+    moved_guarded = max(float((x - y).abs().max()) for x, y in zip(photo_renders(guarded.gaussians), before))
+    assert moved_plain > 0.02  # without the guard, fusion changes the photos' edges
+    assert moved_guarded < 2 / 255 and moved_guarded < 0.25 * moved_plain
+    changed = (guarded.gaussians.sh != state.gaussians.sh).any(-1).any(-1)
+    assert changed.any()  # MCS still fits what the photos do not see
+    assert guarded.reports["mcs"]["photo_guard"] == 0.05
+
+
+def test_restore_puts_back_only_the_flagged_gaussians():
+    before, after = random_gaussians(50, seed=1), random_gaussians(50, seed=2)
+    which = torch.zeros(50, dtype=torch.bool)
+    which[[3, 7, 40]] = True
+    out = mcs_stage.restore(after, before, which)
+    for name in ("means", "log_scales", "quats", "opacity_logits", "sh"):
+        got, b, a = getattr(out, name), getattr(before, name), getattr(after, name)
+        assert torch.equal(got[which], b[which]) and torch.equal(got[~which], a[~which])

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from glados.camera import look_at
-from glados.render import camera_tensors, render
+from glados.render import blend_weights, camera_tensors, render
 from glados.render.projection import project
 from glados.splats import Gaussians
 
@@ -107,6 +107,24 @@ def test_opaque_front_splat_hides_what_is_behind():
     centre = out.rgb[16, 16]
     assert centre[0] > 0.95 and centre[2] < 0.05  # alpha clamp 0.99 lets ~1% through
     assert out.depth[16, 16] == pytest.approx(2.0, rel=0.05)
+
+
+@pytest.mark.parametrize("backend", ["cpu", "reference"])
+def test_blend_weights_add_up_to_the_alpha_and_follow_occlusion(backend):
+    g = random_gaussians(800, seed=3)
+    g.sh[:, 0] = -5.0  # colours clamped to black: the weights must not depend on them
+    cam = look_at((0, 0, 0), (0, 0, 1), width=64, height=48)
+    w = blend_weights(g, cam, backend=backend)
+    assert w.shape == (len(g),) and (w >= 0).all()
+    assert float(w.sum()) == pytest.approx(float(render(g, cam, backend=backend).alpha.sum()), rel=1e-4)
+    # an opaque splat in front takes most of the weight of a smaller one behind it
+    two = Gaussians.from_params(torch.tensor([[0.0, 0.0, 2.0], [0.0, 0.0, 4.0]]),
+                                torch.tensor([[0.5, 0.5, 0.01], [0.5, 0.5, 0.01]]),
+                                torch.tensor([[1.0, 0, 0], [0, 0, 1.0]]), torch.tensor([0.999, 0.999]))
+    small = look_at((0, 0, 0), (0, 0, 1), width=32, height=32, fov_y_deg=40)
+    front, back = blend_weights(two, small, backend=backend).tolist()
+    (alone,) = blend_weights(two.select(torch.tensor([1])), small, backend=backend).tolist()
+    assert front > 50 and back < 0.2 * alone
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="the gsplat backend needs a CUDA GPU; none on this machine")

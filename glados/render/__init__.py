@@ -21,7 +21,7 @@ from . import conventions
 from .sh import eval_sh
 from .types import RasterResult, RenderOutput
 
-__all__ = ["render", "render_many", "RenderOutput", "available_backends", "default_backend", "conventions"]
+__all__ = ["render", "render_many", "blend_weights", "RenderOutput", "available_backends", "default_backend", "conventions"]
 
 Backend = Callable[..., RasterResult]
 
@@ -125,6 +125,28 @@ def render(
 def render_many(gaussians: Gaussians, cameras: list[Camera], background=None, backend: str | None = None) -> list[RenderOutput]:
     """Forward-only renders of several cameras (the viewer / evaluation path)."""
     return [render(gaussians, cam, background, backend=backend) for cam in cameras]
+
+
+def blend_weights(gaussians: Gaussians, camera: Camera, *, backend: str | None = None) -> torch.Tensor:
+    """[N] How many pixels' worth each Gaussian makes of the render from ``camera``: the sum
+    over pixels of its blending weight alpha * T (they add up to the render's alpha sum).
+
+    Read off the gradient of the image with respect to a per-Gaussian colour, so it is exact
+    whatever the Gaussians' own colours are (and uses the same backend as the render).
+    """
+    n = len(gaussians)
+    if n == 0:
+        return torch.zeros(0)
+    device = gaussians.device
+    viewmat, K = camera_tensors(camera, device)
+    colours = torch.zeros(n, 3, device=device, requires_grad=True)
+    with torch.no_grad():
+        params = (gaussians.means.detach(), gaussians.quats.detach(), gaussians.scales().detach(),
+                  gaussians.opacities().detach())
+    res = _backend(backend or default_backend())(*params, colours, viewmat, K, camera.width, camera.height,
+                                                 torch.zeros(3, device=device))
+    (grad,) = torch.autograd.grad(res.rgb[..., 0].sum(), colours)
+    return grad[:, 0].detach()
 
 
 def to_uint8(image: torch.Tensor) -> np.ndarray:

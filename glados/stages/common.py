@@ -10,12 +10,13 @@ import torch
 
 from ..camera import Camera
 from ..optim import Frame
+from ..render import blend_weights
 
 if TYPE_CHECKING:
     from ..config import Config
     from ..state import SceneState
 
-__all__ = ["scene_size", "resize_image", "occludes_views", "psnr", "view_weights", "prune_visible_in", "unobserved_mask",
+__all__ = ["scene_size", "resize_image", "occludes_views", "psnr", "prune_visible_in", "unobserved_mask",
            "supervision"]
 
 
@@ -57,20 +58,6 @@ def psnr(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> 
     return float("inf") if mse == 0 else -10.0 * float(np.log10(mse))
 
 
-def view_weights(gaussians, camera: Camera, backend=None) -> torch.Tensor:
-    """How many pixels' worth each Gaussian contributes to the render from ``camera``
-    (the sum of its blending weights alpha * T, read off the colour gradient)."""
-    from ..render import render
-    from ..splats import SH_C0, Gaussians
-
-    sh = gaussians.sh.detach().clone().requires_grad_(True)
-    g = Gaussians(gaussians.means.detach(), gaussians.log_scales.detach(), gaussians.quats.detach(),
-                  gaussians.opacity_logits.detach(), sh, gaussians.provenance)
-    render(g, camera, backend=backend).rgb.sum().backward()
-    # d(sum rgb)/d(sh_dc) = C0 * sum of weights per channel (where the colour is not clamped)
-    return (sh.grad[:, 0, :].sum(-1) / (3 * SH_C0)).detach()
-
-
 def prune_visible_in(gaussians, cameras: list[Camera], which: torch.Tensor, max_weight: float = 0.25, backend=None):
     """Drop the Gaussians flagged in ``which`` that show in any of ``cameras`` (the
     ground-truth views: generated content must not paint over a photo). Splats whose
@@ -79,7 +66,7 @@ def prune_visible_in(gaussians, cameras: list[Camera], which: torch.Tensor, max_
     for cam in cameras:
         uv, z = cam.project(gaussians.means.detach().numpy().astype(np.float64))
         inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= cam.width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= cam.height - 1)
-        visible |= (view_weights(gaussians, cam, backend) > max_weight) & torch.from_numpy(inside)
+        visible |= (blend_weights(gaussians, cam, backend=backend) > max_weight) & torch.from_numpy(inside)
     drop = which & visible
     return gaussians.select(~drop), int(drop.sum())
 

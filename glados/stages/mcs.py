@@ -7,6 +7,9 @@ fused scene is rendered again, and its renders turned back into a corrected nois
 ``eps_rect = (x_t - sqrt(a_t) z_rect) / sqrt(1 - a_t)`` (rescaled to the spread of the
 predicted noise) that is blended with the prediction, ``(1 - w) eps_pred + w eps_rect``,
 before the scheduler steps. Every view then moves towards what one scene can show.
+
+The fusion fits may not change what the photos show: after each fit, every Gaussian that
+shows in a photo (before MCS or after the fit) gets its pre-MCS parameters back.
 """
 
 from __future__ import annotations
@@ -23,13 +26,14 @@ from ..events import Emitter
 from ..geometry.consistency import consistency_error
 from ..optim import Frame, fit
 from ..pipeline import StageSpec
-from ..render import render_many
+from ..render import blend_weights, render_many
+from ..splats import Gaussians
 from ..state import SceneState
 from .common import scene_size
 from .common import supervision
 from .expand import not_observed, path_cameras
 
-__all__ = ["run", "mcs_views", "rectified_noise", "SPEC"]
+__all__ = ["run", "mcs_views", "rectified_noise", "seen_by", "restore", "SPEC"]
 
 
 def mcs_views(state: SceneState, n: int, long_side: int) -> list[Camera]:
@@ -44,6 +48,27 @@ def rectified_noise(noisy: torch.Tensor, z_rect: torch.Tensor, eps_pred: torch.T
     rescaled to the standard deviation of the predicted noise."""
     eps = (noisy - np.sqrt(alpha_bar) * z_rect) / np.sqrt(1.0 - alpha_bar)
     return eps * (eps_pred.std() / eps.std().clamp_min(1e-8))
+
+
+def seen_by(g: Gaussians, cameras: list[Camera], threshold: float, backend=None) -> torch.Tensor:
+    """[N] bool: the Gaussians whose blending weights in any of ``cameras`` sum to more than
+    ``threshold`` pixels."""
+    seen = torch.zeros(len(g), dtype=torch.bool)
+    for cam in cameras:
+        seen |= blend_weights(g, cam, backend=backend) > threshold
+    return seen
+
+
+def restore(fitted: Gaussians, before: Gaussians, which: torch.Tensor) -> Gaussians:
+    """``fitted`` with the Gaussians flagged in ``which`` set back to ``before`` (same N)."""
+    def pick(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        return torch.where(which.view(-1, *([1] * (a.ndim - 1))), b, a)
+
+    return dataclasses.replace(fitted, means=pick(fitted.means, before.means),
+                               log_scales=pick(fitted.log_scales, before.log_scales),
+                               quats=pick(fitted.quats, before.quats),
+                               opacity_logits=pick(fitted.opacity_logits, before.opacity_logits),
+                               sh=pick(fitted.sh, before.sh))
 
 
 def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
@@ -68,6 +93,9 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     latents = np.sqrt(ab0) * z + np.sqrt(1 - ab0) * torch.randn(z.shape, generator=gen)
     base = state.gaussians
     g = base
+    photos = [state.cameras["view_a"], state.cameras["view_b"]]
+    guard = mc.photo_guard
+    seen_before = seen_by(base, photos, guard, cfg.render_backend) if guard is not None else None
     history = []
     for k, t in enumerate(steps):
         emit.progress(k, len(steps), f"MCS step {k + 1}/{len(steps)} (t={t})")
@@ -75,7 +103,13 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         clean = den.decode(x0)
         frames = gt + [Frame(clean[i].float().contiguous(), cam, weight=1.0, name=f"mcs{i}") for i, cam in enumerate(views)]
         start = base if mc.restart else g
-        g, rep = fit(start, frames, cfg.fit_config(mc.fit_steps, seed=state.seed + k), trainable=not_observed(start))
+        fit_cfg = cfg.fit_config(mc.fit_steps, seed=state.seed + k, densify=False)  # one-to-one, for the guard
+        free = not_observed(base) if seen_before is None else not_observed(base) & ~seen_before
+        g, rep = fit(start, frames, fit_cfg, trainable=free)
+        restored = 0
+        if seen_before is not None:  # what moved into a photo's view goes back to where it was
+            back = free & seen_by(g, photos, guard, cfg.render_backend)
+            g, restored = restore(g, base, back), int(back.sum())
         with torch.no_grad():
             fused = torch.stack([o.rgb.clamp(0, 1) for o in render_many(g, views, backend=cfg.render_backend)])
         ab = den.alpha_bar(t)
@@ -84,12 +118,12 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         latents = den.step(eps, t, latents, k, gen)
         emit.preview_gaussians(g, f"MCS step {k + 1}")
         emit.preview_image((fused[0].numpy() * 255).astype(np.uint8), f"MCS view 0 after step {k + 1}")
-        history.append({"t": int(t), "fit_loss": rep.losses[-1] if rep.losses else None})
+        history.append({"t": int(t), "fit_loss": rep.losses[-1] if rep.losses else None, "restored": restored})
     after = consistency_error(g, check, cfg.render_backend)
     emit.progress(len(steps), len(steps), f"consistency error {before:.4f} -> {after:.4f}")
     report = {
         "views": len(views), "timesteps": [int(t) for t in steps], "blend": mc.blend, "restart": mc.restart,
-        "fit_steps_per_step": mc.fit_steps, "gt_weight": gt_weight, "steps": history,
+        "fit_steps_per_step": mc.fit_steps, "gt_weight": gt_weight, "photo_guard": guard, "steps": history,
         "consistency_error": {"before": round(before, 5), "after": round(after, 5)},
         "seconds": round(time.perf_counter() - t0, 2),
     }
