@@ -171,3 +171,21 @@ def test_restore_puts_back_only_the_flagged_gaussians():
     for name in ("means", "log_scales", "quats", "opacity_logits", "sh"):
         got, b, a = getattr(out, name), getattr(before, name), getattr(after, name)
         assert torch.equal(got[which], b[which]) and torch.equal(got[~which], a[~which])
+
+
+def test_generated_splats_reaching_into_a_photo_are_pruned_even_from_outside_it():
+    from glados.splats import Gaussians
+    from glados.stages.common import prune_visible_in
+    from glados.camera import look_at
+
+    photo = look_at((0, 0, 0), (0, 0, 1), width=40, height=30, fov_y_deg=40)
+    # x = 1.05 at z = 2 projects just past the right edge (u = 41.6 of 40); its spread reaches in
+    means = torch.tensor([[0.0, 0.0, 2.0], [1.05, 0.0, 2.0], [3.0, 0.0, 2.0], [0.2, 0.0, 2.5]])
+    scales = torch.tensor([[0.1, 0.1, 0.01], [0.2, 0.2, 0.01], [0.1, 0.1, 0.01], [0.1, 0.1, 0.01]])
+    g = Gaussians.from_params(means, scales, torch.full((4, 3), 0.5), torch.full((4,), 0.9))
+    uv, _ = photo.project(means.numpy().astype(np.float64))
+    assert uv[1, 0] > photo.width  # the second one's centre is outside the picture
+    flagged = torch.tensor([True, True, True, False])  # the last is a photo's own splat
+    kept, dropped = prune_visible_in(g, [photo], flagged)
+    assert dropped == 2
+    assert torch.equal(kept.means, means[[2, 3]])

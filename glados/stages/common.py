@@ -60,13 +60,12 @@ def psnr(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> 
 
 def prune_visible_in(gaussians, cameras: list[Camera], which: torch.Tensor, max_weight: float = 0.25, backend=None):
     """Drop the Gaussians flagged in ``which`` that show in any of ``cameras`` (the
-    ground-truth views: generated content must not paint over a photo). Splats whose
-    centre lies outside the photo only brush its border and continue it: they stay."""
+    ground-truth views: generated content must not paint over a photo), also those whose
+    centre lies outside the photo but whose footprint reaches into it (on the eval's
+    tum_office_desk they cost view A 4 dB and filled no hole)."""
     visible = torch.zeros(len(gaussians), dtype=torch.bool)
     for cam in cameras:
-        uv, z = cam.project(gaussians.means.detach().numpy().astype(np.float64))
-        inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= cam.width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= cam.height - 1)
-        visible |= (blend_weights(gaussians, cam, backend=backend) > max_weight) & torch.from_numpy(inside)
+        visible |= blend_weights(gaussians, cam, backend=backend) > max_weight
     drop = which & visible
     return gaussians.select(~drop), int(drop.sum())
 
