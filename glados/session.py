@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import fcntl
-import hashlib
 import json
 import os
 import re
@@ -26,7 +25,6 @@ import secrets
 import shutil
 import tempfile
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -36,11 +34,12 @@ from .camera import Camera
 from .config import Config
 from .io.artefacts import image_from_uint8, read_field, write_field
 from .io.atomic import atomic_write_text, fsync_dir
-from .io.images import LoadedImage, load_image, read_png, resize_long_side, save_png
+from .io.images import LoadedImage, load_image, read_png, save_png
+from .session_inputs import InputSpec, write_input
 
 __all__ = [
     "SessionStore", "Session", "SessionError", "SessionBusyError", "InvalidSessionId", "STAGES",
-    "new_session_id", "validate_session_id", "StageStatus",
+    "new_session_id", "validate_session_id", "StageStatus", "InputSpec",
 ]
 
 STAGES = ("bridge", "coarse", "expand", "mcs", "refine")
@@ -82,22 +81,6 @@ def validate_session_id(session_id: Any) -> str:
 
 def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-@dataclass
-class InputSpec:
-    """One input photo: its path and, if known, its pinhole intrinsics (for the file's pixels)."""
-
-    path: Path
-    K: np.ndarray | None = None
 
 
 class Session:
@@ -367,9 +350,8 @@ class SessionStore:
         session_id = new_session_id()
         tmp = Path(tempfile.mkdtemp(prefix=".new-", dir=self.root))
         try:
-            inputs = {}
-            for key, tag, spec, img in zip(("view_a", "view_b"), "ab", specs, loaded):
-                inputs[key] = self._write_input(tmp, key, tag, spec, img, config)
+            inputs = {key: write_input(tmp, key, tag, spec, img, config.inputs.working_long_side)
+                      for key, tag, spec, img in zip(("view_a", "view_b"), "ab", specs, loaded)}
             manifest = {
                 "version": MANIFEST_VERSION,
                 "id": session_id,
@@ -391,32 +373,3 @@ class SessionStore:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         return Session(self.root / session_id)
-
-    @staticmethod
-    def _write_input(folder: Path, key: str, tag: str, spec: InputSpec, img: LoadedImage, config: Config) -> dict:
-        inputs_dir = folder / "inputs"
-        inputs_dir.mkdir(parents=True, exist_ok=True)
-        suffix = spec.path.suffix.lower() if re.fullmatch(r"\.[A-Za-z0-9]{1,5}", spec.path.suffix) else ""
-        original = inputs_dir / f"original_{tag}{suffix}"
-        shutil.copyfile(spec.path, original)
-        working = resize_long_side(img.rgb, config.inputs.working_long_side)
-        save_png(inputs_dir / f"{key}.png", working)
-        H0, W0 = img.rgb.shape[:2]
-        h, w = working.shape[:2]
-        K = None
-        if spec.K is not None:
-            # intrinsics given for the file's (oriented) pixels -> the working copy's
-            K = Camera(np.asarray(spec.K, float), np.eye(4), W0, H0).resized(w, h).K.tolist()
-        return {
-            "original_name": spec.path.name,
-            "original": f"inputs/{original.name}",
-            "sha256": _sha256(original),
-            "format": img.format,
-            "file_size": list(img.original_size),
-            "decoded_size": [W0, H0],
-            "working": f"inputs/{key}.png",
-            "working_size": [w, h],
-            "transforms": img.notes + [f"resized {W0}x{H0} -> {w}x{h} (Lanczos)"],
-            "scale": [w / W0, h / H0],
-            "K": K,
-        }

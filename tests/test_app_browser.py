@@ -1,7 +1,6 @@
 """The app in headless Debian Chromium, driven by Playwright (no browser download)."""
 
 import re
-import shutil
 import signal
 import time
 from pathlib import Path

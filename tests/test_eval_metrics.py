@@ -1,12 +1,11 @@
 """Metric functions on inputs with known answers."""
 
-import math
 
 import numpy as np
 import pytest
 import torch
 
-from glados.camera import Camera, look_at
+from glados.camera import look_at
 from glados.eval import metrics as M
 from glados.eval.report import line_plot
 from glados.geometry.panorama import yaw_matrix

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from glados.config import preset
 from glados.pipeline import Pipeline, StageFailed
@@ -16,7 +15,6 @@ from glados.session import (
     SessionBusyError,
     SessionError,
     SessionStore,
-    StageStatus,
     validate_session_id,
 )
 

@@ -6,7 +6,6 @@ machine launches a JIT compile that fails.
 
 from __future__ import annotations
 
-import torch
 
 from . import conventions as cv
 from .types import RasterResult

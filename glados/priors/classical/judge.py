@@ -19,7 +19,6 @@ import math
 
 import cv2
 import numpy as np
-import torch
 
 from ...geometry.matching import Features, match, sift, to_uint8_rgb, verify
 from ..base import AnchorJudge, ScoreCard

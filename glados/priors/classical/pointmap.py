@@ -19,7 +19,6 @@ from collections import OrderedDict
 
 import cv2
 import numpy as np
-import torch
 
 from ...geometry.depth import align_scale_shift, densify_edge_aware, resize_depth
 from ...geometry.matching import Features, match, sift, to_uint8_rgb, verify
