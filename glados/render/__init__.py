@@ -76,6 +76,14 @@ def view_colors(gaussians: Gaussians, camera: Camera, sh_degree: int | None = No
     return torch.clamp_min(eval_sh(gaussians.sh, dirs, degree) + 0.5, 0.0)
 
 
+def _rasterize(gaussians: Gaussians, camera: Camera, colours: torch.Tensor, background: torch.Tensor,
+               backend: str) -> RasterResult:
+    """The backend's rasteriser on ``gaussians`` with the given per-Gaussian colours."""
+    viewmat, K = camera_tensors(camera, gaussians.device)
+    return _backend(backend)(gaussians.means, gaussians.quats, gaussians.scales(), gaussians.opacities(), colours,
+                             viewmat, K, camera.width, camera.height, background)
+
+
 def render(
     gaussians: Gaussians,
     camera: Camera,
@@ -96,17 +104,12 @@ def render(
         bg = torch.zeros(3, device=device)
     else:
         bg = torch.as_tensor(background, dtype=torch.float32, device=device)
-    viewmat, K = camera_tensors(camera, device)
     W, H = camera.width, camera.height
     if len(gaussians) == 0:
         rgb = bg.expand(H, W, 3).clone()
         zero = torch.zeros(H, W, device=device)
         return RenderOutput(rgb, zero, zero.clone(), {"width": W, "height": H, "n_cameras": 1})
-    colors = view_colors(gaussians, camera, sh_degree)
-    res = _backend(name)(
-        gaussians.means, gaussians.quats, gaussians.scales(), gaussians.opacities(), colors,
-        viewmat, K, W, H, bg,
-    )
+    res = _rasterize(gaussians, camera, view_colors(gaussians, camera, sh_degree), bg, name)
     alpha = res.alpha
     depth = torch.where(alpha > 1e-6, res.depth_acc / alpha.clamp_min(1e-6), torch.zeros_like(alpha))
     meta = {
@@ -134,19 +137,14 @@ def blend_weights(gaussians: Gaussians, camera: Camera, *, backend: str | None =
     Read off the gradient of the image with respect to a per-Gaussian colour, so it is exact
     whatever the Gaussians' own colours are (and uses the same backend as the render).
     """
-    n = len(gaussians)
-    if n == 0:
+    if len(gaussians) == 0:
         return torch.zeros(0)
     device = gaussians.device
-    viewmat, K = camera_tensors(camera, device)
-    colours = torch.zeros(n, 3, device=device, requires_grad=True)
-    with torch.no_grad():
-        params = (gaussians.means.detach(), gaussians.quats.detach(), gaussians.scales().detach(),
-                  gaussians.opacities().detach())
-    res = _backend(backend or default_backend())(*params, colours, viewmat, K, camera.width, camera.height,
-                                                 torch.zeros(3, device=device))
+    fixed = Gaussians(**{k: v.detach() for k, v in gaussians.tensors().items()})  # only the colours get a gradient
+    colours = torch.zeros(len(gaussians), 3, device=device, requires_grad=True)
+    res = _rasterize(fixed, camera, colours, torch.zeros(3, device=device), backend or default_backend())
     (grad,) = torch.autograd.grad(res.rgb[..., 0].sum(), colours)
-    return grad[:, 0].detach()
+    return grad[:, 0]
 
 
 def to_uint8(image: torch.Tensor) -> np.ndarray:

@@ -16,7 +16,7 @@ if TYPE_CHECKING:
     from ..config import Config
     from ..state import SceneState
 
-__all__ = ["scene_size", "resize_image", "occludes_views", "psnr", "prune_visible_in", "unobserved_mask",
+__all__ = ["scene_size", "resize_image", "occludes_views", "psnr", "seen_by", "prune_visible_in", "unobserved_mask",
            "supervision"]
 
 
@@ -58,15 +58,21 @@ def psnr(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> 
     return float("inf") if mse == 0 else -10.0 * float(np.log10(mse))
 
 
+def seen_by(gaussians, cameras: list[Camera], threshold: float, backend=None) -> torch.Tensor:
+    """[N] bool: the Gaussians whose blending weights in any of ``cameras`` sum to more than
+    ``threshold`` pixels."""
+    seen = torch.zeros(len(gaussians), dtype=torch.bool)
+    for cam in cameras:
+        seen |= blend_weights(gaussians, cam, backend=backend) > threshold
+    return seen
+
+
 def prune_visible_in(gaussians, cameras: list[Camera], which: torch.Tensor, max_weight: float = 0.25, backend=None):
     """Drop the Gaussians flagged in ``which`` that show in any of ``cameras`` (the
     ground-truth views: generated content must not paint over a photo), also those whose
     centre lies outside the photo but whose footprint reaches into it (on the eval's
     tum_office_desk they cost view A 4 dB and filled no hole)."""
-    visible = torch.zeros(len(gaussians), dtype=torch.bool)
-    for cam in cameras:
-        visible |= blend_weights(gaussians, cam, backend=backend) > max_weight
-    drop = which & visible
+    drop = which & seen_by(gaussians, cameras, max_weight, backend)
     return gaussians.select(~drop), int(drop.sum())
 
 

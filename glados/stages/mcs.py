@@ -26,14 +26,13 @@ from ..events import Emitter
 from ..geometry.consistency import consistency_error
 from ..optim import Frame, fit
 from ..pipeline import StageSpec
-from ..render import blend_weights, render_many
+from ..render import render_many
 from ..splats import Gaussians
 from ..state import SceneState
-from .common import scene_size
-from .common import supervision
+from .common import scene_size, seen_by, supervision
 from .expand import not_observed, path_cameras
 
-__all__ = ["run", "mcs_views", "rectified_noise", "seen_by", "restore", "SPEC"]
+__all__ = ["run", "mcs_views", "rectified_noise", "restore", "SPEC"]
 
 
 def mcs_views(state: SceneState, n: int, long_side: int) -> list[Camera]:
@@ -50,25 +49,10 @@ def rectified_noise(noisy: torch.Tensor, z_rect: torch.Tensor, eps_pred: torch.T
     return eps * (eps_pred.std() / eps.std().clamp_min(1e-8))
 
 
-def seen_by(g: Gaussians, cameras: list[Camera], threshold: float, backend=None) -> torch.Tensor:
-    """[N] bool: the Gaussians whose blending weights in any of ``cameras`` sum to more than
-    ``threshold`` pixels."""
-    seen = torch.zeros(len(g), dtype=torch.bool)
-    for cam in cameras:
-        seen |= blend_weights(g, cam, backend=backend) > threshold
-    return seen
-
-
 def restore(fitted: Gaussians, before: Gaussians, which: torch.Tensor) -> Gaussians:
     """``fitted`` with the Gaussians flagged in ``which`` set back to ``before`` (same N)."""
-    def pick(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        return torch.where(which.view(-1, *([1] * (a.ndim - 1))), b, a)
-
-    return dataclasses.replace(fitted, means=pick(fitted.means, before.means),
-                               log_scales=pick(fitted.log_scales, before.log_scales),
-                               quats=pick(fitted.quats, before.quats),
-                               opacity_logits=pick(fitted.opacity_logits, before.opacity_logits),
-                               sh=pick(fitted.sh, before.sh))
+    return Gaussians(**{k: torch.where(which.view(-1, *([1] * (v.ndim - 1))), getattr(before, k), v)
+                        for k, v in fitted.tensors().items()})
 
 
 def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
@@ -96,6 +80,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     photos = [state.cameras["view_a"], state.cameras["view_b"]]
     guard = mc.photo_guard
     seen_before = seen_by(base, photos, guard, cfg.render_backend) if guard is not None else None
+    free = not_observed(base) if seen_before is None else not_observed(base) & ~seen_before
     history = []
     for k, t in enumerate(steps):
         emit.progress(k, len(steps), f"MCS step {k + 1}/{len(steps)} (t={t})")
@@ -104,7 +89,6 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         frames = gt + [Frame(clean[i].float().contiguous(), cam, weight=1.0, name=f"mcs{i}") for i, cam in enumerate(views)]
         start = base if mc.restart else g
         fit_cfg = cfg.fit_config(mc.fit_steps, seed=state.seed + k, densify=False)  # one-to-one, for the guard
-        free = not_observed(base) if seen_before is None else not_observed(base) & ~seen_before
         g, rep = fit(start, frames, fit_cfg, trainable=free)
         restored = 0
         if seen_before is not None:  # what moved into a photo's view goes back to where it was

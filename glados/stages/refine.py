@@ -23,10 +23,10 @@ from ..config import Config
 from ..events import Emitter
 from ..optim import Frame, fit
 from ..pipeline import StageSpec
-from ..render import blend_weights, render
+from ..render import render
 from ..splats import Gaussians, Provenance
 from ..state import SceneState, UserMask
-from .common import occludes_views, prune_visible_in, resize_image, supervision
+from .common import occludes_views, prune_visible_in, resize_image, seen_by, supervision
 from .expand import aligned_depth, made_by, path_cameras
 
 __all__ = ["run", "noise_schedule", "grid_pairs", "fill_view", "apply_user_mask", "user_mask_seed", "SPEC"]
@@ -122,7 +122,7 @@ def apply_user_mask(state: SceneState, priors, cfg: Config, g: Gaussians, mask: 
     inside = (z > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
     in_mask = np.zeros(len(g), bool)
     in_mask[inside] = m[v[inside], u[inside]]
-    shows = blend_weights(g, cam, backend=cfg.render_backend).numpy() > 0.05
+    shows = seen_by(g, [cam], 0.05, cfg.render_backend).numpy()
     removable = torch.ones(len(g), dtype=torch.bool) if replace_observed else ~Provenance.is_observed(g.provenance)
     drop = torch.from_numpy(in_mask & shows) & removable
     g = g.select(~drop)
