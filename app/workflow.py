@@ -6,8 +6,8 @@ The UI module turns these calls into panels and events; tests can drive them dir
 from __future__ import annotations
 
 import queue
-from collections import OrderedDict
 import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
@@ -19,8 +19,8 @@ from glados.camera import Camera, interpolate
 from glados.config import load_config
 from glados.events import Event
 from glados.export import export_scene, latest_gaussians_path, zip_session
-from glados.io.ply import read_ply
 from glados.io.artefacts import image_to_uint8
+from glados.io.ply import read_ply
 from glados.pipeline import Pipeline
 from glados.render import render, to_uint8
 from glados.session import STAGES, InputSpec, Session, SessionStore, StageStatus
@@ -178,8 +178,9 @@ class Workflow:
         if s.status("coarse") != StageStatus.DONE:
             return None, None
         path, _ = latest_gaussians_path(s)
-        st = path.stat()
-        key = (str(path), st.st_mtime_ns, st.st_size, s.stage("coarse").get("run"))
+        # a new run of any stage is a new folder, and a re-run coarse stage makes the later
+        # ones stale, so the file (and its stamp) names the scene and the cameras both
+        key = (str(path), path.stat().st_mtime_ns)
         with self._scenes_lock:
             hit = self._scenes.get(session_id)
             if hit is not None and hit[0] == key:

@@ -168,10 +168,7 @@ def test_photos_uploaded_while_the_page_still_loads_are_kept(browser, tmp_path):
     # The page-load handler starts this tab's viewer; it must not clear what was uploaded meanwhile.
     a, b = write_pair(tmp_path, 320, 240, seed=141)
     with running_app(tmp_path / "sessions", BROWSER_SET, module="helpers.slow_viewer_app") as app:
-        ctx = browser.new_context(viewport={"width": 1400, "height": 2600})
-        page = ctx.new_page()
-        page.goto(app["url"])
-        page.wait_for_selector("#start")
+        ctx, page = _page(browser, app["url"])
         page.set_input_files("#view-a input[type=file]", str(a))
         page.locator("#view-a img").first.wait_for(timeout=30_000)
         page.set_input_files("#view-b input[type=file]", str(b))
