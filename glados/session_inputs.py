@@ -19,10 +19,13 @@ __all__ = ["InputSpec", "write_input"]
 
 @dataclass
 class InputSpec:
-    """One input photo: its path and, if known, its pinhole intrinsics (for the file's pixels)."""
+    """One input photo: its path and, if known, its pinhole intrinsics (for the file's pixels)
+    and where they came from (recorded as the manifest entry's ``"intrinsics"``, e.g.
+    ``"user"`` or ``"exif:FocalLengthIn35mmFilm"``; ``"given"`` when K comes unlabelled)."""
 
     path: Path
     K: np.ndarray | None = None
+    K_source: str | None = None
 
 
 def _sha256(path: Path) -> str:
@@ -61,4 +64,6 @@ def write_input(folder: Path, key: str, tag: str, spec: InputSpec, img: LoadedIm
         "transforms": img.notes + [f"resized {W0}x{H0} -> {w}x{h} (Lanczos)"],
         "scale": [w / W0, h / H0],
         "K": K,
+        # where K came from; None when unknown. Older manifests lack the key: read it with .get
+        "intrinsics": None if K is None else (spec.K_source or "given"),
     }
