@@ -16,19 +16,20 @@ import numpy as np
 import torch
 
 from glados.camera import Camera, interpolate
-from glados.config import load_config
+from glados.config_files import load_config
 from glados.events import Event
 from glados.export import export_scene, latest_gaussians_path, zip_session
-from glados.io.artefacts import image_to_uint8
+from glados.io.pixels import to_uint8
 from glados.io.ply import read_ply
 from glados.pipeline import Pipeline
-from glados.render import render, to_uint8
-from glados.session import STAGES, InputSpec, Session, SessionStore, StageStatus
+from glados.render import render
+from glados.session import InputSpec, Session, SessionStore, StageStatus
+from glados.stages import STAGES
 
 __all__ = ["Workflow", "BuildProgress", "EXAMPLES"]
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "static" / "examples"
-BUILD_STAGES = ("coarse", "expand", "mcs", "refine")
+BUILD_STAGES = STAGES[1:]  # what "Build scene" runs: every stage after the bridge
 SCENE_CACHE_SIZE = 8  # scenes of the most recently viewed sessions kept in memory
 
 
@@ -88,7 +89,7 @@ class Workflow:
 
     def working_images(self, session_id: str) -> tuple[np.ndarray, np.ndarray]:
         s = self.open(session_id)
-        return image_to_uint8(s.input_image("view_a")), image_to_uint8(s.input_image("view_b"))
+        return to_uint8(s.input_image("view_a")), to_uint8(s.input_image("view_b"))
 
     # --- stage 1 -------------------------------------------------------------------------------
     def generate(self, session_id: str, prompt: str | None = None, new_seed: bool = False):
@@ -114,7 +115,7 @@ class Workflow:
         out = s.read_outputs("bridge")
         chosen = s.choices.get("anchor")
         return {
-            "images": [image_to_uint8(c) for c in out["candidates"]],
+            "images": [to_uint8(c) for c in out["candidates"]],
             "scores": out["scores"],
             "judge_pick": int(out["anchor_index"]),
             "anchor": int(chosen) if chosen is not None else int(out["anchor_index"]),
@@ -138,10 +139,7 @@ class Workflow:
 
         def work():
             try:
-                for name in STAGES:
-                    if s.status(name) != StageStatus.DONE:
-                        pipe.run_stage(name)
-                        s.reload()
+                pipe.run_all()
             except Exception as exc:  # reported to the UI as a message, and kept in the manifest
                 result["error"] = str(exc)
             finally:

@@ -12,6 +12,8 @@ import os
 import sys
 from pathlib import Path
 
+from .stages import STAGES
+
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INPUT, EXIT_BUSY, EXIT_STAGE, EXIT_INTERRUPT = 0, 1, 2, 3, 4, 5, 130
 DEFAULT_BENCH_FILE = Path("docs/benchmarks.md")
 
@@ -69,7 +71,7 @@ class ProgressPrinter:
 
 
 def _config_from_args(args: argparse.Namespace):
-    from .config import load_config
+    from .config_files import load_config
 
     cfg = load_config(args.preset, args.config, args.set, args.prior)
     if args.seed is not None:
@@ -92,12 +94,28 @@ def _export(session, out: Path, video: bool) -> None:
         print(f"wrote {p}  ({kind}, scene after the {stage} stage)")
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    from .session import InputSpec, SessionStore
+def _input_specs(args: argparse.Namespace) -> list:
+    """The two views with their K: ``--intrinsics`` where given, else EXIF (unless --no-exif)."""
+    from .io.intrinsics import choose_intrinsics, parse_intrinsics
+    from .session import InputSpec
 
+    paths = [Path(args.view_a), Path(args.view_b)]
+    chosen = choose_intrinsics(paths, parse_intrinsics(args.intrinsics), use_exif=not args.no_exif)
+    if not args.quiet:
+        for key, (K, source) in zip(("view_a", "view_b"), chosen):
+            if K is not None:
+                print(f"[inputs] {key}: intrinsics from {source} (fx {K[0, 0]:.1f}, fy {K[1, 1]:.1f}, "
+                      f"cx {K[0, 2]:.1f}, cy {K[1, 2]:.1f} px of the photo)", file=sys.stderr, flush=True)
+    return [InputSpec(p, K, source) for p, (K, source) in zip(paths, chosen)]
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .session import SessionStore
+
+    specs = _input_specs(args)  # bad --intrinsics fail before anything else
     cfg = _config_from_args(args)
     store = SessionStore(_sessions_root(args))
-    session = store.create(InputSpec(Path(args.view_a)), InputSpec(Path(args.view_b)), cfg, seed=args.seed)
+    session = store.create(specs[0], specs[1], cfg, seed=args.seed)
     print(f"session {session.id} ({session.path})", flush=True)
     pipe = _pipeline(session, args.quiet)
     if args.anchor is not None:
@@ -214,7 +232,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     import datetime
     import time
 
-    from .config import load_config
+    from .config_files import load_config
     from .eval.bench import git_commit, machine_description
     from .eval.protocol import evaluate_scene, find_scenes
     from .eval.report import write_report
@@ -257,9 +275,25 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=None)
 
 
+class _SettingsHelp(argparse.Action):
+    """``--help-settings [PRESET]``: every setting, its value in the preset and its meaning."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from .config import ConfigError
+        from .config_files import describe_settings
+
+        try:
+            print(describe_settings(values or "cpu"))
+        except ConfigError as exc:
+            parser.exit(EXIT_USAGE, f"glados: error: {exc}\n")
+        parser.exit(0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="glados", description="Generative 3D reconstruction from disjoint views.")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
+    p.add_argument("--help-settings", nargs="?", metavar="PRESET", action=_SettingsHelp,
+                   help="list every setting (for --set and TOML files) with its meaning, and exit")
     p.add_argument("--sessions", help="sessions folder (default: $GLADOS_SESSIONS or ./sessions)")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -269,6 +303,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-o", "--output", default="out", help="folder for scene.ply, scene.splat, cameras.json")
     r.add_argument("--anchor", type=int, help="use this anchor candidate instead of the judge's pick")
     r.add_argument("--video", action="store_true", help="also render path.mp4 along the 200-pose path")
+    r.add_argument("--intrinsics", action="append", metavar="SPEC",
+                   help="the photos' pinhole intrinsics in pixels of the original files (after EXIF orientation), "
+                        "OpenCV convention (pixel centres at integers): fx,fy,cx,cy for both views; "
+                        "A:fx,fy,cx,cy and B:fx,fy,cx,cy per view; or a JSON file {\"view_a\": {\"K\": [[...]]} or "
+                        "{\"fx\":..,\"fy\":..,\"cx\":..,\"cy\":..}, \"view_b\": ..., \"convention\": \"opencv\" "
+                        "or \"colmap\" (pixel centres at +0.5)}. Views without one use their EXIF focal length")
+    r.add_argument("--no-exif", action="store_true", help="ignore the photos' EXIF focal lengths")
     r.add_argument("-q", "--quiet", action="store_true")
     _add_config_args(r)
     r.set_defaults(func=_cmd_run)
@@ -282,7 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     st = sub.add_parser("stage", help="run (or re-run) one stage of a session")
     st.add_argument("id")
-    st.add_argument("stage", choices=["bridge", "coarse", "expand", "mcs", "refine"])
+    st.add_argument("stage", choices=STAGES)
     st.add_argument("--anchor", type=int, help="pick anchor candidate K (from the bridge stage)")
     st.add_argument("--prompt", help="replace the stage-1 prompt")
     st.add_argument("--new-seed", action="store_true", help="bridge: regenerate candidates with a new seed")
@@ -322,10 +363,11 @@ def build_parser() -> argparse.ArgumentParser:
 def _exit_code(exc: BaseException) -> int:
     from .config import ConfigError
     from .io.images import ImageInputError
+    from .io.intrinsics import IntrinsicsError
     from .pipeline import StageFailed
     from .session import InvalidSessionId, SessionBusyError
 
-    if isinstance(exc, (ImageInputError, ConfigError, InvalidSessionId)):
+    if isinstance(exc, (ImageInputError, ConfigError, InvalidSessionId, IntrinsicsError)):
         return EXIT_INPUT
     if isinstance(exc, SessionBusyError):
         return EXIT_BUSY

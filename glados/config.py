@@ -1,23 +1,23 @@
-"""Configuration: dataclasses, the ``cpu`` and ``paper`` presets, TOML and overrides.
+"""Configuration: the settings as dataclasses, and the ``cpu``, ``paper`` and ``test`` presets.
 
-``load_config("cpu", toml_path, ["expand.fit_steps=64"], ["depth=onnx:/m.onnx"])``
-builds a :class:`Config`; ``Config.to_dict()`` is what a session records.
+``Config.to_dict()`` is what a session records and ``Config.from_dict`` reads it back;
+TOML files and ``--set`` overrides are parsed by :mod:`glados.config_files`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 import typing
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
 from .optim import FitConfig
+from .setting import section, setting
 
 __all__ = [
     "Config", "VLMConfig", "InputConfig", "BridgeConfig", "CoarseConfig", "ExpandConfig", "MCSConfig", "RefineConfig",
-    "PRESETS", "PRIOR_ROLES", "load_config", "preset", "ConfigError",
+    "PriorSettings", "AnchorPriorConfig", "PointmapPriorConfig", "GridInpaintPriorConfig",
+    "PRESETS", "PRIOR_ROLES", "preset", "ConfigError",
 ]
 
 PRIOR_ROLES = (
@@ -31,104 +31,126 @@ class ConfigError(ValueError):
 
 @dataclass
 class InputConfig:
-    working_long_side: int = 512    # working copies: long side (the bridge stage works at this size)
-    scene_long_side: int = 512      # the 3D scene is fitted to views of this long side
-    max_pixels: int = 100_000_000   # refuse larger images (decompression bombs)
-    min_side: int = 32              # refuse smaller images
-    focal_guess: float = 0.9        # focal length / long side when intrinsics are unknown
+    working_long_side: int = setting(512, "working copies: long side (the bridge stage works at this size)")
+    scene_long_side: int = setting(512, "the 3D scene is fitted to views of this long side")
+    max_pixels: int = setting(100_000_000, "refuse larger images (decompression bombs)")
+    min_side: int = setting(32, "refuse smaller images")
+    focal_guess: float = setting(0.9, "focal length / long side assumed for a photo whose intrinsics are unknown")
 
 
 @dataclass
 class BridgeConfig:
-    m: int = 3                                   # candidate anchors
-    gap_fractions: tuple[float, ...] = (0.25, 0.4, 0.55)  # gap / the anchor's field of view
-    seed: int = 0                                # bumped by "regenerate"
+    m: int = setting(3, "anchor candidates generated (M)")
 
 
 @dataclass
 class CoarseConfig:
-    align_iters: int = 300
-    align_lr: float = 0.01
-    align_samples: int = 4096        # pixels per pointmap used by the aligner
-    fit_steps: int = 256
-    cover_alpha: float = 0.7         # later views add Gaussians only where alpha < this
-    min_matches: int = 30            # verified matches a view needs to count as registered
-    max_residual: float = 0.05       # aligned pointmap residual (relative to depth) above which it fails
-    pair_min_matches: int = 80       # verified matches a pair needs to count (classical pointmaps)
+    align_iters: int = setting(300, "global alignment: iterations")
+    align_lr: float = setting(0.01, "global alignment: learning rate")
+    align_samples: int = setting(4096, "global alignment: pixels per pointmap")
+    fit_steps: int = setting(256, "scaffold fit: steps")
+    min_matches: int = setting(30, "verified matches a view needs to count as registered")
+    max_residual: float = setting(0.05, "aligned pointmap residual (relative to depth) above which a view fails")
 
 
 @dataclass
 class ExpandConfig:
-    n_poses: int = 200               # trajectory poses searched for holes
-    probe_scale: float = 0.25        # hole search renders at this fraction of the scene size
-    erode: bool = True               # clean hole masks by one 5x5 erosion (else: drop specks only)
-    hole_alpha: float = 0.7
-    skip_ratio: float = 0.6          # poses with more holes than this are skipped
-    stop_ratio: float = 0.03         # stop when the best pose has fewer holes than this
-    max_views: int = 20
-    neighbour_skip: int = 2          # poses within this many of a chosen one are skipped
-    fit_steps: int = 256
-    depth_edge: float = 0.08         # 5x5 depth range / scene depth range that marks an edge
-    propagate_iters: int = 100       # residual propagation into the hole (box blur 15x15)
+    n_poses: int = setting(200, "path poses searched for holes")
+    probe_scale: float = setting(0.25, "the hole search renders at this fraction of the scene size")
+    erode: bool = setting(True, "clean hole masks by one 5x5 erosion (else: drop specks only)")
+    skip_ratio: float = setting(0.6, "poses with more holes than this share are skipped (nothing to anchor a fill)")
+    stop_ratio: float = setting(0.03, "stop when the worst pose has fewer holes than this share")
+    max_views: int = setting(20, "expansion views at most")
+    neighbour_skip: int = setting(2, "poses within this many of a chosen one are skipped")
+    fit_steps: int = setting(256, "fit steps per expansion view")
+    depth_edge: float = setting(0.08, "5x5 depth range / scene depth range that marks a depth edge")
+    propagate_iters: int = setting(100, "depth residual propagation into the hole (box blur 15x15)")
 
 
 @dataclass
 class MCSConfig:
-    n_views: int = 8
-    resolution: int = 512
-    schedule_steps: int = 50         # LCM schedule length
-    start_step: int = 10             # T: noise to step T of the schedule
-    fit_steps: int = 256             # fusion steps per denoising step
-    blend: float = 0.7               # w: weight of the rectified noise
-    gt_weight: float | None = None   # ground-truth frames weighted x this (None: x n_views)
-    restart: bool = False            # each step restarts from the pre-MCS scene
-    # The photos are a hard constraint: a Gaussian whose blending weights in a photo sum to
-    # more than this many pixels (before or after a fusion fit) keeps its pre-MCS parameters.
-    # None turns the guard off (the paper's plain fusion, which moves the photos' edges).
-    photo_guard: float | None = 0.05
-    enabled: bool = True
+    n_views: int = setting(8, "path views denoised together")
+    resolution: int = setting(512, "long side of the views MCS denoises")
+    schedule_steps: int = setting(50, "LCM schedule length")
+    start_step: int = setting(10, "T: noise to step T of the schedule")
+    fit_steps: int = setting(256, "fusion steps per denoising step")
+    blend: float = setting(0.7, "w: weight of the rectified noise")
+    gt_weight: float | None = setting(None, "photo frames weighted x this (none: x n_views)")
+    restart: bool = setting(False, "each step restarts from the pre-MCS scene")
+    # The photos are a hard constraint; None turns the guard off (the paper's plain
+    # fusion, which moves the photos' edges).
+    photo_guard: float | None = setting(
+        0.05, "a Gaussian whose blending weights in a photo sum to more pixels than this keeps its pre-MCS values")
+    enabled: bool = setting(True, "run multi-view consistency sampling at all")
 
 
 @dataclass
 class RefineConfig:
-    cycles: int = 5
-    noise_start: float = 0.20
-    noise_end: float = 0.0005
-    hole_alpha: float = 0.5          # holes: alpha below this
-    n_views: int = 8                 # trajectory views rendered per cycle
-    fit_steps: int = 300
-    upscale: int = 2
-    passes: int = 4                  # K noise-averaging passes per step (diffusion grid inpainter)
+    cycles: int = setting(5, "refinement cycles at most")
+    noise_start: float = setting(0.20, "grid inpainting noise of the first cycle")
+    noise_end: float = setting(0.0005, "grid inpainting noise of the last cycle (and of user masks)")
+    hole_alpha: float = setting(0.5, "refinement fills pixels whose alpha is below this (the benchmark's holes)")
+    n_views: int = setting(8, "path views rendered per cycle")
+    fit_steps: int = setting(300, "fit steps per cycle")
+    upscale: int = setting(2, "filled views are super-resolved by this factor before lifting")
 
 
 @dataclass
 class VLMConfig:
     """An OpenAI-compatible chat-completions endpoint (Gemini, vLLM, Ollama, LM Studio)."""
 
-    base_url: str = "http://127.0.0.1:8000/v1"
-    model: str = ""
-    api_key_env: str = "GLADOS_VLM_API_KEY"   # name of the environment variable holding the key
-    timeout_s: float = 120.0
-    retries: int = 2
-    temperature: float = 0.2
-    max_tokens: int = 300
+    base_url: str = setting("http://127.0.0.1:8000/v1", "chat-completions endpoint of the VLM prompt writer/judge")
+    model: str = setting("", "model name sent to the endpoint")
+    api_key_env: str = setting("GLADOS_VLM_API_KEY", "environment variable holding the API key")
+    timeout_s: float = setting(120.0, "seconds per request")
+    retries: int = setting(2, "retries of a failed request")
+    temperature: float = setting(0.2, "sampling temperature")
+    max_tokens: int = setting(300, "longest answer")
+
+
+@dataclass
+class AnchorPriorConfig:
+    gap_fractions: tuple[float, ...] = setting(
+        (0.25, 0.4, 0.55), "field-of-view layouts: the gap between A and B / the anchor's field of view")
+
+
+@dataclass
+class PointmapPriorConfig:
+    pair_min_matches: int = setting(80, "verified matches a photo pair needs to be related by its own geometry")
+
+
+@dataclass
+class GridInpaintPriorConfig:
+    passes: int = setting(4, "K noise-averaging passes per denoising step (diffusion grid inpainter)")
+
+
+@dataclass
+class PriorSettings:
+    """Settings of the priors, one section per role that has any."""
+
+    anchor: AnchorPriorConfig = section(AnchorPriorConfig, "the anchor generator")
+    pointmap: PointmapPriorConfig = section(PointmapPriorConfig, "the pointmap prior")
+    grid_inpaint: GridInpaintPriorConfig = section(GridInpaintPriorConfig, "the grid inpainter")
+    vlm: VLMConfig = section(VLMConfig, "the VLM behind the vlm prompt writer and judge")
 
 
 @dataclass
 class Config:
-    preset: str = "cpu"
-    seed: int = 0
-    render_backend: str | None = None
-    inputs: InputConfig = field(default_factory=InputConfig)
-    bridge: BridgeConfig = field(default_factory=BridgeConfig)
-    coarse: CoarseConfig = field(default_factory=CoarseConfig)
-    expand: ExpandConfig = field(default_factory=ExpandConfig)
-    mcs: MCSConfig = field(default_factory=MCSConfig)
-    refine: RefineConfig = field(default_factory=RefineConfig)
-    fit: FitConfig = field(default_factory=FitConfig)
-    vlm: VLMConfig = field(default_factory=VLMConfig)
-    priors: dict[str, str] = field(default_factory=lambda: {r: "classical" for r in PRIOR_ROLES})
-    prior_options: dict[str, dict] = field(default_factory=dict)  # per role, adapter-specific settings
+    preset: str = setting("cpu", "the preset these settings started from")
+    seed: int = setting(0, "session seed (every stage's seed derives from it)")
+    render_backend: str | None = setting(None, "cpu, reference or gsplat (none: gsplat with CUDA, else cpu)")
+    cover_alpha: float = setting(0.7, "a pixel the scene covers has at least this alpha (holes are below it)")
+    inputs: InputConfig = section(InputConfig, "the photos")
+    bridge: BridgeConfig = section(BridgeConfig, "stage 1, generative bridging")
+    coarse: CoarseConfig = section(CoarseConfig, "stage 2, coarse reconstruction")
+    expand: ExpandConfig = section(ExpandConfig, "stage 3a, context expansion")
+    mcs: MCSConfig = section(MCSConfig, "stage 3b, multi-view consistency sampling")
+    refine: RefineConfig = section(RefineConfig, "stage 4, refinement")
+    fit: FitConfig = section(FitConfig, "fitting Gaussians to frames (every stage)")
+    prior_settings: PriorSettings = section(PriorSettings, "the priors")
+    priors: dict[str, str] = section(lambda: {r: "classical" for r in PRIOR_ROLES},
+                                     "backend per role: classical or backend:location")
+    prior_options: dict[str, dict] = section(dict, "per role, adapter-specific options (steps, guidance, ...)")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -264,61 +286,3 @@ def _build(cls: type, data: dict[str, Any], where: str, strict: bool = True) -> 
         else:
             kwargs[f.name] = getattr(base, f.name)
     return cls(**kwargs)
-
-
-def _merge(base: dict, over: dict) -> dict:
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
-def _parse_value(text: str) -> Any:
-    """A --set value: TOML syntax when it parses (numbers, booleans, arrays), else a string."""
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
-def load_config(
-    preset_name: str = "cpu",
-    toml_path: str | Path | None = None,
-    overrides: list[str] | None = None,
-    priors: list[str] | None = None,
-) -> Config:
-    """Preset, then the TOML file, then ``key=value`` overrides, then ``role=backend[:path]``."""
-    data = preset(preset_name).to_dict()
-    if toml_path is not None:
-        try:
-            file_data = tomllib.loads(Path(toml_path).read_text())
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise ConfigError(f"cannot read config {toml_path}: {exc}") from exc
-        file_data.pop("preset", None)
-        data = _merge(data, file_data)
-    for item in overrides or []:
-        if "=" not in item:
-            raise ConfigError(f"--set expects key=value, got {item!r}")
-        key, value = item.split("=", 1)
-        parts = key.strip().split(".")
-        node = data
-        for p in parts[:-1]:
-            if not isinstance(node.get(p), dict):
-                raise ConfigError(f"--set {key}: {p!r} is not a section")
-            node = node[p]
-        if parts[-1] not in node:
-            raise ConfigError(f"--set {key}: unknown setting {parts[-1]!r}")
-        node[parts[-1]] = _parse_value(value.strip())
-    for item in priors or []:
-        if "=" not in item:
-            raise ConfigError(f"--prior expects role=backend[:path], got {item!r}")
-        role, spec = (s.strip() for s in item.split("=", 1))
-        if role not in PRIOR_ROLES:
-            raise ConfigError(f"--prior: unknown role {role!r}; roles are {', '.join(PRIOR_ROLES)}")
-        data["priors"][role] = spec
-    cfg = Config.from_dict(data)
-    cfg.preset = preset_name
-    for role in cfg.priors:
-        if role not in PRIOR_ROLES:
-            raise ConfigError(f"priors: unknown role {role!r}; roles are {', '.join(PRIOR_ROLES)}")
-    return cfg

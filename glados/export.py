@@ -10,7 +10,8 @@ from .camera import Camera, trajectory
 from .io.cameras import write_cameras_json
 from .io.ply import write_ply
 from .io.splat import write_splat
-from .session import STAGES, Session, SessionError, StageStatus
+from .session import Session, SessionError, StageStatus
+from .stages import STAGES
 from .splats import Gaussians
 
 __all__ = ["latest_gaussians", "latest_gaussians_path", "export_scene", "zip_session", "scene_cameras"]

@@ -11,54 +11,23 @@ from __future__ import annotations
 
 import dataclasses
 import time
-import traceback
-from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
 
-from .config import Config
 from .events import Emitter, Event, EventSink
-from .session import STAGES, Session, SessionError, StageStatus
+from .session import Session, SessionError, StageStatus
+from .stages import STAGES, StageSpec, default_stages, stage_seed
 from .state import FIELD_KINDS, SceneState, UserMask
 
-__all__ = ["StageSpec", "Pipeline", "default_stages", "StageFailed", "stage_seed"]
-
-StageFn = Callable[[SceneState, Any, Config, Emitter], SceneState]
-
-
-@dataclass(frozen=True)
-class StageSpec:
-    name: str
-    title: str
-    run: StageFn
-    outputs: tuple[str, ...]
+__all__ = ["Pipeline", "StageFailed"]
 
 
 class StageFailed(RuntimeError):
     def __init__(self, stage: str, message: str):
         self.stage = stage
         super().__init__(f"stage {stage} failed: {message}")
-
-
-def _not_implemented(title: str) -> StageFn:
-    def run(state, priors, cfg, emit):
-        raise NotImplementedError(title)
-
-    return run
-
-
-def default_stages() -> list[StageSpec]:
-    """The five stages of the paper, each from its own module."""
-    from .stages import STAGE_SPECS
-
-    return list(STAGE_SPECS)
-
-
-def stage_seed(session_seed: int, stage: str, extra: int = 0) -> int:
-    """A per-stage seed derived from the session seed (stable across runs)."""
-    return (int(session_seed) * 1_000_003 + sum(ord(c) * 131 ** i for i, c in enumerate(stage)) + extra) % (2**31)
 
 
 class Pipeline:
@@ -142,35 +111,45 @@ class Pipeline:
                 return spec.name
         return None
 
-    def run_stage(self, name: str) -> SceneState:
-        """Run one stage (re-running it if it was done: later stages become stale)."""
+    def _spec(self, name: str) -> StageSpec:
         spec = next((s for s in self.stages if s.name == name), None)
         if spec is None:
             raise SessionError(f"unknown stage {name!r}; stages are {', '.join(STAGES)}")
+        return spec
+
+    def _seeded(self, state: SceneState, name: str) -> SceneState:
+        """The stage's seed in the state and in torch's and numpy's global generators."""
+        extra = int(self.session.choices.get("bridge_seed", 0)) if name == "bridge" else 0
+        state.seed = stage_seed(self.session.seed, name, extra)
+        torch.manual_seed(state.seed)
+        np.random.seed(state.seed % (2**32))
+        return state
+
+    def _commit(self, spec: StageSpec, state: SceneState, seconds: float) -> None:
+        """Persist the fields the stage declares and its report: the one way a stage's
+        results reach the session, for a run and for a user's edit alike."""
+        outputs = {f: (FIELD_KINDS[f], getattr(state, f)) for f in spec.outputs if f != "reports"}
+        report = state.reports.get(spec.name)
+        outputs["reports"] = ("json", {spec.name: report} if report is not None else {})
+        self.session.commit_stage(spec.name, outputs, seconds, report=report)
+
+    def run_stage(self, name: str) -> SceneState:
+        """Run one stage (re-running it if it was done: later stages become stale)."""
+        spec = self._spec(name)
         with self.session.locked() as session:
-            state = self.load_state(name)
-            extra = int(session.choices.get("bridge_seed", 0)) if name == "bridge" else 0
-            seed = stage_seed(session.seed, name, extra)
-            state.seed = seed
-            torch.manual_seed(seed)
-            np.random.seed(seed % (2**32))
-            cfg = session.config
+            state = self._seeded(self.load_state(name), name)
             session.begin_stage(name)
             self._emit(Event("stage_started", name, message=spec.title))
             t0 = time.perf_counter()
             try:
-                new_state = spec.run(state, self.priors, cfg, Emitter(name, self.on_event))
+                new_state = spec.run(state, self.priors, session.config, Emitter(name, self.on_event))
             except Exception as exc:  # recorded in the manifest, then re-raised as one clear error
-                message = f"{type(exc).__name__}: {exc}" if not isinstance(exc, NotImplementedError) else \
-                    f"not implemented yet: {exc}"
+                message = f"{type(exc).__name__}: {exc}"
                 session.fail_stage(name, message)
                 self._emit(Event("stage_failed", name, message=message))
                 raise StageFailed(name, message) from exc
             seconds = time.perf_counter() - t0
-            outputs = {f: (FIELD_KINDS[f], getattr(new_state, f)) for f in spec.outputs if f != "reports"}
-            report = new_state.reports.get(name)
-            outputs["reports"] = ("json", {name: report} if report is not None else {})
-            session.commit_stage(name, outputs, seconds, report=report)
+            self._commit(spec, new_state, seconds)
             self._emit(Event("stage_done", name, seconds=seconds, message=f"{spec.title} done in {seconds:.1f} s"))
             return new_state
 
@@ -192,14 +171,13 @@ class Pipeline:
 
     def fill_user_mask(self, camera, mask: np.ndarray) -> SceneState:
         """Record a painted hole mask (non-zero = fill) on a view and, if the scene is
-        refined already, run one refinement cycle for it now. The mask is a session
-        input: re-running the refine stage replays every recorded mask in order."""
-        from .stages.refine import apply_user_mask, user_mask_seed
-
+        refined already, fill it now through the refine stage's edit entry. The mask is a
+        session input: re-running the refine stage replays every recorded mask in order."""
         mask = np.asarray(mask)
         if mask.ndim == 3:
             mask = mask.any(-1)
         mask = mask != 0
+        spec = self._spec("refine")
         with self.session.locked() as session:
             if (mask.shape[0], mask.shape[1]) != (camera.height, camera.width):
                 raise ValueError(f"the mask is {mask.shape[1]}x{mask.shape[0]} but the view is "
@@ -209,21 +187,19 @@ class Pipeline:
                 self._emit(Event("message", "refine", message=f"mask {mask_id} recorded; it is applied when "
                                  "the refine stage runs"))
                 return self.final_state()
-            state = self.final_state()
-            t0 = time.perf_counter()
-            seed = user_mask_seed(stage_seed(session.seed, "refine"), len(session.choices["masks"]) - 1)
-            user = UserMask(camera=camera, mask=mask, id=mask_id)
-            self._emit(Event("stage_started", "refine", message=f"filling the painted mask {mask_id}"))
-            g, info = apply_user_mask(state, self.priors, session.config, state.gaussians, user, seed)
-            report = dict(state.reports.get("refine") or {})
-            report["user_masks"] = list(report.get("user_masks", [])) + [info]
-            state = dataclasses.replace(state, gaussians=g, reports={**state.reports, "refine": report})
-            outputs = {"gaussians": ("gaussians", g), "reports": ("json", {"refine": report})}
-            seconds = time.perf_counter() - t0
-            session.commit_stage("refine", outputs, seconds, report=report)
-            self._emit(Event("preview", "refine", gaussians=g, message=f"mask {mask_id} filled"))
-            self._emit(Event("stage_done", "refine", seconds=seconds, message=f"mask {mask_id} filled"))
-            return state
+            return self._apply_edit(spec, UserMask(camera=camera, mask=mask, id=mask_id),
+                                    index=len(session.choices["masks"]) - 1, what=f"mask {mask_id}")
 
-    def describe_failure(self, exc: BaseException) -> str:
-        return "".join(traceback.format_exception_only(type(exc), exc)).strip()
+    def _apply_edit(self, spec: StageSpec, edit_input: Any, index: int, what: str) -> SceneState:
+        """Apply a user's edit to the finished state of ``spec``'s stage and commit it."""
+        if spec.edit is None:
+            raise SessionError(f"the {spec.name} stage takes no edits")
+        state = self._seeded(self.final_state(), spec.name)
+        self._emit(Event("stage_started", spec.name, message=f"applying {what}"))
+        t0 = time.perf_counter()
+        new_state = spec.edit(state, self.priors, self.session.config, Emitter(spec.name, self.on_event),
+                              edit_input, index)
+        seconds = time.perf_counter() - t0
+        self._commit(spec, new_state, seconds)
+        self._emit(Event("stage_done", spec.name, seconds=seconds, message=f"{what} applied"))
+        return new_state

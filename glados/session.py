@@ -32,17 +32,18 @@ import numpy as np
 
 from .camera import Camera
 from .config import Config
-from .io.artefacts import image_from_uint8, read_field, write_field
+from .io.artefacts import read_field, write_field
+from .io.pixels import from_uint8
 from .io.atomic import atomic_write_text, fsync_dir
 from .io.images import LoadedImage, load_image, read_png, save_png
 from .session_inputs import InputSpec, write_input
+from .stages.contract import STAGES
 
 __all__ = [
     "SessionStore", "Session", "SessionError", "SessionBusyError", "InvalidSessionId", "STAGES",
     "new_session_id", "validate_session_id", "StageStatus", "InputSpec",
 ]
 
-STAGES = ("bridge", "coarse", "expand", "mcs", "refine")
 MANIFEST_VERSION = 1
 _ID_RE = re.compile(r"^[A-Za-z0-9_-]{22}$")
 
@@ -120,7 +121,7 @@ class Session:
 
     # --- inputs --------------------------------------------------------------------
     def input_image(self, key: str):
-        return image_from_uint8(read_png(self.path / self.manifest["inputs"][key]["working"]))
+        return from_uint8(read_png(self.path / self.manifest["inputs"][key]["working"]))
 
     def input_K(self, key: str) -> np.ndarray | None:
         K = self.manifest["inputs"][key].get("K")

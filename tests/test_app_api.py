@@ -89,11 +89,31 @@ def test_malformed_uploads_say_why_and_leave_no_session(app, tmp_path, kind):
     assert set(p.name for p in app["sessions"].iterdir()) == before
 
 
-def test_two_clients_get_their_own_sessions(app):
+def test_two_clients_get_their_own_sessions(app, tmp_path):
+    """Two visitors at once, each with other photos: each session's candidates are made
+    from its own photos (nothing of one visitor's run reaches the other's)."""
+    from gradio_client import handle_file
+
+    from glados.geometry.matching import match, sift, verify
+    from glados.io.images import load_image
+
     c1, c2 = _client(app), _client(app)
-    s1 = c1.predict([], api_name="/use_example")[0]
-    s2 = c2.predict([], api_name="/use_example")[0]
-    assert s1 != s2 and (app["sessions"] / s1).is_dir() and (app["sessions"] / s2).is_dir()
+    (tmp_path / "one").mkdir()
+    (tmp_path / "two").mkdir()
+    pairs = [write_pair(tmp_path / "one", 320, 240, seed=31), write_pair(tmp_path / "two", 288, 224, seed=57)]
+    sids = [c.predict(handle_file(str(a)), handle_file(str(b)), [], api_name="/create_session")[0]
+            for c, (a, b) in zip((c1, c2), pairs)]
+    jobs = [c.submit(sid, "", api_name="/generate_anchors") for c, sid in zip((c1, c2), sids)]
+    galleries = [job.result(timeout=300)[0] for job in jobs]
+    assert sids[0] != sids[1]
+    for sid, (a, b), gallery in zip(sids, pairs, galleries):
+        original = next((app["sessions"] / sid / "inputs").glob("original_a.*"))
+        assert original.read_bytes() == a.read_bytes()
+        own = sift(np.asarray(Image.open(gallery[0]["image"]["path"]).convert("RGB")))
+        other_a = pairs[1 - sids.index(sid)][0]
+        mine = verify(*match(own, sift(load_image(a).rgb))).n_inliers
+        theirs = verify(*match(own, sift(load_image(other_a).rgb))).n_inliers
+        assert mine >= 30 and theirs < 10, (mine, theirs)
 
 
 def test_a_full_queue_says_so(tmp_path):

@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from glados.config import preset
-from glados.geometry.matching import match, sift, to_uint8_rgb, verify
+from glados.geometry.matching import match, sift, verify
+from glados.io.pixels import to_uint8
 from glados.io.images import load_image, resize_long_side
 from glados.pipeline import Pipeline
 from glados.priors import build_priors
@@ -54,9 +55,9 @@ def test_prompt_writer_reads_the_setting_and_is_deterministic():
 def test_bridge_is_deterministic_for_a_seed_and_changes_with_it():
     a, b = _t(textured(160, 120, seed=1)), _t(textured(160, 120, seed=2))
     gen = PanoramicBridge()
-    first = gen.generate(a, b, "", 3, seed=5)
-    again = gen.generate(a, b, "", 3, seed=5)
-    other = gen.generate(a, b, "", 3, seed=6)
+    first = [c.image for c in gen.generate(a, b, "", 3, seed=5)]
+    again = [c.image for c in gen.generate(a, b, "", 3, seed=5)]
+    other = [c.image for c in gen.generate(a, b, "", 3, seed=6)]
     assert all(torch.equal(x, y) for x, y in zip(first, again))
     assert any(not torch.equal(x, y) for x, y in zip(first, other))
     assert len({(round(float(c.mean()), 4)) for c in first}) == 3  # three different candidates
@@ -84,13 +85,13 @@ def _scene_pair(root, name):
 @pytest.mark.parametrize("scene", SCENES)
 def test_every_candidate_bridges_both_views_and_broken_ones_rank_last(shared_scenes, scene):
     a, b = _scene_pair(shared_scenes, scene)
-    cands = PanoramicBridge().generate(_t(a), _t(b), "", 3, seed=0)
+    cands = [c.image for c in PanoramicBridge().generate(_t(a), _t(b), "", 3, seed=0)]
     fa, fb = sift(a), sift(b)
     for c in cands:
-        fc = sift(to_uint8_rgb(c))
+        fc = sift(to_uint8(c))
         assert verify(*match(fc, fa)).n_inliers >= 30
         assert verify(*match(fc, fb)).n_inliers >= 30
-    broken = broken_candidates(a, b, to_uint8_rgb(cands[0]))
+    broken = broken_candidates(a, b, to_uint8(cands[0]))
     cards = ClassicalJudge().score(_t(a), _t(b), cands + [_t(x) for x in broken.values()])
     real_scores = [c.total for c in cards[:3]]
     for card in cards:

@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from glados.camera import rotation_angle_deg
-from glados.config import load_config, preset
+from glados.config import preset
+from glados.config_files import load_config
 from glados.pipeline import Pipeline
 from glados.render import render
 from glados.session import InputSpec, SessionStore

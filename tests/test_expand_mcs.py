@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from glados.config import load_config, preset
+from glados.config import preset
+from glados.config_files import load_config
 from glados.events import Emitter
 from glados.pipeline import Pipeline
 from glados.priors import build_priors

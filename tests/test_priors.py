@@ -1,7 +1,8 @@
 import pytest
 import torch
 
-from glados.config import load_config, preset
+from glados.config import preset
+from glados.config_files import load_config
 from glados.priors import PriorError, build_priors
 from glados.priors.manager import ModelManager, offline
 
@@ -27,6 +28,8 @@ def test_missing_or_unknown_models_fail_when_the_priors_are_built(role, spec, fr
 
 
 def test_model_manager_loads_once_and_releases(monkeypatch):
+    # the suite runs with HF_HUB_OFFLINE=1 (conftest): unset it, so that only the manager can set it
+    monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
     mgr = ModelManager(min_free_bytes=0)
     calls = []
 
@@ -39,6 +42,7 @@ def test_model_manager_loads_once_and_releases(monkeypatch):
     m1 = mgr.get("tiny", loader)
     m2 = mgr.get("tiny", loader)
     assert m1 is m2 and calls == ["1"] and mgr.loads["tiny"] == 1
+    assert "HF_HUB_OFFLINE" not in __import__("os").environ  # offline only while loading
     assert mgr.release("tiny") and mgr.resident() == []
     mgr.get("tiny", loader)
     assert mgr.loads["tiny"] == 2

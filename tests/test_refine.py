@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from glados.camera import trajectory
-from glados.config import load_config, preset
+from glados.config import preset
+from glados.config_files import load_config
 from glados.pipeline import Pipeline
 from glados.priors import build_priors
 from glados.priors.adapters.grid_diffusion import cell_permutations, permute_cells, unpermute_cells
@@ -73,7 +74,8 @@ def tiny_sd(tmp_path_factory):
 
 def test_diffusion_grid_inpainter_averages_k_passes_per_step(tiny_sd):
     cfg = load_config("cpu", priors=[f"grid_inpaint=diffusers:{tiny_sd}"])
-    cfg.prior_options = {"grid_inpaint": {"cell": 32, "passes": 3, "steps": 10}}
+    cfg.prior_options = {"grid_inpaint": {"cell": 32, "steps": 10}}
+    cfg.prior_settings.grid_inpaint.passes = 3
     gi = build_priors(cfg).grid_inpaint
     cells, masks = _cells()
     out = gi.inpaint_grid(cells, masks, "a hallway", strength=0.5, seed=4)

@@ -5,7 +5,7 @@ import base64
 import pytest
 import torch
 
-from glados.config import load_config
+from glados.config_files import load_config
 from glados.priors import build_priors
 from glados.priors.vlm import ChatClient, VLMError, VLMJudge, VLMPromptWriter, parse_json_answer
 
@@ -102,7 +102,7 @@ def test_unreachable_server():
 
 def test_registry_builds_vlm_roles_from_config():
     with ScriptedChatServer([Reply(content="a stairwell")]) as srv:
-        cfg = load_config("cpu", overrides=[f'vlm.base_url="{srv.base_url}"', 'vlm.model="qwen"'],
+        cfg = load_config("cpu", overrides=[f'prior_settings.vlm.base_url="{srv.base_url}"', 'prior_settings.vlm.model="qwen"'],
                           priors=["prompt=vlm", "judge=vlm"])
         priors = build_priors(cfg)
         assert priors.prompt.describe(_img(), _img()) == "a stairwell"

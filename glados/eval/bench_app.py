@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+
 import os
 import socket
 import subprocess
@@ -49,10 +51,8 @@ def time_to_first_page(sessions: Path, timeout: float = 120.0) -> float:
 
 
 def run_app_startup(reps: int = 3) -> Table:
-    try:
-        import gradio  # noqa: F401
-    except ImportError:
-        raise RuntimeError("glados bench app needs the app extra: pip install -e '.[app]'") from None
+    if importlib.util.find_spec("gradio") is None:  # the app runs in a child process: only check it is there
+        raise RuntimeError("glados bench app needs the app extra: pip install -e '.[app]'")
     with tempfile.TemporaryDirectory() as tmp:
         times = [time_to_first_page(Path(tmp) / "sessions") for _ in range(reps)]
     return Table("app: seconds from `glados-app` to its first page",

@@ -21,11 +21,12 @@ import torch
 from ..camera import Camera, trajectory
 from ..config import Config
 from ..events import Emitter
-from ..io.artefacts import image_from_uint8
+from ..io.pixels import from_uint8
 from ..io.images import load_image
 from ..pipeline import Pipeline
 from ..render import render
-from ..session import STAGES, InputSpec, SessionStore
+from ..session import InputSpec, SessionStore
+from ..stages import STAGES
 from ..splats import SH_C0, Gaussians, Provenance
 from ..stages import coarse as coarse_stage
 from ..stages.common import resize_image
@@ -89,7 +90,7 @@ def find_scenes(root: Path, names: list[str] | None = None) -> list[SceneData]:
 
 
 def _image(path: Path) -> torch.Tensor:
-    return image_from_uint8(load_image(path).rgb)
+    return from_uint8(load_image(path).rgb)
 
 
 def scene_metrics(state: SceneState, scene: SceneData, cfg: Config, path: list[Camera] | None = None) -> dict[str, Any]:
@@ -152,7 +153,7 @@ def scene_metrics(state: SceneState, scene: SceneData, cfg: Config, path: list[C
     return out
 
 
-GAUSSIAN_STAGES = ("coarse", "expand", "mcs", "refine")
+GAUSSIAN_STAGES = STAGES[1:]  # the stages that leave a scene
 
 
 def stage_metrics(state: SceneState, path: list[Camera], cfg: Config) -> dict[str, float]:

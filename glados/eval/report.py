@@ -13,7 +13,9 @@ import torch
 from PIL import Image, ImageDraw
 
 from ..io.video import render_path_video
-from ..render import render, to_uint8
+from ..io.pixels import to_uint8
+from ..render import render
+from ..stages import STAGES
 from ..stages.common import resize_image
 from .protocol import finite_mean
 
@@ -171,13 +173,11 @@ def write_report(results: list[dict[str, Any]], md: Path, *, header: dict[str, A
     lines += ["", "| scene | observed Δ colour (max) |", "|---|---|"]
     for r in results:
         lines.append(f"| {r['scene']} | {_fmt(r.get('observed_colour_change'), 6)} |")
-    lines += ["", "## Time per stage (s)", "", "| scene | " + " | ".join(["bridge", "coarse", "expand", "mcs",
-              "refine", "pipeline", "metrics"]) + " |", "|---|" + "---|" * 7]
+    timed = (*STAGES, "pipeline", "metrics")
+    lines += ["", "## Time per stage (s)", "", "| scene | " + " | ".join(timed) + " |", "|---|" + "---|" * len(timed)]
     for r in results:
         t = r["timings_s"]
-        lines.append(f"| {r['scene']} | " + " | ".join(_fmt(t.get(k), 1) for k in
-                                                       ("bridge", "coarse", "expand", "mcs", "refine", "pipeline",
-                                                        "metrics")) + " |")
+        lines.append(f"| {r['scene']} | " + " | ".join(_fmt(t.get(k), 1) for k in timed) + " |")
     lines += ["", "## Per scene", ""]
     for r in results:
         name = r["scene"]

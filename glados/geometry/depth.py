@@ -14,6 +14,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 __all__ = [
+    "aligned_depth",
     "ScaleShift", "align_scale_shift", "densify_edge_aware", "propagate_residual", "depth_edges",
     "resize_depth",
 ]
@@ -171,3 +172,26 @@ def resize_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     inv = 1.0 / np.maximum(depth.astype(np.float32), 1e-6)
     interp = cv2.INTER_AREA if w < depth.shape[1] else cv2.INTER_LINEAR
     return (1.0 / np.maximum(cv2.resize(inv, (w, h), interpolation=interp), 1e-6)).astype(np.float32)
+
+
+def aligned_depth(pred: np.ndarray, rendered: np.ndarray, known: np.ndarray, iterations: int,
+                  behind: bool = False) -> tuple[np.ndarray, dict]:
+    """Predicted depth made to agree with the rendered depth where the scene is known.
+
+    ``behind``: a hole opened by moving past a foreground edge shows what lies behind
+    it, so hole pixels take at least the depth of the far side of their surroundings
+    (otherwise the residual of the foreground spills in and the fill floats in front)."""
+    fit_ = align_scale_shift(pred, rendered, known)
+    depth = fit_.apply(pred)
+    if known.any():
+        residual = np.where(known, rendered - depth, 0.0).astype(np.float32)
+        depth = depth + propagate_residual(residual, known, iterations=iterations)
+        if behind and not known.all():
+            far = np.where(known, rendered, 0.0).astype(np.float32)
+            kernel = np.ones((7, 7), np.uint8)
+            for _ in range(3):
+                grown = cv2.dilate(far, kernel)
+                far = np.where(far > 0, far, grown)
+            depth = np.where(known, depth, np.maximum(depth, far))
+    floor = 0.05 * float(np.median(rendered[known])) if known.any() else 1e-3
+    return np.maximum(depth, floor).astype(np.float32), {"scale": fit_.scale, "shift": fit_.shift, "method": fit_.method}

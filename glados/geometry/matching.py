@@ -12,19 +12,13 @@ import cv2
 import numpy as np
 import torch
 
-__all__ = ["Features", "Matches", "sift", "match", "verify", "verified_matches", "to_uint8_rgb", "to_gray"]
+from ..io.pixels import to_uint8
 
-
-def to_uint8_rgb(image: torch.Tensor | np.ndarray) -> np.ndarray:
-    if isinstance(image, torch.Tensor):
-        image = image.detach().cpu().numpy()
-    if image.dtype != np.uint8:
-        image = (np.clip(image, 0, 1) * 255 + 0.5).astype(np.uint8)
-    return np.ascontiguousarray(image)
+__all__ = ["Features", "Matches", "sift", "match", "verify", "verified_matches", "to_gray"]
 
 
 def to_gray(image: torch.Tensor | np.ndarray) -> np.ndarray:
-    return cv2.cvtColor(to_uint8_rgb(image), cv2.COLOR_RGB2GRAY)
+    return cv2.cvtColor(to_uint8(image), cv2.COLOR_RGB2GRAY)
 
 
 @dataclass

@@ -16,21 +16,10 @@ import torch
 from ..camera import Camera
 from .atomic import atomic_open, atomic_write_text
 from .images import read_png, save_png
+from .pixels import from_uint8, to_uint8
 from .ply import read_ply, write_ply
 
-__all__ = ["write_field", "read_field", "image_to_uint8", "image_from_uint8"]
-
-
-def image_to_uint8(image: torch.Tensor | np.ndarray) -> np.ndarray:
-    if isinstance(image, torch.Tensor):
-        image = image.detach().cpu().numpy()
-    if image.dtype == np.uint8:
-        return image
-    return (np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-
-
-def image_from_uint8(image: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(image.astype(np.float32) / 255.0)
+__all__ = ["write_field", "read_field"]
 
 
 def write_field(kind: str, folder: Path, name: str, value: Any) -> dict:
@@ -46,7 +35,7 @@ def write_field(kind: str, folder: Path, name: str, value: Any) -> dict:
         files = []
         for i, img in enumerate(value or []):
             fn = f"{name}_{i}.png"
-            save_png(folder / fn, image_to_uint8(img))
+            save_png(folder / fn, to_uint8(img))
             files.append(fn)
         return {"kind": kind, "files": files, "none": value is None}
     if kind == "cameras":
@@ -74,7 +63,7 @@ def read_field(folder: Path, entry: dict) -> Any:
     if kind == "json":
         return json.loads((folder / files[0]).read_text())
     if kind == "images":
-        return [image_from_uint8(read_png(folder / f)) for f in files]
+        return [from_uint8(read_png(folder / f)) for f in files]
     if kind == "cameras":
         return {k: Camera.from_dict(v) for k, v in json.loads((folder / files[0]).read_text()).items()}
     if kind == "arrays":

@@ -44,7 +44,8 @@ def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: int 
 
 
 def render_path_video(gaussians, cameras, path: str | os.PathLike, fps: int = 30, background=(0.0, 0.0, 0.0)) -> Path:
-    from ..render import render, to_uint8
+    from ..render import render
+    from .pixels import to_uint8
 
     def frames():
         with torch.no_grad():

@@ -16,7 +16,7 @@ import torch
 
 __all__ = [
     "PromptWriter", "AnchorGenerator", "AnchorJudge", "ScoreCard", "PointmapModel", "PairPointmaps",
-    "DepthEstimator", "Inpainter", "ConsistencyDenoiser", "GridInpainter", "Upscaler", "Priors", "PriorError",
+    "DepthEstimator", "Inpainter", "ConsistencyDenoiser", "GridInpainter", "Upscaler", "PriorError", "AnchorCandidate",
 ]
 
 
@@ -31,12 +31,21 @@ class PromptWriter(ABC):
     def describe(self, image_a: torch.Tensor, image_b: torch.Tensor) -> str: ...
 
 
+@dataclass
+class AnchorCandidate:
+    """One bridge image and how it was made (its layout of the two views, for the report
+    and the UI)."""
+
+    image: torch.Tensor                                    # [H,W,3] in [0, 1]
+    layout: dict[str, Any] = field(default_factory=dict)
+
+
 class AnchorGenerator(ABC):
     """P_diff: M candidate images that overlap both views."""
 
     @abstractmethod
     def generate(self, image_a: torch.Tensor, image_b: torch.Tensor, prompt: str, m: int, seed: int,
-                 K_a: np.ndarray | None = None, K_b: np.ndarray | None = None) -> list[torch.Tensor]: ...
+                 K_a: np.ndarray | None = None, K_b: np.ndarray | None = None) -> list[AnchorCandidate]: ...
 
 
 @dataclass
@@ -136,19 +145,3 @@ class Upscaler(ABC):
 
     @abstractmethod
     def upscale(self, image: torch.Tensor, factor: int) -> torch.Tensor: ...
-
-
-@dataclass
-class Priors:
-    """One backend per role, as built from the config."""
-
-    prompt: PromptWriter
-    anchor: AnchorGenerator
-    judge: AnchorJudge
-    pointmap: PointmapModel
-    depth: DepthEstimator
-    inpaint: Inpainter
-    denoiser: ConsistencyDenoiser
-    grid_inpaint: GridInpainter
-    upscale: Upscaler
-    specs: dict[str, str] = field(default_factory=dict)

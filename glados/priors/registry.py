@@ -11,10 +11,11 @@ from __future__ import annotations
 import importlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, cast
 
 from ..config import PRIOR_ROLES, Config
-from .base import PriorError
+from .base import (AnchorGenerator, AnchorJudge, ConsistencyDenoiser, DepthEstimator, GridInpainter, Inpainter,
+                   PointmapModel, PriorError, PromptWriter, Upscaler)
 from .manager import MODELS, ModelManager
 
 __all__ = ["build_priors", "Priors", "parse_spec", "REGISTRY", "BackendInfo"]
@@ -22,36 +23,45 @@ __all__ = ["build_priors", "Priors", "parse_spec", "REGISTRY", "BackendInfo"]
 
 @dataclass(frozen=True)
 class BackendInfo:
-    target: str          # "module:ClassName" constructed as Class(location, options, cfg, manager)
+    """Where a backend's factory lives and what it needs. The factory is called as
+    ``factory(location, options, cfg, manager)`` unless ``plain``: then ``factory()``."""
+
+    target: str           # "module:name" of a class or function
     location: str | None  # None (no location), "file", "dir" or "url"
     hint: str = ""        # how to get the model
+    plain: bool = False   # built with no arguments (classical backends with nothing to configure)
 
 
 def _classical(target: str) -> BackendInfo:
+    return BackendInfo(target, None, plain=True)
+
+
+def _configured(target: str) -> BackendInfo:
+    """A backend with no model file whose factory reads the config."""
     return BackendInfo(target, None)
 
 
 REGISTRY: dict[str, dict[str, BackendInfo]] = {
     "prompt": {
         "classical": _classical("glados.priors.classical.prompt:ClassicalPromptWriter"),
-        "vlm": BackendInfo("glados.priors.registry:_vlm_prompt", None),
+        "vlm": _configured("glados.priors.registry:_vlm_prompt"),
     },
     "anchor": {
-        "classical": _classical("glados.priors.registry:_classical_anchor"),
+        "classical": _configured("glados.priors.registry:_classical_anchor"),
         "diffusers": BackendInfo("glados.priors.adapters.diffusers_inpaint:DiffusersAnchorGenerator", "dir",
                                  "a diffusers-format Stable Diffusion inpainting folder (model_index.json inside)"),
     },
     "judge": {
         "classical": _classical("glados.priors.classical.judge:ClassicalJudge"),
-        "vlm": BackendInfo("glados.priors.registry:_vlm_judge", None),
+        "vlm": _configured("glados.priors.registry:_vlm_judge"),
     },
     "pointmap": {
-        "classical": _classical("glados.priors.registry:_classical_pointmaps"),
+        "classical": _configured("glados.priors.registry:_classical_pointmaps"),
         "dust3r": BackendInfo("glados.priors.adapters.dust3r:Dust3rPointmaps", "dir",
                               "a clone of naver/dust3r (with croco); set prior_options.pointmap.checkpoint"),
     },
     "depth": {
-        "classical": _classical("glados.priors.registry:_classical_depth"),
+        "classical": _configured("glados.priors.registry:_classical_depth"),
         "transformers": BackendInfo("glados.priors.adapters.hf_depth:TransformersDepth", "dir",
                                     "a transformers DepthPro or Depth Anything folder (config.json inside)"),
         "onnx": BackendInfo("glados.priors.adapters.onnx_models:OnnxDepth", "file", "an .onnx depth model"),
@@ -114,14 +124,15 @@ def _resolve(target: str) -> Callable[..., Any]:
 def _classical_anchor(location, options, cfg: Config, manager):
     from .classical.anchor import PanoramicBridge
 
-    return PanoramicBridge(gaps=cfg.bridge.gap_fractions, focal_guess=cfg.inputs.focal_guess,
-                           min_matches=cfg.coarse.pair_min_matches)
+    return PanoramicBridge(gaps=cfg.prior_settings.anchor.gap_fractions, focal_guess=cfg.inputs.focal_guess,
+                           min_matches=cfg.prior_settings.pointmap.pair_min_matches)
 
 
 def _classical_pointmaps(location, options, cfg: Config, manager):
     from .classical.pointmap import ClassicalPointmaps
 
-    return ClassicalPointmaps(min_matches=cfg.coarse.pair_min_matches, focal_guess=cfg.inputs.focal_guess)
+    return ClassicalPointmaps(min_matches=cfg.prior_settings.pointmap.pair_min_matches,
+                              focal_guess=cfg.inputs.focal_guess)
 
 
 def _classical_depth(location, options, cfg: Config, manager):
@@ -133,7 +144,7 @@ def _classical_depth(location, options, cfg: Config, manager):
 def _vlm_client(cfg: Config):
     from .vlm import ChatClient
 
-    v = cfg.vlm
+    v = cfg.prior_settings.vlm
     return ChatClient(v.base_url, v.model, api_key_env=v.api_key_env, timeout_s=v.timeout_s, retries=v.retries,
                       temperature=v.temperature, max_tokens=v.max_tokens)
 
@@ -151,7 +162,7 @@ def _vlm_judge(location, options, cfg, manager):
 
 
 class Priors:
-    """One backend per role; each is constructed the first time it is used."""
+    """One backend per role of the paper; each is constructed the first time it is used."""
 
     def __init__(self, makers: dict[str, Callable[[], Any]], specs: dict[str, str]):
         self._makers = makers
@@ -165,15 +176,41 @@ class Priors:
             self._built[role] = self._makers[role]()
         return self._built[role]
 
-    prompt = property(lambda self: self.get("prompt"))
-    anchor = property(lambda self: self.get("anchor"))
-    judge = property(lambda self: self.get("judge"))
-    pointmap = property(lambda self: self.get("pointmap"))
-    depth = property(lambda self: self.get("depth"))
-    inpaint = property(lambda self: self.get("inpaint"))
-    denoiser = property(lambda self: self.get("denoiser"))
-    grid_inpaint = property(lambda self: self.get("grid_inpaint"))
-    upscale = property(lambda self: self.get("upscale"))
+    @property
+    def prompt(self) -> PromptWriter:
+        return cast(PromptWriter, self.get("prompt"))
+
+    @property
+    def anchor(self) -> AnchorGenerator:
+        return cast(AnchorGenerator, self.get("anchor"))
+
+    @property
+    def judge(self) -> AnchorJudge:
+        return cast(AnchorJudge, self.get("judge"))
+
+    @property
+    def pointmap(self) -> PointmapModel:
+        return cast(PointmapModel, self.get("pointmap"))
+
+    @property
+    def depth(self) -> DepthEstimator:
+        return cast(DepthEstimator, self.get("depth"))
+
+    @property
+    def inpaint(self) -> Inpainter:
+        return cast(Inpainter, self.get("inpaint"))
+
+    @property
+    def denoiser(self) -> ConsistencyDenoiser:
+        return cast(ConsistencyDenoiser, self.get("denoiser"))
+
+    @property
+    def grid_inpaint(self) -> GridInpainter:
+        return cast(GridInpainter, self.get("grid_inpaint"))
+
+    @property
+    def upscale(self) -> Upscaler:
+        return cast(Upscaler, self.get("upscale"))
 
 
 def build_priors(cfg: Config, manager: ModelManager | None = None, overrides: dict[str, Any] | None = None) -> Priors:
@@ -199,9 +236,7 @@ def build_priors(cfg: Config, manager: ModelManager | None = None, overrides: di
 
         def make(info=info, location=location, options=options):
             factory = _resolve(info.target)
-            if info.location is None and not info.target.startswith("glados.priors.registry:"):
-                return factory()
-            return factory(location, options, cfg, manager)
+            return factory() if info.plain else factory(location, options, cfg, manager)
 
         makers[role] = make
     return Priors(makers, dict(cfg.priors))

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from PIL import Image
 
-from ..geometry.matching import to_uint8_rgb
+from ..io.pixels import to_uint8
 from .base import AnchorJudge, PriorError, PromptWriter, ScoreCard
 
 __all__ = ["ChatClient", "VLMError", "VLMPromptWriter", "VLMJudge", "parse_json_answer"]
@@ -44,7 +44,7 @@ class VLMError(PriorError):
 
 def _data_url(image: torch.Tensor | np.ndarray) -> str:
     buf = io.BytesIO()
-    Image.fromarray(to_uint8_rgb(image)).save(buf, format="PNG")
+    Image.fromarray(to_uint8(image)).save(buf, format="PNG")
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 

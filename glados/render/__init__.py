@@ -145,7 +145,3 @@ def blend_weights(gaussians: Gaussians, camera: Camera, *, backend: str | None =
     res = _rasterize(fixed, camera, colours, torch.zeros(3, device=device), backend or default_backend())
     (grad,) = torch.autograd.grad(res.rgb[..., 0].sum(), colours)
     return grad[:, 0]
-
-
-def to_uint8(image: torch.Tensor) -> np.ndarray:
-    return (image.detach().clamp(0, 1).cpu().numpy() * 255 + 0.5).astype(np.uint8)

@@ -24,3 +24,9 @@ class RenderOutput:
     alpha: torch.Tensor  # [H,W]
     depth: torch.Tensor  # [H,W] expected z-depth (0 where nothing is seen)
     meta: dict = field(default_factory=dict)
+
+    def straight_rgb(self) -> torch.Tensor:
+        """The colour of what is seen, un-premultiplied by the alpha (on a black
+        background ``rgb`` is colour x alpha), in [0, 1]: what a view looks like where the
+        scene is thin, for filling or comparing it."""
+        return (self.rgb / self.alpha.clamp_min(1e-6)[..., None]).clamp(0, 1)

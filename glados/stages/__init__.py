@@ -1,8 +1,17 @@
-"""The five stages of the paper, in order. Each module exposes ``SPEC``."""
+"""The five stages of the paper. ``STAGES`` names them in order; ``default_stages()``
+imports each stage module (torch, OpenCV, the renderer) only when it is called."""
 
 from __future__ import annotations
 
-from ..pipeline import StageSpec
-from . import bridge, coarse, expand, mcs, refine
+from .contract import STAGES, EditFn, StageFn, StageSpec, stage_seed
 
-STAGE_SPECS: tuple[StageSpec, ...] = (bridge.SPEC, coarse.SPEC, expand.SPEC, mcs.SPEC, refine.SPEC)
+__all__ = ["STAGES", "StageSpec", "StageFn", "EditFn", "stage_seed", "default_stages"]
+
+
+def default_stages() -> list[StageSpec]:
+    """Each stage's spec, from its own module, in the order of ``STAGES``."""
+    from . import bridge, coarse, expand, mcs, refine
+
+    specs = [bridge.SPEC, coarse.SPEC, expand.SPEC, mcs.SPEC, refine.SPEC]
+    assert tuple(s.name for s in specs) == STAGES
+    return specs

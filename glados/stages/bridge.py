@@ -14,7 +14,8 @@ import numpy as np
 
 from ..config import Config
 from ..events import Emitter
-from ..pipeline import StageSpec
+from ..io.pixels import to_uint8
+from .contract import StageSpec
 from ..state import SceneState
 
 
@@ -32,14 +33,14 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
 
     emit.progress(1, total, f"generating {cfg.bridge.m} candidates")
     t = time.perf_counter()
-    generator = priors.anchor
-    candidates = generator.generate(state.view_a, state.view_b, prompt, cfg.bridge.m, state.seed,
-                                    K_a=state.K_a, K_b=state.K_b)
-    if len(candidates) != cfg.bridge.m:
-        raise RuntimeError(f"the anchor generator returned {len(candidates)} candidates, {cfg.bridge.m} were asked for")
+    made = priors.anchor.generate(state.view_a, state.view_b, prompt, cfg.bridge.m, state.seed,
+                                  K_a=state.K_a, K_b=state.K_b)
+    if len(made) != cfg.bridge.m:
+        raise RuntimeError(f"the anchor generator returned {len(made)} candidates, {cfg.bridge.m} were asked for")
+    candidates = [c.image for c in made]
     timings["generate_s"] = round(time.perf_counter() - t, 3)
     for i, c in enumerate(candidates):
-        emit.preview_image((c.numpy() * 255).astype(np.uint8), f"candidate {i}")
+        emit.preview_image(to_uint8(c), f"candidate {i}")
 
     emit.progress(1 + cfg.bridge.m, total, "scoring the candidates")
     t = time.perf_counter()
@@ -51,7 +52,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     report = {
         "prompt_source": source,
         "judge_pick": best,
-        "layouts": list(getattr(generator, "last_layouts", []) or []),
+        "layouts": [c.layout for c in made],
         "timings": timings,
         "seed": state.seed,
     }

@@ -24,11 +24,11 @@ from ..geometry.alignment import AlignPair, AlignView, global_align
 from ..geometry.depth import resize_depth
 from ..geometry.panorama import default_K
 from ..optim import fit
-from ..pipeline import StageSpec
+from .contract import StageSpec
 from ..render import render
 from ..splats import Gaussians, Provenance
 from ..state import SceneState
-from .common import occludes_views, resize_image, scene_size, supervision
+from .common import drop_hiding_photos, resize_image, scene_size, supervision
 
 VIEWS = ("view_a", "anchor", "view_b")
 
@@ -46,7 +46,7 @@ def _resize_map(arr: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return cv2.resize(arr, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
-def _pointmaps(state: SceneState, priors, emit: Emitter, names=VIEWS):
+def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, names=VIEWS):
     """The ordered pairs (six with the anchor) at the working resolution, and the intrinsics used."""
     imgs = {"view_a": state.view_a, "anchor": state.anchor, "view_b": state.view_b}
     imgs = {k: imgs[k] for k in names}
@@ -55,9 +55,9 @@ def _pointmaps(state: SceneState, priors, emit: Emitter, names=VIEWS):
     size = {k: (v.shape[1], v.shape[0]) for k, v in imgs.items()}
     K = {
         "view_a": np.array(ab.info.get("K_i")) if "K_i" in ab.info else
-        (state.K_a if state.K_a is not None else default_K(*size["view_a"], 0.9)),
+        (state.K_a if state.K_a is not None else default_K(*size["view_a"], focal_guess)),
         "view_b": np.array(ab.info.get("K_j")) if "K_j" in ab.info else
-        (state.K_b if state.K_b is not None else default_K(*size["view_b"], 0.9)),
+        (state.K_b if state.K_b is not None else default_K(*size["view_b"], focal_guess)),
     }
     if "anchor" in names:  # the bridge renders the anchor with view A's intrinsics (same size)
         K["anchor"] = _scale_K(K["view_a"], size["view_a"], size["anchor"])
@@ -109,8 +109,8 @@ def _explained(scene: Gaussians, cam: Camera, image: torch.Tensor, cfg: Config) 
     """Pixels of ``image`` the scene already shows correctly from ``cam``."""
     with torch.no_grad():
         out = render(scene, cam, backend=cfg.render_backend)
-    covered = out.alpha >= cfg.coarse.cover_alpha
-    colour = out.rgb / out.alpha.clamp_min(1e-6)[..., None]
+    covered = out.alpha >= cfg.cover_alpha
+    colour = out.straight_rgb()
     return covered & ((colour - image).abs().mean(-1) < COLOUR_TOL)
 
 
@@ -171,9 +171,7 @@ def _scaffold(images, cameras, depths, cfg: Config) -> tuple[Gaussians, dict]:
                 g, n_back = push_behind(g, cam, cameras[origin], depths[origin], images[origin])
                 stats[f"{name}_pushed_behind_{origin}"] = n_back
         if not observed and len(g):
-            keep = ~occludes_views(g.means.numpy(), observed_cams, observed_depths)
-            stats["anchor_dropped_occluders"] = int((~keep).sum())
-            g = g.select(torch.from_numpy(keep))
+            g, stats["anchor_dropped_occluders"] = drop_hiding_photos(g, observed_cams, observed_depths)
         stats[f"{name}_added"] = len(g)
         parts.append(g)
         origins.append(name)
@@ -186,7 +184,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
         raise RuntimeError("the coarse stage needs an anchor: run the bridge stage first")
     names = VIEWS if use_anchor else ("view_a", "view_b")
     t0 = time.perf_counter()
-    pairs, K_work, size_work = _pointmaps(state, priors, emit, names)
+    pairs, K_work, size_work = _pointmaps(state, priors, emit, cfg.inputs.focal_guess, names)
     t_pairs = time.perf_counter() - t0
 
     # alignment at the scene resolution

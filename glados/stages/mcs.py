@@ -24,13 +24,13 @@ from ..camera import Camera
 from ..config import Config
 from ..events import Emitter
 from ..geometry.consistency import consistency_error
+from ..io.pixels import to_uint8
 from ..optim import Frame, fit
-from ..pipeline import StageSpec
 from ..render import render_many
 from ..splats import Gaussians
 from ..state import SceneState
-from .common import scene_size, seen_by, supervision
-from .expand import not_observed, path_cameras
+from .common import not_observed, path_cameras, photo_cameras, scene_size, seen_by, supervision
+from .contract import StageSpec
 
 __all__ = ["run", "mcs_views", "rectified_noise", "restore", "SPEC"]
 
@@ -77,7 +77,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     latents = np.sqrt(ab0) * z + np.sqrt(1 - ab0) * torch.randn(z.shape, generator=gen)
     base = state.gaussians
     g = base
-    photos = [state.cameras["view_a"], state.cameras["view_b"]]
+    photos = photo_cameras(state)
     guard = mc.photo_guard
     seen_before = seen_by(base, photos, guard, cfg.render_backend) if guard is not None else None
     free = not_observed(base) if seen_before is None else not_observed(base) & ~seen_before
@@ -101,7 +101,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         eps = (1 - mc.blend) * eps_pred + mc.blend * eps_rect
         latents = den.step(eps, t, latents, k, gen)
         emit.preview_gaussians(g, f"MCS step {k + 1}")
-        emit.preview_image((fused[0].numpy() * 255).astype(np.uint8), f"MCS view 0 after step {k + 1}")
+        emit.preview_image(to_uint8(fused[0]), f"MCS view 0 after step {k + 1}")
         history.append({"t": int(t), "fit_loss": rep.losses[-1] if rep.losses else None, "restored": restored})
     after = consistency_error(g, check, cfg.render_backend)
     emit.progress(len(steps), len(steps), f"consistency error {before:.4f} -> {after:.4f}")

@@ -22,14 +22,15 @@ from ..camera import Camera
 from ..config import Config
 from ..events import Emitter
 from ..optim import Frame, fit
-from ..pipeline import StageSpec
+from ..geometry.depth import aligned_depth
 from ..render import render
 from ..splats import Gaussians, Provenance
 from ..state import SceneState, UserMask
-from .common import occludes_views, prune_visible_in, resize_image, seen_by, supervision
-from .expand import aligned_depth, made_by, path_cameras
+from .common import (drop_hiding_photos, made_by, path_cameras, photo_cameras, photo_depths, prune_visible_in,
+                     resize_image, seen_by, supervision)
+from .contract import StageSpec
 
-__all__ = ["run", "noise_schedule", "grid_pairs", "fill_view", "apply_user_mask", "user_mask_seed", "SPEC"]
+__all__ = ["run", "noise_schedule", "grid_pairs", "fill_two_views", "apply_user_mask", "user_mask_seed", "SPEC"]
 
 
 def noise_schedule(cycles: int, start: float, end: float) -> list[float]:
@@ -59,7 +60,7 @@ def _photo_cells(state: SceneState, size: tuple[int, int]) -> list[torch.Tensor]
     return [resize_image(state.view_a, size), resize_image(state.view_b, size)]
 
 
-def fill_view(state: SceneState, priors, cfg: Config, g: Gaussians, cams: list[Camera], holes: list[np.ndarray],
+def fill_two_views(state: SceneState, priors, cfg: Config, g: Gaussians, cams: list[Camera], holes: list[np.ndarray],
               strength: float, seed: int, provenance: int) -> list[Filled]:
     """Grid-inpaint the holes of two views beside the photos, upscale, lift to 3D."""
     rc = cfg.refine
@@ -69,16 +70,15 @@ def fill_view(state: SceneState, priors, cfg: Config, g: Gaussians, cams: list[C
     size = (cams[0].width, cams[0].height)
     cells, masks = [], []
     for out, hole in zip(renders, holes):
-        colour = (out.rgb / out.alpha.clamp_min(1e-6)[..., None]).clamp(0, 1)
+        colour = out.straight_rgb()
         cells.append(torch.where(torch.from_numpy(hole)[..., None], torch.full_like(colour, 0.5), colour))
         masks.append(torch.from_numpy(hole))
     photos = _photo_cells(state, size)
     cells += photos
     masks += [torch.zeros(size[1], size[0], dtype=torch.bool)] * 2
     filled = priors.grid_inpaint.inpaint_grid(cells, masks, state.prompt or "", strength, seed)
-    observed_cams = [state.cameras["view_a"], state.cameras["view_b"]]
-    with torch.no_grad():
-        observed_depths = [render(g, c, backend=cfg.render_backend).depth.numpy() for c in observed_cams]
+    observed_cams = photo_cameras(state)
+    observed_depths = photo_depths(g, observed_cams, cfg.render_backend)
     for k, (cam, out, hole) in enumerate(zip(cams, renders, holes)):
         if not hole.any() or (k == 1 and cams[1] is cams[0]):
             continue
@@ -90,12 +90,10 @@ def fill_view(state: SceneState, priors, cfg: Config, g: Gaussians, cams: list[C
             big_render = render(g, big_cam, backend=cfg.render_backend)
         big_hole = np.kron(hole, np.ones((factor, factor), bool)) if factor > 1 else hole
         pred = priors.depth.depth(big, big_cam.K).numpy()
-        known = ~big_hole & (big_render.alpha.numpy() > 0.7)
+        known = ~big_hole & (big_render.alpha.numpy() >= cfg.cover_alpha)
         depth, _ = aligned_depth(pred, big_render.depth.numpy(), known, cfg.expand.propagate_iters)
         new = Gaussians.from_pixels(big, torch.from_numpy(depth), big_cam, provenance, mask=torch.from_numpy(big_hole))
-        if len(new):
-            keep = ~occludes_views(new.means.numpy(), observed_cams, observed_depths)
-            new = new.select(torch.from_numpy(keep))
+        new, _ = drop_hiding_photos(new, observed_cams, observed_depths)
         outs.append(Filled(cam, image, hole, new))
     return outs
 
@@ -126,7 +124,7 @@ def apply_user_mask(state: SceneState, priors, cfg: Config, g: Gaussians, mask: 
     removable = torch.ones(len(g), dtype=torch.bool) if replace_observed else ~Provenance.is_observed(g.provenance)
     drop = torch.from_numpy(in_mask & shows) & removable
     g = g.select(~drop)
-    filled = fill_view(state, priors, cfg, g, [cam, cam], [m, m], cfg.refine.noise_end, seed,
+    filled = fill_two_views(state, priors, cfg, g, [cam, cam], [m, m], cfg.refine.noise_end, seed,
                        Provenance.generated("user"))
     if not filled:
         return g, {"mask": mask.id, "removed": int(drop.sum()), "added": 0}
@@ -150,7 +148,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     t0 = time.perf_counter()
     path = path_cameras(state, max(rc.n_views, 2) + 2)[1:-1]
     gt = supervision(state, cfg)
-    observed_cams = [state.cameras["view_a"], state.cameras["view_b"]]
+    observed_cams = photo_cameras(state)
     g = state.gaussians
     schedule = noise_schedule(rc.cycles, rc.noise_start, rc.noise_end)
     cycles = []
@@ -164,7 +162,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         with_holes = [i for i, h in enumerate(holes) if h.any()]
         filled: list[Filled] = []
         for k, (i, j) in enumerate(grid_pairs(with_holes)):
-            filled += fill_view(state, priors, cfg, g, [path[i], path[j]], [holes[i], holes[j]], strength,
+            filled += fill_two_views(state, priors, cfg, g, [path[i], path[j]], [holes[i], holes[j]], strength,
                                 state.seed + 101 * c + k, Provenance.generated("refine"))
         new = [f.gaussians for f in filled if len(f.gaussians)]
         if new:
@@ -190,5 +188,15 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     return dataclasses.replace(state, gaussians=g, reports={**state.reports, "refine": report})
 
 
+def fill_painted_mask(state: SceneState, priors, cfg: Config, emit: Emitter, mask: UserMask, index: int) -> SceneState:
+    """The stage's edit entry: fill the user's ``index``-th painted mask on the refined
+    scene now, with the seed its replay by a re-run of the stage will use."""
+    g, info = apply_user_mask(state, priors, cfg, state.gaussians, mask, user_mask_seed(state.seed, index))
+    report = dict(state.reports.get("refine") or {})
+    report["user_masks"] = list(report.get("user_masks", [])) + [info]
+    emit.preview_gaussians(g, f"mask {mask.id} filled")
+    return dataclasses.replace(state, gaussians=g, reports={**state.reports, "refine": report})
+
+
 SPEC = StageSpec(name="refine", title="Refinement by anchored grid inpainting", run=run,
-                 outputs=("gaussians", "reports"))
+                 outputs=("gaussians", "reports"), edit=fill_painted_mask)

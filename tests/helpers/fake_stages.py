@@ -16,7 +16,7 @@ import torch
 
 from glados.camera import look_at
 from glados.optim import FitConfig, Frame, fit
-from glados.pipeline import StageSpec
+from glados.stages import StageSpec, default_stages
 from glados.splats import Gaussians, Provenance
 
 
@@ -77,13 +77,17 @@ def _refine(state, priors, cfg, emit):
 
 
 def fake_stages() -> list[StageSpec]:
-    return [
-        StageSpec("bridge", "bridge", _bridge, ("prompt", "candidates", "scores", "anchor_index", "reports")),
-        StageSpec("coarse", "coarse", _coarse, ("cameras", "depths", "gaussians", "reports")),
-        StageSpec("expand", "expand", _expand, ("gaussians", "reports")),
-        StageSpec("mcs", "mcs", _mcs, ("gaussians", "reports")),
-        StageSpec("refine", "refine", _refine, ("gaussians", "reports")),
-    ]
+    """The real stages' contract (names, titles, outputs, edit entries) over fake work:
+    a change to what a real stage outputs is exercised here too."""
+    fakes = {"bridge": _bridge, "coarse": _coarse, "expand": _expand, "mcs": _mcs, "refine": _refine}
+    return [dataclasses.replace(spec, run=fakes[spec.name],
+                                edit=_edit if spec.edit is not None else None) for spec in default_stages()]
+
+
+def _edit(state, priors, cfg, emit, mask, index):
+    g = state.gaussians.clone()
+    g.sh[:, 0, 2] += 0.001 * (index + 1) * float(np.asarray(mask.mask).mean())
+    return dataclasses.replace(state, gaussians=g)
 
 
 def main() -> None:

@@ -11,7 +11,8 @@ ROOT = Path(__file__).resolve().parents[2]
 SCENES_DIR = ROOT.parent / "shared" / "data" / "scenes"
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
-from glados.geometry.matching import match, sift, to_uint8_rgb, verify  # noqa: E402
+from glados.geometry.matching import match, sift, verify  # noqa: E402
+from glados.io.pixels import to_uint8  # noqa: E402
 from glados.priors.classical.anchor import PanoramicBridge  # noqa: E402
 from glados.priors.classical.judge import ClassicalJudge  # noqa: E402
 from test_bridge import SCENES, _scene_pair, _t, broken_candidates  # noqa: E402
@@ -27,12 +28,12 @@ def main() -> int:
     for name in SCENES:
         a, b = _scene_pair(SCENES_DIR, name)
         t = time.perf_counter()
-        cands = PanoramicBridge().generate(_t(a), _t(b), "", 3, seed=0)
+        cands = [c.image for c in PanoramicBridge().generate(_t(a), _t(b), "", 3, seed=0)]
         dt = time.perf_counter() - t
         fa, fb = sift(a), sift(b)
-        ma = min(verify(*match(sift(to_uint8_rgb(c)), fa)).n_inliers for c in cands)
-        mb = min(verify(*match(sift(to_uint8_rgb(c)), fb)).n_inliers for c in cands)
-        broken = broken_candidates(a, b, to_uint8_rgb(cands[0]))
+        ma = min(verify(*match(sift(to_uint8(c)), fa)).n_inliers for c in cands)
+        mb = min(verify(*match(sift(to_uint8(c)), fb)).n_inliers for c in cands)
+        broken = broken_candidates(a, b, to_uint8(cands[0]))
         cards = ClassicalJudge().score(_t(a), _t(b), cands + [_t(x) for x in broken.values()])
         real = ", ".join(f"{c.total:.2f}" for c in cards[:3])
         print(f"| {name} | {ma} | {mb} | {real} | {cards[3].total:.3f} | {cards[4].total:.3f} | {dt:.1f} |", flush=True)

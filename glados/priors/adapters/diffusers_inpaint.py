@@ -13,9 +13,9 @@ import numpy as np
 import torch
 from PIL import Image
 
-from ...geometry.matching import to_uint8_rgb
+from ...io.pixels import from_uint8, to_uint8
 from ...geometry.panorama import default_K
-from ..base import AnchorGenerator, Inpainter
+from ..base import AnchorCandidate, AnchorGenerator, Inpainter
 from ..classical.anchor import compose_anchor, layouts
 from ..manager import ModelManager
 from .torch_device import pick_device, pick_dtype
@@ -75,24 +75,24 @@ class _SDBase:
 class DiffusersAnchorGenerator(_SDBase, AnchorGenerator):
     def __init__(self, location, options, cfg, manager):
         super().__init__(location, options, cfg, manager)
-        self.gaps = tuple(cfg.bridge.gap_fractions)
+        self.gaps = tuple(cfg.prior_settings.anchor.gap_fractions)
         self.focal_guess = cfg.inputs.focal_guess
 
-    def generate(self, image_a, image_b, prompt, m, seed, K_a=None, K_b=None) -> list[torch.Tensor]:
-        a, b = to_uint8_rgb(image_a), to_uint8_rgb(image_b)
+    def generate(self, image_a, image_b, prompt, m, seed, K_a=None, K_b=None) -> list[AnchorCandidate]:
+        a, b = to_uint8(image_a), to_uint8(image_b)
         K_a = default_K(a.shape[1], a.shape[0], self.focal_guess) if K_a is None else K_a
         K_b = default_K(b.shape[1], b.shape[0], self.focal_guess) if K_b is None else K_b
         out = []
         for i, lay in enumerate(layouts(self.gaps, seed, m)):
-            canvas, hole, _ = compose_anchor(a, b, K_a, K_b, lay)
+            canvas, hole, geo = compose_anchor(a, b, K_a, K_b, lay)
             filled = sd_inpaint(self.pipe, canvas, hole, prompt, seed * 1000 + i, self.steps, self.guidance, self.device)
-            out.append(torch.from_numpy(filled.astype(np.float32) / 255.0))
+            out.append(AnchorCandidate(from_uint8(filled), {"layout": lay.describe(), **geo}))
         return out
 
 
 class DiffusersInpainter(_SDBase, Inpainter):
     def inpaint(self, image, mask, prompt="", seed=0) -> torch.Tensor:
         hole = mask.detach().cpu().numpy().astype(bool) if isinstance(mask, torch.Tensor) else np.asarray(mask, bool)
-        out = sd_inpaint(self.pipe, to_uint8_rgb(image), hole, prompt, seed, self.steps, self.guidance, self.device)
+        out = sd_inpaint(self.pipe, to_uint8(image), hole, prompt, seed, self.steps, self.guidance, self.device)
         result = torch.from_numpy(out.astype(np.float32) / 255.0)
         return torch.where(torch.from_numpy(hole)[..., None], result, image.detach().cpu().float())

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 import torch
 
-from ...geometry.matching import to_uint8_rgb
+from ...io.pixels import to_uint8
 from ..base import PairPointmaps, PointmapModel, PriorError
 from ..manager import ModelManager
 from .torch_device import pick_device
@@ -106,7 +106,7 @@ class Dust3rPointmaps(PointmapModel):
         return self.manager.get(f"dust3r:{self.checkpoint}:{self.device}", load)
 
     def pair(self, image_i, image_j, K_i=None, K_j=None) -> PairPointmaps:
-        a, b = to_uint8_rgb(image_i), to_uint8_rgb(image_j)
+        a, b = to_uint8(image_i), to_uint8(image_j)
         xi, ci = dust3r_preprocess(a, self.size)
         xj, cj = dust3r_preprocess(b, self.size)
         views = [

@@ -52,7 +52,7 @@ class DiffusionGridInpainter(GridInpainter):
 
         self.path = str(Path(location).expanduser())
         self.cell = int(options.get("cell", 256))
-        self.passes = int(options.get("passes", cfg.refine.passes))
+        self.passes = int(cfg.prior_settings.grid_inpaint.passes)
         self.steps = int(options.get("steps", 20))
         self.device = pick_device(options)
         self.dtype = pick_dtype(options, self.device)

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ...geometry.matching import to_uint8_rgb
+from ...io.pixels import to_uint8
 from ..base import DepthEstimator, PriorError
 from ..manager import ModelManager
 from .torch_device import pick_device
@@ -110,6 +110,6 @@ class TransformersDepth(DepthEstimator):
         return (1.0 / (disparity + 0.05 * disparity.max().clamp_min(1e-6))).numpy()
 
     def depth(self, image, K=None) -> torch.Tensor:
-        img = to_uint8_rgb(image)
+        img = to_uint8(image)
         d = self._depthpro(img, K) if self.kind == "depth_pro" else self._depth_anything(img)
         return torch.from_numpy(np.ascontiguousarray(d, dtype=np.float32))

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import torch
 
-from ...geometry.matching import to_uint8_rgb
+from ...io.pixels import to_uint8
 from ..base import DepthEstimator, Inpainter
 from ..manager import ModelManager
 
@@ -58,7 +58,7 @@ class OnnxDepth(OnnxSessionModel, DepthEstimator):
         return (max(mult, int(round(H * s / mult)) * mult), max(mult, int(round(W * s / mult)) * mult))
 
     def depth(self, image, K=None) -> torch.Tensor:
-        img = to_uint8_rgb(image)
+        img = to_uint8(image)
         H, W = img.shape[:2]
         inp = self.session.get_inputs()[0]
         h, w = self._input_size(H, W, inp.shape)
@@ -79,7 +79,7 @@ class OnnxInpainter(OnnxSessionModel, Inpainter):
     """LaMa exports: inputs ``image`` (1,3,H,W) in [0,1] and ``mask`` (1,1,H,W), 1 = hole."""
 
     def inpaint(self, image, mask, prompt="", seed=0) -> torch.Tensor:
-        img = to_uint8_rgb(image)
+        img = to_uint8(image)
         hole = mask.detach().cpu().numpy().astype(bool) if isinstance(mask, torch.Tensor) else np.asarray(mask, bool)
         H, W = img.shape[:2]
         inputs = {i.name: i for i in self.session.get_inputs()}

@@ -23,9 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ...geometry.matching import to_uint8_rgb
+from ...io.pixels import to_uint8
 from ...geometry.panorama import default_K, half_hfov, warp_rotation, yaw_matrix
-from ..base import AnchorGenerator
+from ..base import AnchorCandidate, AnchorGenerator
 from .inpaint import fill_holes
 
 __all__ = ["PanoramicBridge", "BridgeLayout", "layouts", "compose_anchor"]
@@ -65,6 +65,20 @@ def layouts(gaps: tuple[float, ...], seed: int, m: int) -> list[BridgeLayout]:
     return picked
 
 
+def compose_view(a: np.ndarray, b: np.ndarray, K_a: np.ndarray, K_b: np.ndarray, R_b: np.ndarray,
+                 K_view: np.ndarray, R_view: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, dict]:
+    """A and B (B turned by the world-to-camera rotation ``R_b``; A is the world) warped
+    exactly into a view ``R_view`` from the same spot: pixels (A's where both see), the
+    hole mask, and the share of the view each photo covers."""
+    wa, ma = warp_rotation(a, K_a, np.eye(3), K_view, R_view, size)
+    wb, mb = warp_rotation(b, K_b, R_b, K_view, R_view, size)
+    out = np.zeros((size[1], size[0], 3), np.uint8)
+    out[ma] = wa[ma]
+    only_b = mb & ~ma
+    out[only_b] = wb[only_b]
+    return out, ~(ma | mb), {"share_a": float(ma.mean()), "share_b": float(mb.mean())}
+
+
 def compose_anchor(a: np.ndarray, b: np.ndarray, K_a: np.ndarray, K_b: np.ndarray, layout: BridgeLayout) -> tuple[np.ndarray, np.ndarray, dict]:
     """The anchor view of ``layout`` before filling: pixels, hole mask, and its geometry."""
     h, w = a.shape[:2]
@@ -75,18 +89,10 @@ def compose_anchor(a: np.ndarray, b: np.ndarray, K_a: np.ndarray, K_b: np.ndarra
     gap_deg = layout.gap * 2 * alpha
     yaw_anchor = layout.order * (alpha_a + gap_deg / 2)
     yaw_b = layout.order * (alpha_a + gap_deg + alpha_b)
-    R_a = np.eye(3)
     R_anchor = yaw_matrix(yaw_anchor).T  # world-to-camera
     R_b = yaw_matrix(yaw_b).T
-    wa, ma = warp_rotation(a, K_a, R_a, K_anchor, R_anchor, (w, h))
-    wb, mb = warp_rotation(b, K_b, R_b, K_anchor, R_anchor, (w, h))
-    out = np.zeros_like(a)
-    out[ma] = wa[ma]
-    only_b = mb & ~ma
-    out[only_b] = wb[only_b]
-    hole = ~(ma | mb)
-    geometry = {"yaw_anchor_deg": yaw_anchor, "yaw_b_deg": yaw_b, "gap_deg": gap_deg,
-                "share_a": float(ma.mean()), "share_b": float(mb.mean())}
+    out, hole, shares = compose_view(a, b, K_a, K_b, R_b, K_anchor, R_anchor, (w, h))
+    geometry = {"yaw_anchor_deg": yaw_anchor, "yaw_b_deg": yaw_b, "gap_deg": gap_deg, **shares}
     return out, hole, geometry
 
 
@@ -153,7 +159,6 @@ class PanoramicBridge(AnchorGenerator):
                  min_matches: int = 80):
         self.gaps = gaps
         self.focal_guess = focal_guess
-        self.last_layouts: list[dict] = []
         self._pointmaps = pointmaps
         self.min_matches = min_matches
 
@@ -165,23 +170,21 @@ class PanoramicBridge(AnchorGenerator):
             self._pointmaps = ClassicalPointmaps(min_matches=self.min_matches, focal_guess=self.focal_guess)
         return self._pointmaps
 
-    def generate(self, image_a, image_b, prompt, m, seed, K_a=None, K_b=None) -> list[torch.Tensor]:
-        a, b = to_uint8_rgb(image_a), to_uint8_rgb(image_b)
+    def generate(self, image_a, image_b, prompt, m, seed, K_a=None, K_b=None) -> list[AnchorCandidate]:
+        a, b = to_uint8(image_a), to_uint8(image_b)
         pair = self.pointmaps.pair(a, b, K_a, K_b)
-        self.last_layouts = []
+        jobs, described = [], []
         if pair.info.get("model") in ("essential", "rotation"):
             taus = [TURNS[i % len(TURNS)] for i in np.random.default_rng(seed).permutation(max(m, 3))[:m]]
-            jobs = []
             for i, tau in enumerate(taus):
                 img, hole, geo = turned_anchor(a, b, pair, tau)
                 jobs.append((img, hole, 3, seed * 7919 + i))
-                self.last_layouts.append({"layout": f"A turned {tau:.2f} of the way to B (the views overlap)", **geo})
-            return _fill_all(jobs)
-        K_a = default_K(a.shape[1], a.shape[0], self.focal_guess) if K_a is None else K_a
-        K_b = default_K(b.shape[1], b.shape[0], self.focal_guess) if K_b is None else K_b
-        jobs = []
-        for i, lay in enumerate(layouts(self.gaps, seed, m)):
-            img, hole, geo = compose_anchor(a, b, K_a, K_b, lay)
-            jobs.append((img, hole, lay.patch_size, seed * 7919 + i))
-            self.last_layouts.append({"layout": lay.describe(), **geo})
-        return _fill_all(jobs)
+                described.append({"layout": f"A turned {tau:.2f} of the way to B (the views overlap)", **geo})
+        else:
+            K_a = default_K(a.shape[1], a.shape[0], self.focal_guess) if K_a is None else K_a
+            K_b = default_K(b.shape[1], b.shape[0], self.focal_guess) if K_b is None else K_b
+            for i, lay in enumerate(layouts(self.gaps, seed, m)):
+                img, hole, geo = compose_anchor(a, b, K_a, K_b, lay)
+                jobs.append((img, hole, lay.patch_size, seed * 7919 + i))
+                described.append({"layout": lay.describe(), **geo})
+        return [AnchorCandidate(image, layout) for image, layout in zip(_fill_all(jobs), described)]

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import torch
 
-from ...geometry.matching import to_uint8_rgb
+from ...io.pixels import to_uint8
 from ..base import DepthEstimator
 
 __all__ = ["PopupDepth", "popup_depth"]
@@ -98,7 +98,7 @@ class PopupDepth(DepthEstimator):
         self.focal_guess = focal_guess
 
     def depth(self, image: torch.Tensor, K: np.ndarray | None = None) -> torch.Tensor:
-        rgb = to_uint8_rgb(image)
+        rgb = to_uint8(image)
         if K is None:
             from ...geometry.panorama import default_K
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ...geometry.matching import to_uint8_rgb
+from ...io.pixels import to_uint8
 from ..base import GridInpainter
 from .inpaint import fill_holes
 
@@ -35,7 +35,7 @@ class ClassicalGridInpainter(GridInpainter):
         self.patch_size = patch_size
 
     def inpaint_grid(self, cells, masks, prompt, strength, seed) -> list[torch.Tensor]:
-        imgs = [to_uint8_rgb(c) for c in cells]
+        imgs = [to_uint8(c) for c in cells]
         holes = [m.detach().cpu().numpy().astype(bool) if isinstance(m, torch.Tensor) else np.asarray(m, bool)
                  for m in masks]
         grid = assemble_grid(imgs)

@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import torch
 
-from ...geometry.matching import to_uint8_rgb
+from ...io.pixels import to_uint8
 from ..base import Inpainter
 
 __all__ = ["fill_holes", "ClassicalInpainter", "THIN_SEAM_PX"]
@@ -78,7 +78,7 @@ class ClassicalInpainter(Inpainter):
         self.patch_size = patch_size
 
     def inpaint(self, image: torch.Tensor, mask: torch.Tensor, prompt: str = "", seed: int = 0) -> torch.Tensor:
-        img = to_uint8_rgb(image)
+        img = to_uint8(image)
         m = mask.detach().cpu().numpy().astype(bool) if isinstance(mask, torch.Tensor) else np.asarray(mask, bool)
         out = fill_holes(img, m, patch_size=self.patch_size, seed=seed)
         result = torch.from_numpy(out.astype(np.float32) / 255.0)

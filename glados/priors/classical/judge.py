@@ -20,7 +20,8 @@ import math
 import cv2
 import numpy as np
 
-from ...geometry.matching import Features, match, sift, to_uint8_rgb, verify
+from ...geometry.matching import Features, match, sift, verify
+from ...io.pixels import to_uint8
 from ..base import AnchorJudge, ScoreCard
 
 WEIGHTS = {"support": 0.3, "consistency": 0.25, "seam": 0.2, "colour": 0.1, "texture": 0.15}
@@ -84,11 +85,11 @@ def footprint_agreement(cand: np.ndarray, view: np.ndarray, pts_c: np.ndarray, p
 
 class ClassicalJudge(AnchorJudge):
     def score(self, image_a, image_b, candidates) -> list[ScoreCard]:
-        a, b = to_uint8_rgb(image_a), to_uint8_rgb(image_b)
+        a, b = to_uint8(image_a), to_uint8(image_b)
         fa, fb = sift(a), sift(b)
         ref_energy = np.concatenate([block_energy(a), block_energy(b)])
         busy = float(np.percentile(ref_energy, 99)) if ref_energy.size else float("inf")
-        return [self._score_one(to_uint8_rgb(c), a, b, fa, fb, busy) for c in candidates]
+        return [self._score_one(to_uint8(c), a, b, fa, fb, busy) for c in candidates]
 
     @staticmethod
     def _score_one(c: np.ndarray, a: np.ndarray, b: np.ndarray, fa: Features, fb: Features, busy: float) -> ScoreCard:

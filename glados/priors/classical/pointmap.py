@@ -21,7 +21,8 @@ import cv2
 import numpy as np
 
 from ...geometry.depth import align_scale_shift, densify_edge_aware, resize_depth
-from ...geometry.matching import Features, match, sift, to_uint8_rgb, verify
+from ...geometry.matching import Features, match, sift, verify
+from ...io.pixels import to_uint8
 from ...geometry.panorama import default_K
 from ...geometry.two_view import TwoView, estimate_shared_focal, pixel_rays, rays, relative_geometry
 from ..base import PairPointmaps, PointmapModel
@@ -81,7 +82,7 @@ class ClassicalPointmaps(PointmapModel):
         """Verified matches of a pair and why they are (not) trusted. Plain SIFT first
         (enough for an anchor that carries warped copies of the views); affine-simulated
         SIFT only when that fails, for real pairs seen from very different angles."""
-        a, b = to_uint8_rgb(image_i), to_uint8_rgb(image_j)
+        a, b = to_uint8(image_i), to_uint8(image_j)
         ki, kj = _key(a), _key(b)
         cache = (ki, kj)
         if cache not in self._pairs:
@@ -106,7 +107,7 @@ class ClassicalPointmaps(PointmapModel):
 
     def intrinsics(self, image_i, image_j, K_i, K_j) -> tuple[np.ndarray, np.ndarray, str]:
         """Known intrinsics, or a shared focal estimated from a trusted pair, or the guess."""
-        a, b = to_uint8_rgb(image_i), to_uint8_rgb(image_j)
+        a, b = to_uint8(image_i), to_uint8(image_j)
         gi = default_K(a.shape[1], a.shape[0], self.focal_guess) if K_i is None else K_i
         gj = default_K(b.shape[1], b.shape[0], self.focal_guess) if K_j is None else K_j
         if K_i is not None and K_j is not None:
@@ -228,7 +229,7 @@ class ClassicalPointmaps(PointmapModel):
 
     # --- the role ----------------------------------------------------------------------------------
     def pair(self, image_i, image_j, K_i=None, K_j=None) -> PairPointmaps:
-        a, b = to_uint8_rgb(image_i), to_uint8_rgb(image_j)
+        a, b = to_uint8(image_i), to_uint8(image_j)
         Hi, Wi = a.shape[:2]
         Hj, Wj = b.shape[:2]
         Ki, Kj, k_how = self.intrinsics(a, b, K_i, K_j)

@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import torch
 
-from ...geometry.matching import to_uint8_rgb
+from ...io.pixels import to_uint8
 from ..base import PromptWriter
 
 # (name, sRGB) — a small vocabulary of colour words people actually use for rooms and streets
@@ -125,7 +125,7 @@ def _edge_phrase(rgb_u8: np.ndarray, outdoor: bool) -> str:
 
 class ClassicalPromptWriter(PromptWriter):
     def describe(self, image_a: torch.Tensor, image_b: torch.Tensor) -> str:
-        a, b = to_uint8_rgb(image_a), to_uint8_rgb(image_b)
+        a, b = to_uint8(image_a), to_uint8(image_b)
         outdoor = is_outdoor(a) or is_outdoor(b)
         both = np.concatenate([cv2.resize(a, (256, 192)), cv2.resize(b, (256, 192))], axis=1)
         st = region_stats(both, k=5)
