@@ -40,6 +40,7 @@ class SceneState:
     candidates: list[torch.Tensor] | None = None
     scores: list[dict] | None = None
     anchor_index: int | None = None
+    layouts: list[dict] | None = None            # per candidate: where it places B, its anchor's camera
     cameras: dict[str, Camera] | None = None     # "view_a", "view_b", "anchor", ...
     depths: dict[str, np.ndarray] | None = None  # per-view z-depth of the coarse stage
     gaussians: Gaussians | None = None
@@ -59,6 +60,7 @@ FIELD_KINDS = {
     "candidates": "images",
     "scores": "json",
     "anchor_index": "json",
+    "layouts": "json",
     "cameras": "cameras",
     "depths": "arrays",
     "gaussians": "gaussians",

@@ -10,7 +10,7 @@ from glados.io.pixels import to_uint8
 from glados.io.images import load_image, resize_long_side
 from glados.pipeline import Pipeline
 from glados.priors import build_priors
-from glados.priors.classical.anchor import PanoramicBridge, compose_anchor, layouts
+from glados.priors.classical.anchor import PanoramicBridge, compose_anchor, fov_layouts
 from glados.priors.classical.judge import ClassicalJudge
 from glados.priors.classical.prompt import ClassicalPromptWriter
 from glados.geometry.panorama import default_K
@@ -31,7 +31,7 @@ def broken_candidates(a: np.ndarray, b: np.ndarray, real: np.ndarray, seed: int 
     w = real.shape[1]
     swapped = np.concatenate([real[:, w // 2:], real[:, : w // 2]], axis=1)
     img, hole, _ = compose_anchor(a, b, default_K(a.shape[1], a.shape[0], 0.9), default_K(b.shape[1], b.shape[0], 0.9),
-                                  layouts((0.25, 0.4, 0.55), seed, 1)[0])
+                                  fov_layouts((0.25, 0.4, 0.55), seed, 1)[0])
     noisy = img.copy()
     noisy[hole] = np.random.default_rng(seed).integers(0, 256, (int(hole.sum()), 3))
     return {"halves swapped": swapped, "noise in the gap": noisy}
@@ -65,7 +65,7 @@ def test_bridge_is_deterministic_for_a_seed_and_changes_with_it():
 
 def test_candidates_carry_exact_pixels_of_both_views():
     a, b = textured(160, 120, seed=3), textured(150, 120, seed=4)
-    lay = layouts((0.4,), 0, 1)[0]
+    lay = fov_layouts((0.4,), 0, 1)[0]
     img, hole, geo = compose_anchor(a, b, default_K(160, 120, 0.9), default_K(150, 120, 0.9), lay)
     assert 0.1 < geo["share_a"] < 0.5 and 0.1 < geo["share_b"] < 0.5
     assert hole.any() and not hole.all()

@@ -6,7 +6,7 @@ import torch
 
 from glados.config_files import load_config
 from glados.priors import build_priors
-from glados.priors.classical.anchor import compose_anchor, layouts
+from glados.priors.classical.anchor import compose_anchor, fov_layouts
 from glados.geometry.panorama import default_K
 from glados.priors.manager import MODELS
 
@@ -32,7 +32,7 @@ def test_diffusers_anchor_generator_paints_only_the_gap(tiny_sd_dir):
     again = [c.image for c in gen.generate(_t(a), _t(b), "a corridor", 2, seed=3)]
     assert len(cands) == 2 and all(c.shape == (64, 96, 3) for c in cands)
     assert all(torch.equal(x, y) for x, y in zip(cands, again))
-    for c, lay in zip(cands, layouts(cfg.prior_settings.anchor.gap_fractions, 3, 2)):
+    for c, lay in zip(cands, fov_layouts(cfg.prior_settings.anchor.gap_fractions, 3, 2)):
         canvas, hole, _ = compose_anchor(a, b, default_K(96, 64, 0.9), default_K(96, 64, 0.9), lay)
         out = (c.numpy() * 255 + 0.5).astype(np.uint8)
         assert np.array_equal(out[~hole], canvas[~hole])  # real pixels untouched

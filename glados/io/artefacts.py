@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from ..camera import Camera
 from .atomic import atomic_open, atomic_write_text

@@ -45,7 +45,12 @@ class AnchorGenerator(ABC):
 
     @abstractmethod
     def generate(self, image_a: torch.Tensor, image_b: torch.Tensor, prompt: str, m: int, seed: int,
-                 K_a: np.ndarray | None = None, K_b: np.ndarray | None = None) -> list[AnchorCandidate]: ...
+                 K_a: np.ndarray | None = None, K_b: np.ndarray | None = None,
+                 layouts: list | None = None) -> list[AnchorCandidate]:
+        """``m`` candidates; or, given ``layouts`` (B's rotations that the photos' geometry
+        allows, each with its anchor view: ``geometry.bridge_layout.RotationLayout``), one
+        candidate per layout, unless the two photos overlap (then their measured geometry
+        is the layout)."""
 
 
 @dataclass
@@ -62,7 +67,10 @@ class AnchorJudge(ABC):
     """P_eval: how well each candidate bridges the two views."""
 
     @abstractmethod
-    def score(self, image_a: torch.Tensor, image_b: torch.Tensor, candidates: list[torch.Tensor]) -> list[ScoreCard]: ...
+    def score(self, image_a: torch.Tensor, image_b: torch.Tensor, candidates: list[torch.Tensor],
+              layouts: list[dict] | None = None) -> list[ScoreCard]:
+        """One card per candidate; ``layouts`` (one dict per candidate, where it places B)
+        lets a judge check the placement itself."""
 
 
 @dataclass

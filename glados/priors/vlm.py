@@ -149,7 +149,7 @@ class VLMJudge(AnchorJudge):
     def __init__(self, client: ChatClient):
         self.client = client
 
-    def score(self, image_a, image_b, candidates) -> list[ScoreCard]:
+    def score(self, image_a, image_b, candidates, layouts=None) -> list[ScoreCard]:
         cards = []
         for cand in candidates:
             answer = self.client.chat(

@@ -46,6 +46,13 @@ def _resize_map(arr: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return cv2.resize(arr, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
+def chosen_layout(state: SceneState) -> dict | None:
+    """The layout of the picked anchor, as the bridge stage recorded it (None before layouts)."""
+    if not state.layouts or state.anchor_index is None or state.anchor_index >= len(state.layouts):
+        return None
+    return state.layouts[state.anchor_index]
+
+
 def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, names=VIEWS):
     """The ordered pairs (six with the anchor) at the working resolution, and the intrinsics used."""
     imgs = {"view_a": state.view_a, "anchor": state.anchor, "view_b": state.view_b}
@@ -53,14 +60,21 @@ def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, nam
     pm = priors.pointmap
     ab = pm.pair(state.view_a, state.view_b, state.K_a, state.K_b)
     size = {k: (v.shape[1], v.shape[0]) for k, v in imgs.items()}
-    K = {
-        "view_a": np.array(ab.info.get("K_i")) if "K_i" in ab.info else
-        (state.K_a if state.K_a is not None else default_K(*size["view_a"], focal_guess)),
-        "view_b": np.array(ab.info.get("K_j")) if "K_j" in ab.info else
-        (state.K_b if state.K_b is not None else default_K(*size["view_b"], focal_guess)),
-    }
-    if "anchor" in names:  # the bridge renders the anchor with view A's intrinsics (same size)
-        K["anchor"] = _scale_K(K["view_a"], size["view_a"], size["anchor"])
+    layout = chosen_layout(state)
+    K = {}
+    for view, key, given in (("view_a", "K_i", state.K_a), ("view_b", "K_j", state.K_b)):
+        # measured by the pair > given by the user > what the bridge's layout worked with > a guess
+        if key in ab.info:
+            K[view] = np.array(ab.info[key])
+        elif given is not None:
+            K[view] = given
+        elif layout is not None and f"K_{view[-1]}" in layout:
+            K[view] = np.array(layout[f"K_{view[-1]}"], float)
+        else:
+            K[view] = default_K(*size[view], focal_guess)
+    if "anchor" in names:  # the anchor's own camera where its layout says, else view A's (same size)
+        K["anchor"] = np.array(layout["K_anchor"], float) if layout is not None and "K_anchor" in layout else \
+            _scale_K(K["view_a"], size["view_a"], size["anchor"])
     out = {("view_a", "view_b"): ab}
     todo = [p for p in itertools.permutations(names, 2) if p != ("view_a", "view_b")]
     for n, (i, j) in enumerate(todo):

@@ -16,7 +16,7 @@ from PIL import Image
 from ...io.pixels import from_uint8, to_uint8
 from ...geometry.panorama import default_K
 from ..base import AnchorCandidate, AnchorGenerator, Inpainter
-from ..classical.anchor import compose_anchor, layouts
+from ..classical.anchor import compose_anchor, compose_view, fov_layouts
 from ..manager import ModelManager
 from .torch_device import pick_device, pick_dtype
 
@@ -78,12 +78,19 @@ class DiffusersAnchorGenerator(_SDBase, AnchorGenerator):
         self.gaps = tuple(cfg.prior_settings.anchor.gap_fractions)
         self.focal_guess = cfg.inputs.focal_guess
 
-    def generate(self, image_a, image_b, prompt, m, seed, K_a=None, K_b=None) -> list[AnchorCandidate]:
+    def generate(self, image_a, image_b, prompt, m, seed, K_a=None, K_b=None, layouts=None) -> list[AnchorCandidate]:
         a, b = to_uint8(image_a), to_uint8(image_b)
+        out = []
+        for i, lay in enumerate(layouts or []):  # one per layout hypothesis: the gap painted in each
+            canvas, hole, shares = compose_view(a, b, lay.K_a, lay.K_b, lay.R_b, lay.K_anchor, lay.R_anchor,
+                                                lay.anchor_size)
+            filled = sd_inpaint(self.pipe, canvas, hole, prompt, seed * 1000 + i, self.steps, self.guidance, self.device)
+            out.append(AnchorCandidate(from_uint8(filled), {**lay.to_dict(), **shares}))
+        if out:
+            return out
         K_a = default_K(a.shape[1], a.shape[0], self.focal_guess) if K_a is None else K_a
         K_b = default_K(b.shape[1], b.shape[0], self.focal_guess) if K_b is None else K_b
-        out = []
-        for i, lay in enumerate(layouts(self.gaps, seed, m)):
+        for i, lay in enumerate(fov_layouts(self.gaps, seed, m)):
             canvas, hole, geo = compose_anchor(a, b, K_a, K_b, lay)
             filled = sd_inpaint(self.pipe, canvas, hole, prompt, seed * 1000 + i, self.steps, self.guidance, self.device)
             out.append(AnchorCandidate(from_uint8(filled), {"layout": lay.describe(), **geo}))

@@ -23,12 +23,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ...io.pixels import to_uint8
+from ...io.pixels import from_uint8, to_uint8
 from ...geometry.panorama import default_K, half_hfov, warp_rotation, yaw_matrix
 from ..base import AnchorCandidate, AnchorGenerator
-from .inpaint import fill_holes
+from .inpaint import fill_holes_at
 
-__all__ = ["PanoramicBridge", "BridgeLayout", "layouts", "compose_anchor"]
+__all__ = ["PanoramicBridge", "BridgeLayout", "fov_layouts", "compose_anchor", "compose_view"]
 
 
 @dataclass(frozen=True)
@@ -41,7 +41,7 @@ class BridgeLayout:
         return f"B {'right' if self.order > 0 else 'left'} of A, gap {self.gap:.2f}, patch {self.patch_size}"
 
 
-def layouts(gaps: tuple[float, ...], seed: int, m: int) -> list[BridgeLayout]:
+def fov_layouts(gaps: tuple[float, ...], seed: int, m: int) -> list[BridgeLayout]:
     """``m`` distinct layouts (both orders, every gap) in a seed-dependent order."""
     rng = np.random.default_rng(seed)
     all_layouts = [BridgeLayout(o, g, p) for g in gaps for o in (1, -1) for p in (3, 4)]
@@ -140,12 +140,15 @@ def turned_anchor(a: np.ndarray, b: np.ndarray, pair, tau: float) -> tuple[np.nd
                        "hole": float(hole.mean())}
 
 
+FILL_LONG_SIDE = 320  # the gap is filled at this size (the scene is fitted at 256-512 px)
+
+
 def _fill_all(jobs: list[tuple[np.ndarray, np.ndarray, int, int]]) -> list[torch.Tensor]:
     """Inpaint the candidates side by side: PatchMatch runs in C without the GIL, and each
     call is deterministic on its own, so the threads change the time, not the images."""
     def one(job):
         img, hole, patch, s = job
-        return torch.from_numpy(fill_holes(img, hole, patch_size=patch, seed=s).astype(np.float32) / 255.0)
+        return from_uint8(fill_holes_at(img, hole, FILL_LONG_SIDE, patch_size=patch, seed=s))
 
     workers = max(1, min(len(jobs), os.cpu_count() or 1))
     if workers == 1:
@@ -170,7 +173,7 @@ class PanoramicBridge(AnchorGenerator):
             self._pointmaps = ClassicalPointmaps(min_matches=self.min_matches, focal_guess=self.focal_guess)
         return self._pointmaps
 
-    def generate(self, image_a, image_b, prompt, m, seed, K_a=None, K_b=None) -> list[AnchorCandidate]:
+    def generate(self, image_a, image_b, prompt, m, seed, K_a=None, K_b=None, layouts=None) -> list[AnchorCandidate]:
         a, b = to_uint8(image_a), to_uint8(image_b)
         pair = self.pointmaps.pair(a, b, K_a, K_b)
         jobs, described = [], []
@@ -180,10 +183,16 @@ class PanoramicBridge(AnchorGenerator):
                 img, hole, geo = turned_anchor(a, b, pair, tau)
                 jobs.append((img, hole, 3, seed * 7919 + i))
                 described.append({"layout": f"A turned {tau:.2f} of the way to B (the views overlap)", **geo})
+        elif layouts:  # one candidate per layout hypothesis, each its own anchor view
+            for i, lay in enumerate(layouts):
+                img, hole, shares = compose_view(a, b, lay.K_a, lay.K_b, lay.R_b, lay.K_anchor, lay.R_anchor,
+                                                 lay.anchor_size)
+                jobs.append((img, hole, 3 + i % 2, seed * 7919 + i))
+                described.append({**lay.to_dict(), **shares})
         else:
             K_a = default_K(a.shape[1], a.shape[0], self.focal_guess) if K_a is None else K_a
             K_b = default_K(b.shape[1], b.shape[0], self.focal_guess) if K_b is None else K_b
-            for i, lay in enumerate(layouts(self.gaps, seed, m)):
+            for i, lay in enumerate(fov_layouts(self.gaps, seed, m)):
                 img, hole, geo = compose_anchor(a, b, K_a, K_b, lay)
                 jobs.append((img, hole, lay.patch_size, seed * 7919 + i))
                 described.append({"layout": lay.describe(), **geo})

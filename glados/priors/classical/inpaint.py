@@ -15,7 +15,7 @@ import torch
 from ...io.pixels import to_uint8
 from ..base import Inpainter
 
-__all__ = ["fill_holes", "ClassicalInpainter", "THIN_SEAM_PX"]
+__all__ = ["fill_holes", "fill_holes_at", "ClassicalInpainter", "THIN_SEAM_PX"]
 
 THIN_SEAM_PX = 2.0  # holes no thicker than this (distance to known pixels) are seams
 
@@ -68,6 +68,23 @@ def fill_holes(
         dithered = out
     filled = _patchmatch(dithered, big, patch_size, source_exclude)
     out[big] = filled[big]
+    return out
+
+
+def fill_holes_at(image: np.ndarray, hole: np.ndarray, long_side: int, **kwargs) -> np.ndarray:
+    """``fill_holes`` computed at most ``long_side`` pixels on the long side and brought back
+    up for the hole pixels only: the known pixels keep their full resolution. PatchMatch's
+    time grows with the hole's area, and a fill is only ever shown at the scene's size."""
+    h, w = hole.shape
+    scale = long_side / max(h, w)
+    if scale >= 1.0:
+        return fill_holes(image, hole, **kwargs)
+    size = (max(8, round(w * scale)), max(8, round(h * scale)))
+    small = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+    small_hole = cv2.resize(hole.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0
+    up = cv2.resize(fill_holes(small, small_hole, **kwargs), (w, h), interpolation=cv2.INTER_LINEAR)
+    out = image.copy()
+    out[hole] = up[hole]
     return out
 
 

@@ -10,6 +10,10 @@ Terms, each in [0, 1]:
   above the image's usual one, as where two unrelated images are butted together);
 - colour: the candidate's colours are the inputs' colours (Lab histogram overlap);
 - texture: no region far busier than anything in the inputs (noise, garbage fills).
+With the candidate's layout (where it places B, see ``layout_cues``), two more:
+- overlap: where the layout makes A and B see the same directions, they agree;
+- join: where A and B touch with no gap, the image continues across the join;
+and consistency is measured on the exact footprints the layout gives.
 The total is their weighted geometric mean, so one failing term sinks a candidate.
 """
 
@@ -23,9 +27,11 @@ import numpy as np
 from ...geometry.matching import Features, match, sift, verify
 from ...io.pixels import to_uint8
 from ..base import AnchorJudge, ScoreCard
+from .layout_cues import agreement, join_roughness, join_term, lay_photos, overlap_agreement
 
-WEIGHTS = {"support": 0.3, "consistency": 0.25, "seam": 0.2, "colour": 0.1, "texture": 0.15}
-SUPPORT_SCALE = 50.0      # matches at which support reaches 1 - 1/e
+WEIGHTS = {"support": 0.3, "consistency": 0.25, "seam": 0.2, "colour": 0.1, "texture": 0.15, "overlap": 0.3,
+           "join": 0.3}
+SUPPORT_SCALE = 15.0      # matches at which support reaches 1 - 1/e: registration needs ~30 (0.86)
 SEAM_FREE_RATIO = 5.0     # column-jump ratios up to this are normal photo structure
 SEAM_SCALE = 4.0
 BUSY_SCALE = 0.05         # fraction of over-busy blocks at which texture falls to 1/e
@@ -84,15 +90,17 @@ def footprint_agreement(cand: np.ndarray, view: np.ndarray, pts_c: np.ndarray, p
 
 
 class ClassicalJudge(AnchorJudge):
-    def score(self, image_a, image_b, candidates) -> list[ScoreCard]:
+    def score(self, image_a, image_b, candidates, layouts=None) -> list[ScoreCard]:
         a, b = to_uint8(image_a), to_uint8(image_b)
         fa, fb = sift(a), sift(b)
         ref_energy = np.concatenate([block_energy(a), block_energy(b)])
         busy = float(np.percentile(ref_energy, 99)) if ref_energy.size else float("inf")
-        return [self._score_one(to_uint8(c), a, b, fa, fb, busy) for c in candidates]
+        layouts = list(layouts) if layouts is not None else [None] * len(candidates)
+        return [self._score_one(to_uint8(c), a, b, fa, fb, busy, lay) for c, lay in zip(candidates, layouts)]
 
     @staticmethod
-    def _score_one(c: np.ndarray, a: np.ndarray, b: np.ndarray, fa: Features, fb: Features, busy: float) -> ScoreCard:
+    def _score_one(c: np.ndarray, a: np.ndarray, b: np.ndarray, fa: Features, fb: Features, busy: float,
+                   layout: dict | None = None) -> ScoreCard:
         fc = sift(c)
         ma, mb = verify(*match(fc, fa)), verify(*match(fc, fb))
         na, nb = ma.n_inliers, mb.n_inliers
@@ -109,11 +117,24 @@ class ClassicalJudge(AnchorJudge):
             "colour": min(1.0, colour / 0.6),  # photos of one place overlap ~0.6+ in these bins
             "texture": math.exp(-(1.0 - texture) / BUSY_SCALE),
         }
-        total = math.prod(max(terms[k], 1e-6) ** w for k, w in WEIGHTS.items()) ** (1 / sum(WEIGHTS.values()))
+        details = {"matches_a": na, "matches_b": nb, "agreement_a": round(agree_a, 3),
+                   "agreement_b": round(agree_b, 3), "coverage_a": round(cover_a, 3), "coverage_b": round(cover_b, 3),
+                   "seam_ratio": round(ratio, 2), "colour_overlap": round(colour, 3),
+                   "busy_block_fraction": round(1 - texture, 3)}
+        laid = lay_photos(a, b, layout, (c.shape[1], c.shape[0]))
+        if laid is not None:
+            exact = agreement(c, laid)
+            share, agree = overlap_agreement(laid)
+            rough, seam_px = join_roughness(c, laid)
+            terms["consistency"] = min(1.0, max(0.0, (exact - 0.4) / 0.4))
+            terms["overlap"] = min(1.0, max(0.0, (agree - 0.3) / 0.4))
+            terms["join"] = join_term(rough)
+            details.update({"laid_agreement": round(exact, 3), "overlap_share": round(share, 4),
+                            "overlap_agreement": round(agree, 3), "join_roughness": round(rough, 2),
+                            "join_px": seam_px})
+        total = math.prod(max(terms[k], 1e-6) ** WEIGHTS[k] for k in terms) ** (1 / sum(WEIGHTS[k] for k in terms))
         return ScoreCard(
             total=float(total),
             terms={k: round(float(v), 4) for k, v in terms.items()},
-            details={"matches_a": na, "matches_b": nb, "agreement_a": round(agree_a, 3), "agreement_b": round(agree_b, 3),
-                     "coverage_a": round(cover_a, 3), "coverage_b": round(cover_b, 3), "seam_ratio": round(ratio, 2),
-                     "colour_overlap": round(colour, 3), "busy_block_fraction": round(1 - texture, 3)},
+            details=details,
         )

@@ -1,0 +1,173 @@
+"""Where view B stands relative to view A, as the bridge stage's anchors encode it.
+
+A layout is B's rotation relative to A (A's camera is the world) with B standing at A's
+spot, and the anchor view that bridges them: from the same spot, turned half-way from A
+to B, its field of view widened until it overlaps each photo by ``min_overlap_deg``.
+Standing at one spot is the placement the anchor can make exact (a rotation maps pixels
+by a homography whatever the depth), so the coarse stage recovers from the anchor the
+very rotation the layout says; two disjoint photos carry no evidence of the distance
+between their cameras that a classical prior could trust.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+__all__ = ["RotationLayout", "anchor_view", "optical_axis_angle_deg", "MAX_ANCHOR_HALF_FOV_DEG"]
+
+MAX_ANCHOR_HALF_FOV_DEG = 72.0   # wider pinholes need too many pixels at their edges
+MIN_OVERLAP_DEG = 18.0           # of each photo's field of view inside the anchor
+
+
+@dataclass
+class RotationLayout:
+    """B turned by ``R_b`` (world-to-camera, A = world) at A's spot, and its anchor."""
+
+    R_b: np.ndarray                  # 3x3
+    K_a: np.ndarray                  # intrinsics the layout was worked out with
+    K_b: np.ndarray
+    K_anchor: np.ndarray
+    R_anchor: np.ndarray             # world-to-camera of the anchor
+    anchor_size: tuple[int, int]     # (width, height): wide anchors are wider than the photos
+    yaw_deg: float                   # + = B turned right of A
+    source: str                      # "manhattan" (vanishing points) or "field of view"
+    notes: dict[str, Any] = field(default_factory=dict)
+
+    def describe(self) -> str:
+        side = "right" if self.yaw_deg > 0 else "left"
+        turn = "B faces the same way as A" if abs(self.yaw_deg) < 2 else \
+            f"B is turned {abs(self.yaw_deg):.0f}° {side} of A"
+        return f"{turn}, standing where A stood"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"layout": self.describe(), "source": self.source, "yaw_b_deg": round(float(self.yaw_deg), 3),
+                "R_b": np.round(self.R_b, 8).tolist(), "centre_b": [0.0, 0.0, 0.0],
+                "K_a": self.K_a.tolist(), "K_b": self.K_b.tolist(), "K_anchor": self.K_anchor.tolist(),
+                "R_anchor": np.round(self.R_anchor, 8).tolist(), "anchor_size": list(self.anchor_size), **self.notes}
+
+
+def view_overlap(R_b: np.ndarray, K_a: np.ndarray, K_b: np.ndarray, size_a: tuple[int, int],
+                 size_b: tuple[int, int], step: int = 8) -> float:
+    """The share of A's pixels whose directions B also sees when turned by ``R_b``."""
+    u, v = np.meshgrid(np.arange(0, size_a[0], step, dtype=float), np.arange(0, size_a[1], step, dtype=float))
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K_a).T @ R_b.T
+    z = rays[..., 2]
+    p = rays @ np.asarray(K_b, float).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x, y = p[..., 0] / z, p[..., 1] / z
+    inside = (z > 1e-6) & (x >= -0.5) & (x <= size_b[0] - 0.5) & (y >= -0.5) & (y <= size_b[1] - 0.5)
+    return float(inside.mean())
+
+
+def optical_axis_angle_deg(R_b: np.ndarray) -> float:
+    """Angle between A's and B's optical axes."""
+    z_b = R_b.T @ np.array([0.0, 0.0, 1.0])
+    return math.degrees(math.acos(float(np.clip(z_b[2], -1.0, 1.0))))
+
+
+def _half_fov_deg(K: np.ndarray, width: int) -> float:
+    return math.degrees(math.atan(0.5 * width / K[0, 0]))
+
+
+def anchor_view(R_b: np.ndarray, K_a: np.ndarray, K_b: np.ndarray, size_a: tuple[int, int],
+                size_b: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, tuple[int, int]] | None:
+    """(R_anchor, K_anchor, size) of the bridge view, or None when no pinhole view of at most
+    ``MAX_ANCHOR_HALF_FOV_DEG`` overlaps both photos (B nearly behind A).
+
+    When A's field of view is enough, the anchor is A's camera turned. A wider anchor keeps
+    A's height and focal where the photos land in it, near its sides (a pinhole magnifies
+    its edges by 1 / cos^2 of the angle): its focal shrinks by that factor and its width
+    grows until the field of view fits, so the photos' pixels stay about their own size."""
+    R_anchor = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([np.eye(3), R_b])))([0.5]).as_matrix()[0]
+    half_a, half_b = _half_fov_deg(K_a, size_a[0]), _half_fov_deg(K_b, size_b[0])
+    need = optical_axis_angle_deg(R_b) / 2 - min(half_a, half_b) + MIN_OVERLAP_DEG
+    if need <= half_a:
+        return R_anchor, np.asarray(K_a, float).copy(), tuple(size_a)
+    if need > MAX_ANCHOR_HALF_FOV_DEG:
+        return None
+    edge = math.radians(need - MIN_OVERLAP_DEG / 2)   # where the photos sit in the anchor
+    f = float(K_a[0, 0]) * math.cos(edge) ** 2
+    w = int(2 * math.ceil(f * math.tan(math.radians(need))))
+    h = size_a[1]
+    K = np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]])
+    return R_anchor, K, (w, h)
+
+
+MAX_VIEW_OVERLAP = 0.2   # photos without verified matches cannot share more of A's view than this
+FRAME_CONFIDENT = 0.3    # a photo's Manhattan frame is trusted from this confidence on (clutter: <= 0.26)
+
+
+def _frame_summary(frame) -> dict[str, Any]:
+    if frame is None:
+        return {"found": False}
+    return {"found": True, "confidence": round(float(frame.confidence), 3), "pitch_deg": round(frame.pitch_deg, 2),
+            "roll_deg": round(frame.roll_deg, 2), "focal": round(float(frame.focal), 2),
+            "focal_source": frame.focal_source, "inliers": list(frame.inliers),
+            "vertical_confident": bool(frame.vertical_confident)}
+
+
+FRAME_TRIES = 3  # RANSAC restarts per photo: the most confident frame is kept
+
+
+def _best_frame(image: np.ndarray, K: np.ndarray | None, seed: int):
+    """The most confident of a few seeded frame searches (a single search sometimes settles
+    on a weaker set of lines in a cluttered photo)."""
+    from .vanishing import frame_from_image
+
+    frames = [f for s in range(FRAME_TRIES) if (f := frame_from_image(image, K, seed=seed + s)) is not None]
+    return max(frames, key=lambda f: f.confidence) if frames else None
+
+
+def manhattan_layouts(image_a: np.ndarray, image_b: np.ndarray, K_a: np.ndarray | None, K_b: np.ndarray | None,
+                      max_layouts: int = 4, seed: int = 0) -> tuple[list[RotationLayout], dict[str, Any]]:
+    """B's rotations relative to A that the photos' shared Manhattan frame allows, each with
+    its anchor view; empty (with the reason in the report) when a frame is not confident.
+
+    With both verticals trusted, the four turns about the vertical; otherwise the frame's
+    24 symmetries, those that keep B's vertical first. A turn whose anchor cannot overlap
+    both photos (B nearly behind A) has no layout here, and the report says so."""
+    from .layout import gravity_shared, relative_rotations
+
+    frames = [_best_frame(image_a, K_a, seed), _best_frame(image_b, K_b, seed)]
+    report: dict[str, Any] = {"frames": {"view_a": _frame_summary(frames[0]), "view_b": _frame_summary(frames[1])}}
+    confident = all(f is not None and f.confidence >= FRAME_CONFIDENT for f in frames)
+    report["frame_confident"] = bool(confident)
+    if not confident:
+        report["reason"] = "no confident Manhattan frame in both photos"
+        return [], report
+    fa, fb = frames
+    sizes = [(image_a.shape[1], image_a.shape[0]), (image_b.shape[1], image_b.shape[0])]
+    Ks = []
+    for K, f, (w, h) in zip((K_a, K_b), frames, sizes):
+        Ks.append(np.asarray(K, float) if K is not None else
+                  np.array([[f.focal, 0, (w - 1) / 2], [0, f.focal, (h - 1) / 2], [0, 0, 1.0]]))
+    use_vertical = gravity_shared(fa, fb)
+    report["symmetry"] = "4 turns about the vertical" if use_vertical else "24 rotations of the cube"
+    layouts, behind, overlapping = [], [], []
+    for hyp in relative_rotations(fa, fb, use_vertical):
+        # the bridge is for photos that share nothing: a layout that makes them share much
+        # of their view contradicts that (an overlapping pair is placed by its matches)
+        shared = view_overlap(hyp.R_ba, Ks[0], Ks[1], sizes[0], sizes[1])
+        if shared > MAX_VIEW_OVERLAP:
+            overlapping.append(round(hyp.yaw_deg, 1))
+            continue
+        view = anchor_view(hyp.R_ba, Ks[0], Ks[1], sizes[0], sizes[1])
+        if view is None:
+            behind.append(round(hyp.yaw_deg, 1))
+            continue
+        layouts.append(RotationLayout(hyp.R_ba, Ks[0], Ks[1], view[1], view[0], view[2], hyp.yaw_deg, "manhattan",
+                                      {"hypothesis": hyp.index, "pitch_change_deg": round(hyp.pitch_deg, 2),
+                                       "roll_change_deg": round(hyp.roll_deg, 2),
+                                       "view_overlap": round(shared, 3)}))
+        if len(layouts) == max_layouts:
+            break
+    if behind:
+        report["no_anchor_for_yaw_deg"] = behind
+    if overlapping:
+        report["photos_would_overlap_for_yaw_deg"] = overlapping
+    return layouts, report

@@ -1,0 +1,95 @@
+"""Layout hypotheses in the bridge stage: one anchor per placement of B that the photos'
+Manhattan frame allows, anchors wide enough for B behind A, and the judge's layout cues."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from glados.geometry.bridge_layout import (
+    MAX_VIEW_OVERLAP, RotationLayout, anchor_view, manhattan_layouts, view_overlap,
+)
+from glados.geometry.layout import rotation_angle_deg
+from glados.io.pixels import from_uint8
+from glados.priors.classical.anchor import PanoramicBridge, compose_view
+from glados.priors.classical.judge import ClassicalJudge
+
+from helpers.box_room import SIZE, camera_R, intrinsics, render_room
+
+K = intrinsics()
+POSE_A = (0.0, -10.0, 0.0)
+POSE_B = (100.0, -12.0, 2.0)
+
+
+def _pair(pose_a=POSE_A, pose_b=POSE_B):
+    Ra, Rb = camera_R(*pose_a), camera_R(*pose_b)
+    return render_room(Ra, K, texture=True), render_room(Rb, K, texture=True), Rb @ Ra.T
+
+
+def test_a_small_turn_keeps_a_s_camera_and_a_large_one_widens_the_anchor():
+    R_small = camera_R(40.0)
+    R, K_small, size = anchor_view(R_small, K, K, SIZE, SIZE)
+    assert size == SIZE and np.allclose(K_small, K)
+    assert rotation_angle_deg(R, np.eye(3)) == pytest.approx(20.0, abs=0.1)   # half-way to B
+    R_big = camera_R(150.0)
+    R, K_big, size = anchor_view(R_big, K, K, SIZE, SIZE)
+    assert size[0] > SIZE[0] and K_big[0, 0] < K[0, 0] and size[1] == SIZE[1]
+    a, b, _ = _pair((0.0, 0.0, 0.0), (150.0, 0.0, 0.0))
+    _, hole, shares = compose_view(a, b, K, K, R_big, K_big, R, size)
+    # each photo overlaps the anchor by about MIN_OVERLAP_DEG of its field of view
+    assert shares["share_a"] > 0.04 and shares["share_b"] > 0.04 and hole.mean() > 0.5
+
+
+def test_no_pinhole_anchor_for_b_straight_behind_a_narrow_view():
+    narrow = intrinsics(f=600.0)   # half field of view 17.7 degrees
+    assert anchor_view(camera_R(180.0), narrow, narrow, SIZE, SIZE) is None
+
+
+def test_view_overlap_is_the_shared_part_of_a_s_view():
+    assert view_overlap(np.eye(3), K, K, SIZE, SIZE) == pytest.approx(1.0)
+    assert view_overlap(camera_R(90.0), K, K, SIZE, SIZE) == 0.0
+    assert 0.3 < view_overlap(camera_R(20.0), K, K, SIZE, SIZE) < 0.8
+
+
+def test_the_true_layout_is_among_the_candidates_and_overlapping_ones_are_dropped():
+    a, b, true = _pair()
+    layouts, report = manhattan_layouts(a, b, K, K)
+    assert report["frame_confident"] and report["symmetry"] == "4 turns about the vertical"
+    errors = [rotation_angle_deg(lay.R_b, true) for lay in layouts]
+    assert min(errors) < 2.0, errors
+    # the 10-degree hypothesis would make the two photos share most of their view
+    assert report["photos_would_overlap_for_yaw_deg"] and len(layouts) == 3
+    assert all(view_overlap(lay.R_b, K, K, SIZE, SIZE) <= MAX_VIEW_OVERLAP for lay in layouts)
+
+
+def test_one_candidate_per_layout_carrying_both_photos_exactly():
+    a, b, true = _pair()
+    layouts, _ = manhattan_layouts(a, b, K, K)
+    made = PanoramicBridge().generate(from_uint8(a), from_uint8(b), "", 3, seed=0, K_a=K, K_b=K, layouts=layouts)
+    assert len(made) == len(layouts)
+    for cand, lay in zip(made, layouts):
+        assert cand.layout["R_b"] == np.round(lay.R_b, 8).tolist() and "B is turned" in cand.layout["layout"]
+        assert cand.image.shape[:2] == (lay.anchor_size[1], lay.anchor_size[0])
+        assert cand.layout["share_a"] > 0.03 and cand.layout["share_b"] > 0.03
+
+
+def test_the_judge_rejects_a_layout_whose_photos_would_disagree_where_they_overlap():
+    a, b, true = _pair((0.0, -10.0, 0.0), (75.0, -10.0, 0.0))
+    wrong = camera_R(15.0)  # B only 15 degrees from A: they would see the same wall, differently
+    layouts = []
+    for R_b in (true, wrong):
+        R_anchor, K_anchor, size = anchor_view(R_b, K, K, SIZE, SIZE)
+        layouts.append(RotationLayout(R_b, K, K, K_anchor, R_anchor, size, 0.0, "test"))
+    made = PanoramicBridge().generate(from_uint8(a), from_uint8(b), "", 2, seed=0, K_a=K, K_b=K, layouts=layouts)
+    cards = ClassicalJudge().score(from_uint8(a), from_uint8(b), [c.image for c in made], [c.layout for c in made])
+    right, bad = cards
+    assert {"overlap", "join", "consistency"} <= set(right.terms)
+    assert right.terms["overlap"] == 1.0 and bad.terms["overlap"] < 0.5
+    assert bad.details["overlap_share"] > 0.2 and right.total > bad.total
+
+
+def test_without_a_frame_the_field_of_view_layouts_stay():
+    rng = np.random.default_rng(0)
+    noise = [(rng.random((192, 256, 3)) * 255).astype(np.uint8) for _ in range(2)]
+    layouts, report = manhattan_layouts(*noise, None, None)
+    assert layouts == [] and not report["frame_confident"] and "reason" in report
