@@ -223,47 +223,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _report_path(output: Path) -> Path:
-    """``-o report/`` writes report/report.md; ``-o docs/eval/x.md`` writes that file."""
-    return output if output.suffix == ".md" else output / "report.md"
-
-
 def _cmd_eval(args: argparse.Namespace) -> int:
-    import datetime
-    import time
+    from .eval.command import run_eval
 
-    from .config_files import load_config
-    from .eval.bench import git_commit, machine_description
-    from .eval.protocol import evaluate_scene, find_scenes
-    from .eval.report import write_report
-    from .session import SessionStore
-
-    scenes = find_scenes(Path(args.scenes_dir), args.only.split(",") if args.only else None)
-    if not scenes:
-        print(f"glados eval: no scene folders (with view_a and view_b) under {args.scenes_dir}", file=sys.stderr)
-        return EXIT_INPUT
-    cfg = load_config(args.preset, args.config, args.set, args.prior)
-    md_path = _report_path(Path(args.output))
-    out = md_path.parent
-    # the eval's own sessions stay beside the report unless --sessions puts them elsewhere
-    store = SessionStore(Path(args.sessions) if args.sessions else out / f"{md_path.stem}-sessions")
-    results = []
-    commit = git_commit()  # the code the numbers come from, before anyone edits it mid-run
-    t0 = time.perf_counter()
-    for scene in scenes:
-        print(f"{scene.name} ...", flush=True)
-        results.append(evaluate_scene(scene, store, cfg, seed=args.seed or 0))
-    wall = time.perf_counter() - t0
-    header = {"title": Path(args.scenes_dir).name, "date": datetime.date.today().isoformat(),
-              "command": "glados " + " ".join(sys.argv[1:]), "preset": args.preset, "machine": machine_description(),
-              "commit": commit, "wall time": f"{wall / 60:.1f} min for {len(scenes)} scenes",
-              "intrinsics": "from scene.json where given (views whose K is unknown use the focal guess)"}
-    pictures = set(args.pictures_for.split(",")) if args.pictures_for is not None else None
-    if pictures is not None:
-        header["pictures"] = f"contact sheets and videos only for {', '.join(sorted(pictures)) or 'no scene'} (licences)"
-    md = write_report(results, md_path, header=header, video=not args.no_video, pictures_for=pictures)
-    print(f"wrote {md} and {md.with_suffix('.json')} ({wall / 60:.1f} min)")
-    return EXIT_OK
+    return run_eval(args)
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
@@ -343,6 +306,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="report folder, or the report's .md path (images go in a folder of its name)")
     ev.add_argument("--only", help="comma-separated scene names")
     ev.add_argument("--no-video", action="store_true")
+    ev.add_argument("--layouts-only", action="store_true",
+                    help="run the bridge stage alone and report where each candidate places view B")
+    ev.add_argument("--no-intrinsics", action="store_true",
+                    help="ignore the scenes' K, as for photos whose cameras nobody knows")
     ev.add_argument("--pictures-for", metavar="NAMES",
                     help="comma-separated scenes whose contact sheet and video may be written (default: all); "
                          "for reports you publish, name only scenes whose photos you may pass on")

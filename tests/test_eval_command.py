@@ -72,3 +72,36 @@ def test_pictures_of_photos_only_for_the_scenes_named(tmp_path, capsys):
     images = {p.name for p in (tmp_path / "out" / "images").iterdir()}
     assert images == {"room_holes.png"}  # the plot shows no photo; the sheet and the video would
     assert "licence does not allow" in report.read_text()
+
+
+def _write_box_room_scene(folder):
+    """Two photos from one spot in a ray-cast room, B turned 100 degrees right of A."""
+    from helpers.box_room import camera_R, intrinsics, render_room
+
+    folder.mkdir(parents=True)
+    K = intrinsics()
+    views = {}
+    for key, pose in (("view_a", (0.0, -10.0, 0.0)), ("view_b", (100.0, -12.0, 2.0))):
+        R = camera_R(*pose)
+        save_png(folder / f"{key}.png", render_room(R, K, texture=True))
+        w2c = np.eye(4)
+        w2c[:3, :3] = R
+        views[key] = {"K": K.tolist(), "world_to_camera": w2c.tolist(), "resolution": [384, 288]}
+    (folder / "scene.json").write_text(json.dumps({"name": "box", "views": views}))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("intrinsics", [True, False])
+def test_eval_layouts_only_reports_where_each_candidate_places_b(tmp_path, capsys, intrinsics):
+    _write_box_room_scene(tmp_path / "scenes" / "box")
+    report = tmp_path / "layouts.md"
+    args = ["--sessions", str(tmp_path / "sessions"), "eval", str(tmp_path / "scenes"), "-o", str(report),
+            "--preset", "test", "--set", "inputs.working_long_side=384", "--layouts-only"]
+    code = main(args + ([] if intrinsics else ["--no-intrinsics"]))
+    assert code == 0, capsys.readouterr().err
+    scene = json.loads(report.with_suffix(".json").read_text())["scenes"][0]
+    assert scene["frame_confident"] and scene["has_intrinsics"] is intrinsics
+    best = scene["layouts"][scene["best_candidate"]]
+    assert best["rotation_error_deg"] < 5.0 and "B is turned 10" in best["layout"]
+    text = report.read_text()
+    assert "## Layouts: where the bridge places view B" in text and "| box | yes |" in text

@@ -26,14 +26,16 @@ from ..io.images import load_image
 from ..pipeline import Pipeline
 from ..render import render
 from ..session import InputSpec, SessionStore
-from ..stages import STAGES
+from ..stages import STAGES, stage_seed
 from ..splats import SH_C0, Gaussians, Provenance
 from ..stages import coarse as coarse_stage
 from ..stages.common import resize_image
 from ..state import SceneState
 from . import metrics as M
+from .layouts import best_candidate, layout_table
 
-__all__ = ["SceneData", "load_scene", "find_scenes", "scene_metrics", "evaluate_scene", "stage_metrics",
+__all__ = ["SceneData", "load_scene", "find_scenes", "scene_metrics", "evaluate_scene", "evaluate_layouts",
+           "stage_metrics",
            "observed_colour_change", "PATH_POSES"]
 
 PATH_POSES = 200
@@ -45,7 +47,8 @@ class SceneData:
     folder: Path
     view_a: Path
     view_b: Path
-    K: dict[str, np.ndarray] = field(default_factory=dict)        # per view key, for the file's pixels
+    K: dict[str, np.ndarray] = field(default_factory=dict)        # per view key, for the file's pixels (inputs)
+    reference_K: dict[str, np.ndarray] = field(default_factory=dict)  # the dataset's, for placing mid frames
     poses: dict[str, np.ndarray] = field(default_factory=dict)    # world-to-camera per view key
     sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
     mids: list[tuple[str, Path]] = field(default_factory=list)
@@ -59,7 +62,8 @@ def _find(folder: Path, stem: str) -> Path | None:
     return None
 
 
-def load_scene(folder: Path) -> SceneData:
+def load_scene(folder: Path, intrinsics: bool = True) -> SceneData:
+    """``intrinsics=False`` drops the scene's K (as for photos whose cameras nobody knows)."""
     folder = Path(folder)
     a, b = _find(folder, "view_a"), _find(folder, "view_b")
     if a is None or b is None:
@@ -68,7 +72,9 @@ def load_scene(folder: Path) -> SceneData:
     scene = SceneData(meta.get("name", folder.name), folder, a, b, meta=meta)
     for key, v in (meta.get("views") or {}).items():
         if "K" in v:
-            scene.K[key] = np.array(v["K"], dtype=np.float64)
+            scene.reference_K[key] = np.array(v["K"], dtype=np.float64)
+            if intrinsics:
+                scene.K[key] = scene.reference_K[key]
         if "world_to_camera" in v:
             scene.poses[key] = np.array(v["world_to_camera"], dtype=np.float64)
         if "resolution" in v:
@@ -79,14 +85,14 @@ def load_scene(folder: Path) -> SceneData:
     return scene
 
 
-def find_scenes(root: Path, names: list[str] | None = None) -> list[SceneData]:
+def find_scenes(root: Path, names: list[str] | None = None, intrinsics: bool = True) -> list[SceneData]:
     root = Path(root)
     if _find(root, "view_a") is not None:
-        return [load_scene(root)]
+        return [load_scene(root, intrinsics)]
     folders = sorted(p for p in root.iterdir() if p.is_dir() and _find(p, "view_a") is not None)
     if names:
         folders = [p for p in folders if p.name in names]
-    return [load_scene(p) for p in folders]
+    return [load_scene(p, intrinsics) for p in folders]
 
 
 def _image(path: Path) -> torch.Tensor:
@@ -134,11 +140,11 @@ def scene_metrics(state: SceneState, scene: SceneData, cfg: Config, path: list[C
                                                            scene.poses["view_b"])
         mids = {}
         for name, p in scene.mids:
-            if name not in scene.poses or name not in scene.K:
+            if name not in scene.poses or name not in scene.reference_K:
                 continue
             img = _image(p)
             W, H = scene.sizes.get(name, (img.shape[1], img.shape[0]))
-            cam0 = Camera(scene.K[name], np.eye(4), W, H).resized(cams["view_a"].width,
+            cam0 = Camera(scene.reference_K[name], np.eye(4), W, H).resized(cams["view_a"].width,
                                                                     round(cams["view_a"].width * H / W))
             cam = M.place_relative(cams["view_a"], cams["view_b"], scene.poses["view_a"], scene.poses["view_b"],
                                    scene.poses[name], cam0.K, cam0.width, cam0.height)
@@ -190,6 +196,43 @@ def _no_anchor(pipe: Pipeline, cfg: Config) -> SceneState:
     return coarse_stage.run(state, pipe.priors, cfg, Emitter("coarse"), use_anchor=False)
 
 
+def _layouts(pipe: Pipeline, bridge: SceneState, coarse: SceneState, scene: SceneData, cfg: Config,
+             log: Callable[[str], None]) -> dict[str, Any]:
+    """The candidates' layouts against the dataset; when another candidate's layout is
+    nearer the truth than the judge's pick, the coarse stage run with that one too."""
+    frames = bridge.reports.get("bridge", {}).get("frames", {})
+    rows = layout_table(bridge.layouts, bridge.scores, scene.poses.get("view_a"), scene.poses.get("view_b"))
+    out: dict[str, Any] = {"layouts": rows, "frame_confident": bool(frames.get("frame_confident")),
+                           "frames": frames.get("frames", {}), "judge_pick": bridge.anchor_index}
+    best = best_candidate(rows)
+    out["best_candidate"] = best
+    if best is None or best == bridge.anchor_index or not scene.poses:
+        out["best candidate"] = {"same_as_judge": True}
+        return out
+    log(f"  {scene.name}: coarse stage with the best candidate ({best})")
+    state = pipe.load_state("coarse")
+    state.anchor_index = best
+    state.seed = stage_seed(pipe.session.seed, "coarse")
+    out["best candidate"] = scene_metrics(coarse_stage.run(state, pipe.priors, cfg, Emitter("coarse")), scene, cfg)
+    return out
+
+
+def evaluate_layouts(scene: SceneData, store: SessionStore, cfg: Config, *, seed: int = 0,
+                     log: Callable[[str], None] = print) -> dict[str, Any]:
+    """The bridge stage alone: each candidate's layout against the dataset (seconds a scene)."""
+    spec = lambda key, path: InputSpec(path, scene.K.get(key))  # noqa: E731
+    session = store.create(spec("view_a", scene.view_a), spec("view_b", scene.view_b), cfg, seed=seed)
+    t = time.perf_counter()
+    log(f"  {scene.name}: bridge")
+    bridge = Pipeline(session).run_stage("bridge")
+    frames = bridge.reports.get("bridge", {}).get("frames", {})
+    rows = layout_table(bridge.layouts, bridge.scores, scene.poses.get("view_a"), scene.poses.get("view_b"))
+    return {"scene": scene.name, "session": session.id, "timings_s": {"bridge": round(time.perf_counter() - t, 2)},
+            "layouts": rows, "frame_confident": bool(frames.get("frame_confident")), "frames": frames.get("frames", {}),
+            "judge_pick": bridge.anchor_index, "best_candidate": best_candidate(rows),
+            "has_intrinsics": bool(scene.K)}
+
+
 def evaluate_scene(scene: SceneData, store: SessionStore, cfg: Config, *, seed: int = 0,
                    log: Callable[[str], None] = print) -> dict[str, Any]:
     """Run the pipeline on one scene and measure the full result and the baselines."""
@@ -215,6 +258,7 @@ def evaluate_scene(scene: SceneData, store: SessionStore, cfg: Config, *, seed: 
     result["coarse only"] = scene_metrics(states["coarse"], scene, cfg, path)
     result["after_stage"] = {name: stage_metrics(states[name], path[::5], cfg) for name in GAUSSIAN_STAGES}
     result["observed_colour_change"] = observed_colour_change(states["coarse"].gaussians, final.gaussians)
+    result.update(_layouts(pipe, states["bridge"], states["coarse"], scene, cfg, log))
     log(f"  {scene.name}: no-anchor baseline")
     na = _no_anchor(pipe, cfg)
     result["no anchor"] = scene_metrics(na, scene, cfg) if not na.reports["coarse"]["failed"] else \

@@ -18,6 +18,7 @@ from ..render import render
 from ..stages import STAGES
 from ..stages.common import resize_image
 from .protocol import finite_mean
+from .report_layouts import layout_lines
 
 __all__ = ["write_report", "contact_sheet", "line_plot", "VARIANTS"]
 
@@ -173,6 +174,7 @@ def write_report(results: list[dict[str, Any]], md: Path, *, header: dict[str, A
     lines += ["", "| scene | observed Δ colour (max) |", "|---|---|"]
     for r in results:
         lines.append(f"| {r['scene']} | {_fmt(r.get('observed_colour_change'), 6)} |")
+    lines += [""] + layout_lines(results)
     timed = (*STAGES, "pipeline", "metrics")
     lines += ["", "## Time per stage (s)", "", "| scene | " + " | ".join(timed) + " |", "|---|" + "---|" * len(timed)]
     for r in results:
