@@ -17,6 +17,7 @@ from glados.camera import Camera
 from glados.io.images import ImageInputError
 from glados.session import InvalidSessionId, SessionBusyError, SessionError, StageStatus
 
+from .layout_map import beside_map, layout_reading
 from .viewer import ViewerPool
 from .workflow import BUILD_STAGES, EXAMPLES, Workflow
 
@@ -42,20 +43,34 @@ def _bars(fractions: dict[str, float], message: str = "") -> str:
     return '<div class="stage-bars">' + "".join(rows) + msg + "</div>"
 
 
+def _layouts_of(cands: dict) -> list[dict | None]:
+    return cands.get("layouts") or [None] * len(cands["images"])
+
+
 def _score_table(cands: dict) -> str:
-    lines = ["| # | score | support | consistency | seam | colour | texture | matches A / B |", "|---|---|---|---|---|---|---|---|"]
-    for i, s in enumerate(cands["scores"]):
+    lines = ["| # | score | support | consistency | seam | colour | texture | matches A / B | layout |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for i, (s, lay) in enumerate(zip(cands["scores"], _layouts_of(cands))):
         t, d = s.get("terms", {}), s.get("details", {})
         mark = " **(chosen)**" if i == cands["anchor"] else (" (judge)" if i == cands["judge_pick"] else "")
         cells = [f"{t.get(k, float('nan')):.2f}" if k in t else "—" for k in ("support", "consistency", "seam",
                                                                                 "colour", "texture")]
         match = f"{d.get('matches_a', '—')} / {d.get('matches_b', '—')}"
-        lines.append(f"| {i}{mark} | {s['total']:.3f} | " + " | ".join(cells) + f" | {match} |")
+        reading = layout_reading(lay) if lay is not None else "—"
+        lines.append(f"| {i}{mark} | {s['total']:.3f} | " + " | ".join(cells) + f" | {match} | {reading} |")
     return "\n".join(lines)
 
 
 def _gallery(cands: dict) -> list[tuple[np.ndarray, str]]:
-    return [(img, f"#{i}  score {s['total']:.2f}") for i, (img, s) in enumerate(zip(cands["images"], cands["scores"]))]
+    """Each candidate beside a top-down map of its layout, captioned with the layout's reading
+    and the judge's score (candidates of sessions without layouts: the image and the score)."""
+    items = []
+    for i, (img, s, lay) in enumerate(zip(cands["images"], cands["scores"], _layouts_of(cands))):
+        if lay is None:
+            items.append((img, f"#{i}  score {s['total']:.2f}"))
+        else:
+            items.append((beside_map(img, lay), f"#{i}  score {s['total']:.2f} · {layout_reading(lay)}"))
+    return items
 
 
 def _status_of(workflow: Workflow, sid: str) -> str:
@@ -151,7 +166,9 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         except SessionError as exc:
             raise _fail(exc) from None
         cands = workflow.candidates(sid)
-        return _score_table(cands), f"Anchor {int(index)} picked. " + _status_of(workflow, sid)
+        lay = _layouts_of(cands)[int(index)]
+        where = f" ({layout_reading(lay)})" if lay is not None else ""
+        return _score_table(cands), f"Anchor {int(index)} picked{where}. " + _status_of(workflow, sid)
 
     def select_anchor(sid: str, evt: gr.SelectData):
         return choose_anchor(sid, evt.index)
@@ -273,7 +290,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
                 gen = gr.Button("Generate anchors", variant="primary", elem_id="generate")
                 regen = gr.Button("Regenerate (new seed)", elem_id="regenerate")
             gallery = gr.Gallery(label="Candidates (click one to pick it)", columns=3, allow_preview=False,
-                                 object_fit="contain", height=220, elem_id="gallery")
+                                 object_fit="contain", height="auto", elem_id="gallery")
             scores = gr.Markdown(elem_id="scores")
 
         with gr.Group(elem_id="panel-build"):

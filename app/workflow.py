@@ -45,6 +45,13 @@ class BuildProgress:
     error: str | None = None
 
 
+def _layouts(layouts, n: int) -> list[dict | None] | None:
+    """The bridge's layouts, one per candidate (a short or malformed list padded with None)."""
+    if not isinstance(layouts, list):
+        return None
+    return [lay if isinstance(lay, dict) else None for lay in (layouts + [None] * n)[:n]]
+
+
 class Workflow:
     def __init__(self, store: SessionStore, preset: str = "cpu", overrides: list[str] | None = None,
                  priors: list[str] | None = None):
@@ -120,6 +127,9 @@ class Workflow:
             "judge_pick": int(out["anchor_index"]),
             "anchor": int(chosen) if chosen is not None else int(out["anchor_index"]),
             "prompt": s.choices.get("prompt") or out["prompt"],
+            # where each candidate places view B (one dict per candidate); None for sessions made
+            # before the bridge recorded layouts
+            "layouts": _layouts(out.get("layouts"), len(out["candidates"])),
         }
 
     def choose(self, session_id: str, index: int) -> int:

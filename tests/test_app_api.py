@@ -109,7 +109,8 @@ def test_two_clients_get_their_own_sessions(app, tmp_path):
     for sid, (a, b), gallery in zip(sids, pairs, galleries):
         original = next((app["sessions"] / sid / "inputs").glob("original_a.*"))
         assert original.read_bytes() == a.read_bytes()
-        own = sift(np.asarray(Image.open(gallery[0]["image"]["path"]).convert("RGB")))
+        item = gallery[0]["image"]
+        own = sift(np.asarray(Image.open(item["path"] if isinstance(item, dict) else item).convert("RGB")))
         other_a = pairs[1 - sids.index(sid)][0]
         mine = verify(*match(own, sift(load_image(a).rgb))).n_inliers
         theirs = verify(*match(own, sift(load_image(other_a).rgb))).n_inliers

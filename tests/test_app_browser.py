@@ -235,3 +235,62 @@ def test_killing_the_server_mid_build_keeps_the_finished_stages(browser, tmp_pat
         m = json.loads(manifest.read_text())
         assert all(st["status"] == "done" for st in m["stages"].values())
         ctx.close()
+
+
+def _angle_deg(R1: np.ndarray, R2: np.ndarray) -> float:
+    c = (np.trace(np.asarray(R1) @ np.asarray(R2).T) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def test_each_candidate_shows_its_layout_and_the_export_places_b_as_picked(browser, tmp_path):
+    # "Where is view B?": every candidate comes with a map of its layout and a one-line reading,
+    # and the scene built from the one picked puts B where that layout says.
+    from app.layout_map import layout_reading, normalise_layout
+    from glados.io.cameras import read_cameras_json
+    from glados.session import SessionStore
+
+    with running_app(tmp_path / "sessions", BROWSER_SET) as app:
+        ctx, page = _page(browser, app["url"])
+        page.click("#example")
+        page.wait_for_function("() => /session=/.test(location.search)", timeout=60_000)
+        sid = _session_of(page)
+        page.click("#generate")
+        thumbs = page.locator("#gallery button.thumbnail-item")
+        thumbs.first.wait_for(timeout=180_000)
+        page.locator("#scores").filter(has_text="support").wait_for()
+        session = SessionStore(app["sessions"]).open(sid)
+        layouts = session.read_output("bridge", "layouts")
+        candidates = session.read_output("bridge", "candidates")
+        assert layouts and len(layouts) == len(candidates) == thumbs.count()
+        captions = page.locator("#gallery .caption-label").all_text_contents()
+        assert len(captions) == len(layouts), captions
+        for i, (cap, lay) in enumerate(zip(captions, layouts)):
+            assert re.search("B is turned|B faces|the photos overlap|field-of-view", cap), cap
+            assert f"#{i}" in cap and "score" in cap and layout_reading(lay) in cap, (cap, lay)
+        # each thumbnail is the candidate with its map beside it: wider than the candidate alone
+        widths = thumbs.locator("img").evaluate_all("imgs => imgs.map(i => [i.naturalWidth, i.naturalHeight])")
+        for (w, h), cand in zip(widths, candidates):
+            assert h == cand.shape[0] and w > cand.shape[1] + 0.5 * cand.shape[0], (w, h, tuple(cand.shape))
+        # pick a layout that places B by a rotation, not the judge's own pick when there is a choice
+        judge = int(session.read_output("bridge", "anchor_index"))
+        placed = [i for i, lay in enumerate(layouts) if normalise_layout(lay).R_b is not None]
+        assert placed, layouts
+        pick = next((i for i in placed if i != judge), placed[0])
+        thumbs.nth(pick).click()
+        page.locator("#status").filter(has_text=f"Anchor {pick} picked").wait_for(timeout=30_000)
+        page.evaluate("document.querySelector('#viser-frame').style.display='none'")  # no live WebGL needed
+        _build(page)
+        page.click("#export")
+        page.wait_for_selector("#download-ply:not([disabled])", timeout=60_000)
+        cams = dict(read_cameras_json(app["sessions"] / sid / "exports" / "cameras.json"))
+        names = SessionStore(app["sessions"]).open(sid).manifest["inputs"]
+        cam_a, cam_b = cams[names["view_a"]["original_name"]], cams[names["view_b"]["original_name"]]
+        R_rel = cam_b.world_to_cam[:3, :3] @ cam_a.world_to_cam[:3, :3].T  # B's rotation in A's camera frame
+        want = normalise_layout(layouts[pick]).R_b
+        err = _angle_deg(R_rel, want)
+        others = {i: round(_angle_deg(R_rel, normalise_layout(lay).R_b), 1) for i, lay in enumerate(layouts)
+                  if i != pick and normalise_layout(lay).R_b is not None}
+        print(f"layout {pick} ({layout_reading(layouts[pick])}): export vs layout rotation {err:.2f} deg; "
+              f"vs the other layouts {others}")
+        assert err < 15.0, (err, others, R_rel.round(3).tolist(), np.round(want, 3).tolist())
+        ctx.close()
