@@ -62,6 +62,7 @@ def test_the_true_layout_is_among_the_candidates_and_overlapping_ones_are_droppe
     assert all(view_overlap(lay.R_b, K, K, SIZE, SIZE) <= MAX_VIEW_OVERLAP for lay in layouts)
 
 
+@pytest.mark.slow
 def test_one_candidate_per_layout_carrying_both_photos_exactly():
     a, b, true = _pair()
     layouts, _ = manhattan_layouts(a, b, K, K)
@@ -73,6 +74,7 @@ def test_one_candidate_per_layout_carrying_both_photos_exactly():
         assert cand.layout["share_a"] > 0.03 and cand.layout["share_b"] > 0.03
 
 
+@pytest.mark.slow
 def test_the_judge_rejects_a_layout_whose_photos_would_disagree_where_they_overlap():
     a, b, true = _pair((0.0, -10.0, 0.0), (75.0, -10.0, 0.0))
     wrong = camera_R(15.0)  # B only 15 degrees from A: they would see the same wall, differently

@@ -17,6 +17,9 @@ from glados.geometry.panorama import default_K
 from glados.geometry.vanishing import frame_from_image
 from glados.priors.classical.depth import EYE_HEIGHT, PopupDepth, horizon_rows, popup_depth
 
+from helpers.box_room import camera_R as box_camera_R
+from helpers.box_room import intrinsics
+
 SIZE = (384, 288)
 FOCAL = 300.0
 # camera at the origin (world: y down); the floor is EYE_HEIGHT below it
@@ -24,25 +27,10 @@ ROOM_LO = np.array([-3.0, -1.4, -2.0])
 ROOM_HI = np.array([3.0, EYE_HEIGHT, 6.0])
 
 
-def _rx(deg):
-    a = math.radians(deg)
-    return np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
-
-
-def _rz(deg):
-    a = math.radians(deg)
-    return np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
-
-
 def camera_R(pitch=0.0, roll=0.0) -> np.ndarray:
     """World-to-camera rotation of a camera looking up by pitch, rolled clockwise by roll
     (camera-to-world = Rx(pitch) Rz(roll), the convention of geometry.vanishing)."""
-    return (_rx(pitch) @ _rz(roll)).T
-
-
-def intrinsics(f=FOCAL, size=SIZE) -> np.ndarray:
-    w, h = size
-    return np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
+    return box_camera_R(0.0, pitch, roll)
 
 
 def _cast(R_w2c, K, U, V):

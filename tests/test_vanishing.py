@@ -16,56 +16,7 @@ from glados.geometry.vanishing import (
     ManhattanFrame, _canonical, estimate_focal, frame_from_image, gravity_angles, line_segments,
 )
 
-SIZE = (384, 288)
-FOCAL = 300.0
-ROOM_LO = np.array([-3.0, -1.4, -3.5])   # world: y down, so the ceiling is at y = -1.4
-ROOM_HI = np.array([3.0, 1.6, 4.5])
-EYE = np.array([0.3, 0.1, -0.4])
-
-
-def _rx(deg):
-    a = math.radians(deg)
-    return np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
-
-
-def _rz(deg):
-    a = math.radians(deg)
-    return np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
-
-
-def camera_R(yaw=0.0, pitch=0.0, roll=0.0) -> np.ndarray:
-    """World-to-camera rotation of a camera turned right by yaw, looking up by pitch,
-    rolled clockwise by roll (camera-to-world = Ry(yaw) Rx(pitch) Rz(roll))."""
-    return (yaw_matrix(yaw) @ _rx(pitch) @ _rz(roll)).T
-
-
-def intrinsics(f=FOCAL, size=SIZE) -> np.ndarray:
-    w, h = size
-    return np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
-
-
-def render_room(R_w2c, K=None, size=SIZE, eye=EYE, ss=2) -> np.ndarray:
-    """Ray-cast the inside of an axis-aligned box whose faces carry a grid of dark lines
-    along the room's axes; supersampled ss x ss so the edges are anti-aliased. uint8 HxWx3."""
-    K = intrinsics() if K is None else K
-    w, h = size
-    off = (np.arange(ss) + 0.5) / ss - 0.5
-    U, V = np.meshgrid((np.arange(w)[:, None] + off).ravel(), (np.arange(h)[:, None] + off).ravel())
-    rays = np.stack([U, V, np.ones_like(U)], -1) @ np.linalg.inv(K).T @ R_w2c   # world directions
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_axis = np.where(rays > 0, (ROOM_HI - eye) / rays, np.where(rays < 0, (ROOM_LO - eye) / rays, np.inf))
-    axis = t_axis.argmin(-1)
-    p = eye + t_axis.min(-1)[..., None] * rays
-    base = np.array([[0.75, 0.6, 0.5], [0.55, 0.65, 0.8], [0.7, 0.75, 0.55]])
-    positive = np.take_along_axis(rays, axis[..., None], -1)[..., 0] > 0   # opposite faces differ in shade
-    colour = base[axis] * np.where(positive, 1.0, 0.8)[..., None]
-    line = np.zeros(axis.shape, bool)
-    for k, spacing in ((0, 0.6), (1, 0.5), (2, 0.7)):   # in-plane grid lines, room-axis aligned
-        on = (np.abs(((p[..., k] / spacing) + 0.5) % 1.0 - 0.5) * spacing < 0.025) & (axis != k)
-        line |= on
-    colour = np.where(line[..., None], 0.15, colour)
-    img = colour.reshape(h, ss, w, ss, 3).mean(axis=(1, 3))
-    return (img * 255 + 0.5).astype(np.uint8)
+from helpers.box_room import FOCAL, SIZE, camera_R, intrinsics, render_room  # noqa: E402
 
 
 @functools.lru_cache(maxsize=None)

@@ -11,12 +11,14 @@ from __future__ import annotations
 import importlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, cast
+from typing import Any, Callable, Generic, TypeVar, cast
 
 from ..config import PRIOR_ROLES, Config
 from .base import (AnchorGenerator, AnchorJudge, ConsistencyDenoiser, DepthEstimator, GridInpainter, Inpainter,
                    PointmapModel, PriorError, PromptWriter, Upscaler)
 from .manager import MODELS, ModelManager
+
+T = TypeVar("T")
 
 __all__ = ["build_priors", "Priors", "parse_spec", "REGISTRY", "BackendInfo"]
 
@@ -176,41 +178,31 @@ class Priors:
             self._built[role] = self._makers[role]()
         return self._built[role]
 
-    @property
-    def prompt(self) -> PromptWriter:
-        return cast(PromptWriter, self.get("prompt"))
+    prompt: "_Role[PromptWriter]"
+    anchor: "_Role[AnchorGenerator]"
+    judge: "_Role[AnchorJudge]"
+    pointmap: "_Role[PointmapModel]"
+    depth: "_Role[DepthEstimator]"
+    inpaint: "_Role[Inpainter]"
+    denoiser: "_Role[ConsistencyDenoiser]"
+    grid_inpaint: "_Role[GridInpainter]"
+    upscale: "_Role[Upscaler]"
 
-    @property
-    def anchor(self) -> AnchorGenerator:
-        return cast(AnchorGenerator, self.get("anchor"))
 
-    @property
-    def judge(self) -> AnchorJudge:
-        return cast(AnchorJudge, self.get("judge"))
+class _Role(Generic[T]):
+    """``priors.depth`` and the like: the role's backend, typed by its interface."""
 
-    @property
-    def pointmap(self) -> PointmapModel:
-        return cast(PointmapModel, self.get("pointmap"))
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
 
-    @property
-    def depth(self) -> DepthEstimator:
-        return cast(DepthEstimator, self.get("depth"))
+    def __get__(self, obj: "Priors | None", objtype: type | None = None) -> T:
+        return cast(T, obj.get(self.name)) if obj is not None else cast(T, self)
 
-    @property
-    def inpaint(self) -> Inpainter:
-        return cast(Inpainter, self.get("inpaint"))
 
-    @property
-    def denoiser(self) -> ConsistencyDenoiser:
-        return cast(ConsistencyDenoiser, self.get("denoiser"))
-
-    @property
-    def grid_inpaint(self) -> GridInpainter:
-        return cast(GridInpainter, self.get("grid_inpaint"))
-
-    @property
-    def upscale(self) -> Upscaler:
-        return cast(Upscaler, self.get("upscale"))
+for _name in PRIOR_ROLES:  # one typed accessor per role of the paper
+    _role: _Role = _Role()
+    _role.__set_name__(Priors, _name)
+    setattr(Priors, _name, _role)
 
 
 def build_priors(cfg: Config, manager: ModelManager | None = None, overrides: dict[str, Any] | None = None) -> Priors:
