@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from .panorama import warp_rotation
+
 __all__ = ["RotationLayout", "anchor_view", "optical_axis_angle_deg", "MAX_ANCHOR_HALF_FOV_DEG"]
 
 MAX_ANCHOR_HALF_FOV_DEG = 72.0   # wider pinholes need too many pixels at their edges
@@ -52,15 +54,10 @@ class RotationLayout:
 
 
 def view_overlap(R_b: np.ndarray, K_a: np.ndarray, K_b: np.ndarray, size_a: tuple[int, int],
-                 size_b: tuple[int, int], step: int = 8) -> float:
+                 size_b: tuple[int, int]) -> float:
     """The share of A's pixels whose directions B also sees when turned by ``R_b``."""
-    u, v = np.meshgrid(np.arange(0, size_a[0], step, dtype=float), np.arange(0, size_a[1], step, dtype=float))
-    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K_a).T @ R_b.T
-    z = rays[..., 2]
-    p = rays @ np.asarray(K_b, float).T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x, y = p[..., 0] / z, p[..., 1] / z
-    inside = (z > 1e-6) & (x >= -0.5) & (x <= size_b[0] - 0.5) & (y >= -0.5) & (y <= size_b[1] - 0.5)
+    seen = np.ones((size_b[1], size_b[0]), np.uint8)
+    _, inside = warp_rotation(seen, np.asarray(K_b, float), R_b, np.asarray(K_a, float), np.eye(3), size_a)
     return float(inside.mean())
 
 
