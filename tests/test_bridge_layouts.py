@@ -13,6 +13,7 @@ from glados.geometry.layout import rotation_angle_deg
 from glados.io.pixels import from_uint8
 from glados.priors.classical.anchor import PanoramicBridge, compose_view
 from glados.priors.classical.judge import ClassicalJudge
+from glados.priors.classical.layout_cues import facing_distance, facing_term
 
 from helpers.box_room import SIZE, camera_R, intrinsics, render_room
 
@@ -95,3 +96,30 @@ def test_without_a_frame_the_field_of_view_layouts_stay():
     noise = [(rng.random((192, 256, 3)) * 255).astype(np.uint8) for _ in range(2)]
     layouts, report = manhattan_layouts(*noise, None, None)
     assert layouts == [] and not report["frame_confident"] and "reason" in report
+
+
+def test_walls_a_layout_turns_to_face_the_same_way_must_look_alike():
+    # one side of the room is lit, the other in shade (half as bright), as by a window
+    wide = intrinsics(f=200.0)
+    Ra, Rb = camera_R(0.0, 0.0, 0.0), camera_R(-95.0, 5.0, 0.0)
+    a, b = (render_room(R, wide, texture=True, far_side_shade=0.5) for R in (Ra, Rb))
+    layouts, _ = manhattan_layouts(a, b, wide, wide)
+    by_error = sorted(layouts, key=lambda lay: rotation_angle_deg(lay.R_b, Rb @ Ra.T))
+    truth, wrong = by_error[0], by_error[1:]
+    assert rotation_angle_deg(truth.R_b, Rb @ Ra.T) < 2.0
+    facing = {id(lay): facing_distance(a, b, lay.to_dict()) for lay in layouts}
+    # the true layout pairs no wall of A with a differently lit one of B ...
+    assert facing_term(facing[id(truth)][0]) == 1.0
+    # ... the one that turns B the other way makes B's shaded wall face like A's lit one
+    worst = min(wrong, key=lambda lay: facing_term(facing[id(lay)][0]))
+    assert facing[id(worst)][1] >= 1 and facing_term(facing[id(worst)][0]) < 0.5, facing
+
+
+def test_same_facing_walls_of_one_lit_room_agree_under_the_true_layout():
+    wide = intrinsics(f=200.0)
+    Ra, Rb = camera_R(0.0, -10.0, 0.0), camera_R(100.0, -12.0, 2.0)
+    a, b = (render_room(R, wide, texture=True, far_side_shade=0.5) for R in (Ra, Rb))
+    layouts, _ = manhattan_layouts(a, b, wide, wide)
+    truth = min(layouts, key=lambda lay: rotation_angle_deg(lay.R_b, Rb @ Ra.T))
+    distance, pairs = facing_distance(a, b, truth.to_dict())
+    assert pairs >= 1 and facing_term(distance) == 1.0   # A's right wall is B's front wall

@@ -160,7 +160,10 @@ def manhattan_layouts(image_a: np.ndarray, image_b: np.ndarray, K_a: np.ndarray 
         layouts.append(RotationLayout(hyp.R_ba, Ks[0], Ks[1], view[1], view[0], view[2], hyp.yaw_deg, "manhattan",
                                       {"hypothesis": hyp.index, "pitch_change_deg": round(hyp.pitch_deg, 2),
                                        "roll_change_deg": round(hyp.roll_deg, 2),
-                                       "view_overlap": round(shared, 3)}))
+                                       "view_overlap": round(shared, 3),
+                                       # each photo's frame, for cues on which way its surfaces face
+                                       "frame_a": np.round(fa.R_cam_from_frame, 8).tolist(),
+                                       "frame_b": np.round(fb.R_cam_from_frame, 8).tolist()}))
         if len(layouts) == max_layouts:
             break
     if behind:

@@ -56,8 +56,9 @@ def _value_noise(x: np.ndarray, y: np.ndarray, seed: int) -> np.ndarray:
 
 
 def render_room(R_w2c: np.ndarray, K: np.ndarray | None = None, size: tuple[int, int] = SIZE,
-                eye: np.ndarray = EYE, ss: int = 2, texture: bool = False) -> np.ndarray:
-    """Ray-cast the inside of the box from ``eye``; supersampled ss x ss. uint8 HxWx3."""
+                eye: np.ndarray = EYE, ss: int = 2, texture: bool = False, far_side_shade: float = 0.8) -> np.ndarray:
+    """Ray-cast the inside of the box from ``eye``; supersampled ss x ss. uint8 HxWx3.
+    The faces on the far side of each axis are ``far_side_shade`` as bright (their light)."""
     K = intrinsics(size=size) if K is None else K
     w, h = size
     off = (np.arange(ss) + 0.5) / ss - 0.5
@@ -69,7 +70,7 @@ def render_room(R_w2c: np.ndarray, K: np.ndarray | None = None, size: tuple[int,
     p = eye + t_axis.min(-1)[..., None] * rays
     base = np.array([[0.75, 0.6, 0.5], [0.55, 0.65, 0.8], [0.7, 0.75, 0.55]])
     positive = np.take_along_axis(rays, axis[..., None], -1)[..., 0] > 0   # opposite faces differ in shade
-    colour = base[axis] * np.where(positive, 1.0, 0.8)[..., None]
+    colour = base[axis] * np.where(positive, 1.0, far_side_shade)[..., None]
     if texture:
         shade = np.zeros(axis.shape)
         for k in range(3):

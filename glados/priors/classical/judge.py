@@ -13,6 +13,7 @@ Terms, each in [0, 1]:
 With the candidate's layout (where it places B, see ``layout_cues``), two more:
 - overlap: where the layout makes A and B see the same directions, they agree;
 - join: where A and B touch with no gap, the image continues across the join;
+- facing: walls the layout makes face the same way in A and B look alike;
 and consistency is measured on the exact footprints the layout gives.
 The total is their weighted geometric mean, so one failing term sinks a candidate.
 """
@@ -27,10 +28,11 @@ import numpy as np
 from ...geometry.matching import Features, match, sift, verify
 from ...io.pixels import to_uint8
 from ..base import AnchorJudge, ScoreCard
-from .layout_cues import agreement, join_roughness, join_term, lay_photos, overlap_agreement
+from .layout_cues import (agreement, facing_distance, facing_term, join_roughness, join_term, lay_photos,
+                          overlap_agreement)
 
 WEIGHTS = {"support": 0.3, "consistency": 0.25, "seam": 0.2, "colour": 0.1, "texture": 0.15, "overlap": 0.3,
-           "join": 0.3}
+           "join": 0.3, "facing": 0.3}
 SUPPORT_SCALE = 15.0      # matches at which support reaches 1 - 1/e: registration needs ~30 (0.86)
 SEAM_FREE_RATIO = 5.0     # column-jump ratios up to this are normal photo structure
 SEAM_SCALE = 4.0
@@ -129,9 +131,12 @@ class ClassicalJudge(AnchorJudge):
             terms["consistency"] = min(1.0, max(0.0, (exact - 0.4) / 0.4))
             terms["overlap"] = min(1.0, max(0.0, (agree - 0.3) / 0.4))
             terms["join"] = join_term(rough)
+            facing, pairs = facing_distance(a, b, layout)
+            terms["facing"] = facing_term(facing)
             details.update({"laid_agreement": round(exact, 3), "overlap_share": round(share, 4),
                             "overlap_agreement": round(agree, 3), "join_roughness": round(rough, 2),
-                            "join_px": seam_px})
+                            "join_px": seam_px, "facing_distance": None if facing is None else round(facing, 1),
+                            "facing_pairs": pairs})
         total = math.prod(max(terms[k], 1e-6) ** WEIGHTS[k] for k in terms) ** (1 / sum(WEIGHTS[k] for k in terms))
         return ScoreCard(
             total=float(total),

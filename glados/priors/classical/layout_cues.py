@@ -6,7 +6,10 @@ layout puts them inside the anchor, and the evidence for or against that placeme
 - overlap: where the layout makes the two photos see the same directions, their pixels
   agree (two photos with no verified matches cannot share much of their view);
 - join: where the two photos touch with no gap between them, the image continues across
-  the join (colour and edges no rougher than inside the photos).
+  the join (colour and edges no rougher than inside the photos);
+- facing: walls the layout makes face the same way in both photos look alike (they are
+  the same wall, or share its light): a layout that turns a sunlit wall of A into the
+  same facing as a shaded one of B is unlikely. Needs each photo's Manhattan frame.
 Only layouts that are rotations from one spot can be laid exactly; the others get None.
 """
 
@@ -18,9 +21,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ...geometry.orientation import facing_surfaces
 from ...geometry.panorama import warp_rotation
 
-__all__ = ["LaidPhotos", "lay_photos", "agreement", "overlap_agreement", "join_roughness"]
+__all__ = ["LaidPhotos", "lay_photos", "agreement", "overlap_agreement", "join_roughness", "facing_distance",
+           "facing_term"]
 
 AGREE_LAB = 14.0   # Lab distance (8-bit units) under which two pixels show the same thing
 
@@ -92,3 +97,38 @@ def join_roughness(candidate: np.ndarray, laid: LaidPhotos) -> tuple[float, int]
 def join_term(ratio: float, free: float = 2.0, scale: float = 2.0) -> float:
     """1 for a join no rougher than ``free`` x the typical jump, falling off past it."""
     return math.exp(-max(0.0, ratio - free) / scale)
+
+
+SAME_FACING = 0.9        # cosine between two walls' normals that counts as facing the same way
+WALL_MAX_UP = 0.7        # |cosine| with the vertical under which a surface is a wall, not a floor
+
+
+def facing_distance(a: np.ndarray, b: np.ndarray, layout: dict | None) -> tuple[float | None, int]:
+    """(Lab distance between the mean colours of the walls that ``layout`` makes face the
+    same way in A and in B, weighted by their size; the number of such pairs). None where
+    the layout carries no frames or no wall of A faces the way one of B does."""
+    if not layout or not all(k in layout for k in ("frame_a", "frame_b", "R_b", "K_a", "K_b")):
+        return None, 0
+    frame_a, frame_b = np.array(layout["frame_a"], float), np.array(layout["frame_b"], float)
+    up = frame_a[:, 1]   # the frame's vertical column, in A's camera = the world
+    walls = lambda surfaces: [s for s in surfaces if abs(float(s.normal @ up)) < WALL_MAX_UP]  # noqa: E731
+    in_a = walls(facing_surfaces(a, frame_a, np.array(layout["K_a"], float), np.eye(3)))
+    in_b = walls(facing_surfaces(b, frame_b, np.array(layout["K_b"], float), np.array(layout["R_b"], float).T))
+    if not in_a or not in_b:
+        return None, 0
+    lab_a, lab_b = _lab(a), _lab(b)
+    dists, weights = [], []
+    for sa in in_a:
+        for sb in in_b:
+            if float(sa.normal @ sb.normal) > SAME_FACING:
+                dists.append(float(np.linalg.norm(lab_a[sa.mask].mean(0) - lab_b[sb.mask].mean(0))))
+                weights.append(float(min(sa.mask.mean(), sb.mask.mean())))
+    if not dists:
+        return None, 0
+    return float(np.average(dists, weights=weights)), len(dists)
+
+
+def facing_term(distance: float | None, free: float = 20.0, scale: float = 15.0) -> float:
+    """1 where the same-facing walls differ no more than ``free`` Lab units (or none were
+    found: no evidence either way), falling off past it."""
+    return 1.0 if distance is None else math.exp(-max(0.0, distance - free) / scale)
