@@ -123,3 +123,17 @@ def test_same_facing_walls_of_one_lit_room_agree_under_the_true_layout():
     truth = min(layouts, key=lambda lay: rotation_angle_deg(lay.R_b, Rb @ Ra.T))
     distance, pairs = facing_distance(a, b, truth.to_dict())
     assert pairs >= 1 and facing_term(distance) == 1.0   # A's right wall is B's front wall
+
+
+def test_the_orientation_map_finds_the_wall_in_front_and_its_facing():
+    from glados.geometry.orientation import facing_surfaces
+    from glados.geometry.vanishing import frame_from_image
+
+    R = camera_R(0.0, 0.0, 0.0)
+    img = render_room(R, K, texture=True)
+    frame = frame_from_image(img, K)
+    surfaces = facing_surfaces(img, frame.R_cam_from_frame, K, np.eye(3))
+    # the level camera looks down +z at the far wall, which faces back at it (-z)
+    front = max(surfaces, key=lambda s: abs(s.normal[2]))
+    assert front.normal[2] < -0.99 and front.mask[SIZE[1] // 3:2 * SIZE[1] // 3, SIZE[0] // 3:2 * SIZE[0] // 3].mean() > 0.5
+    assert all(abs(float(np.linalg.norm(s.normal)) - 1.0) < 1e-6 for s in surfaces)
