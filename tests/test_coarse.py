@@ -29,6 +29,7 @@ def _check_views(state, min_psnr):
 def test_coarse_stage_on_disjoint_made_up_photos(tmp_path):
     a, b = write_pair(tmp_path, 256, 192, seed=31)
     cfg = preset("test")
+    cfg.prior_settings.pointmap.affine_features = False  # made-up photos: plain SIFT matches them
     cfg.inputs.working_long_side = 256
     cfg.inputs.scene_long_side = 96
     cfg.coarse.fit_steps = 300
@@ -55,6 +56,7 @@ def test_coarse_stage_on_disjoint_made_up_photos(tmp_path):
 def test_a_view_without_support_is_a_registration_failure(tmp_path):
     a, b = write_pair(tmp_path, 256, 192, seed=41)
     cfg = preset("test")
+    cfg.prior_settings.pointmap.affine_features = False  # made-up photos: plain SIFT matches them
     cfg.inputs.working_long_side = 256
     cfg.coarse.min_matches = 10**6  # no pair can ever have that many
     session = SessionStore(tmp_path / "s").create(a, b, cfg)
@@ -96,6 +98,7 @@ def test_no_anchor_ablation_fails_to_register_disjoint_photos(tmp_path):
 
     a, b = write_pair(tmp_path, 256, 192, seed=51)
     cfg = preset("test")
+    cfg.prior_settings.pointmap.affine_features = False  # made-up photos: plain SIFT matches them
     cfg.inputs.working_long_side = 256
     session = SessionStore(tmp_path / "s").create(a, b, cfg)
     pipe = Pipeline(session)
@@ -104,3 +107,40 @@ def test_no_anchor_ablation_fails_to_register_disjoint_photos(tmp_path):
     rep = state.reports["coarse"]
     assert rep["failed"] and set(rep["failures"]) == {"view_a", "view_b"}
     assert "anchor" not in state.cameras
+
+
+class _RecordingPointmaps:
+    """Pairs with nothing in common, as for two disjoint photos whose focal nobody knows: the
+    A-B pair reports the focal guess it fell back to. Records the K each pair was asked with."""
+
+    def __init__(self):
+        self.asked: dict[tuple[int, int], tuple] = {}
+
+    def pair(self, image_i, image_j, K_i=None, K_j=None):
+        from glados.priors.base import PairPointmaps
+
+        h, w = image_i.shape[:2]
+        guess = np.array([[0.9 * w, 0, (w - 1) / 2], [0, 0.9 * w, (h - 1) / 2], [0, 0, 1.0]])
+        self.asked[(id(image_i), id(image_j))] = (K_i, K_j)
+        zeros = np.zeros((h, w, 3)), np.zeros(image_j.shape[:2] + (3,))
+        return PairPointmaps(*zeros, np.zeros((h, w)), np.zeros(image_j.shape[:2]),
+                             {"model": "none", "K_i": guess.tolist(), "K_j": guess.tolist(), "intrinsics": "guess"})
+
+
+def test_unknown_focal_takes_the_layouts_not_the_guess_of_a_pair_that_shares_nothing():
+    from types import SimpleNamespace
+
+    from glados.events import Emitter
+    from glados.state import SceneState
+    from glados.stages.coarse import _pointmaps
+
+    a, b, anchor = torch.rand(48, 64, 3), torch.rand(48, 64, 3), torch.rand(48, 80, 3)
+    K_layout = [[41.0, 0, 31.5], [0, 41.0, 23.5], [0, 0, 1]]
+    K_anchor = [[30.0, 0, 39.5], [0, 30.0, 23.5], [0, 0, 1]]
+    state = SceneState(view_a=a, view_b=b, candidates=[anchor], anchor_index=0,
+                       layouts=[{"K_a": K_layout, "K_b": K_layout, "K_anchor": K_anchor}])
+    pm = _RecordingPointmaps()
+    _, K, _ = _pointmaps(state, SimpleNamespace(pointmap=pm), Emitter("coarse"), 0.9)
+    assert np.allclose(K["view_a"], K_layout) and np.allclose(K["view_b"], K_layout)  # not 0.9 * 64
+    assert np.allclose(K["anchor"], K_anchor)
+    assert np.allclose(pm.asked[(id(anchor), id(a))][1], K_layout)   # the anchor pairs are asked with them

@@ -64,7 +64,8 @@ def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, nam
     K = {}
     for view, key, given in (("view_a", "K_i", state.K_a), ("view_b", "K_j", state.K_b)):
         # measured by the pair > given by the user > what the bridge's layout worked with > a guess
-        if key in ab.info:
+        # (a pair that could not measure one reports the guess: the layout's focal is better)
+        if key in ab.info and ab.info.get("intrinsics") != "guess":
             K[view] = np.array(ab.info[key])
         elif given is not None:
             K[view] = given
