@@ -117,6 +117,9 @@ class AnchorPriorConfig:
 @dataclass
 class PointmapPriorConfig:
     pair_min_matches: int = setting(80, "verified matches a photo pair needs to be related by its own geometry")
+    affine_features: bool = setting(
+        True, "also match affine-simulated SIFT (ASIFT) when plain SIFT finds few matches: wide-baseline pairs "
+              "register, at several seconds a pair")
 
 
 @dataclass

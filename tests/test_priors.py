@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 import torch
 
@@ -64,3 +65,17 @@ def test_offline_restores_the_environment(monkeypatch):
     with offline():
         assert os.environ["HF_HUB_OFFLINE"] == "1"
     assert "HF_HUB_OFFLINE" not in os.environ
+
+
+
+def test_plain_sift_pointmaps_never_compute_affine_features(monkeypatch):
+    from glados.priors.classical import pointmap as pm
+    from helpers.images import textured
+
+    calls = []
+    monkeypatch.setattr(pm, "asift", lambda img: calls.append(img) or pm.sift(img))
+    a, b = textured(96, 72, seed=301), textured(96, 72, seed=302)
+    plain = pm.ClassicalPointmaps(affine_features=False).matches(a, b)
+    assert plain[2]["features"] == "sift" and not calls
+    pm.ClassicalPointmaps().matches(a, b)   # unrelated photos: plain SIFT fails, ASIFT is tried
+    assert len(calls) == 2

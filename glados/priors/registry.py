@@ -127,14 +127,16 @@ def _classical_anchor(location, options, cfg: Config, manager):
     from .classical.anchor import PanoramicBridge
 
     return PanoramicBridge(gaps=cfg.prior_settings.anchor.gap_fractions, focal_guess=cfg.inputs.focal_guess,
-                           min_matches=cfg.prior_settings.pointmap.pair_min_matches)
+                           min_matches=cfg.prior_settings.pointmap.pair_min_matches,
+                           affine_features=cfg.prior_settings.pointmap.affine_features)
 
 
 def _classical_pointmaps(location, options, cfg: Config, manager):
     from .classical.pointmap import ClassicalPointmaps
 
     return ClassicalPointmaps(min_matches=cfg.prior_settings.pointmap.pair_min_matches,
-                              focal_guess=cfg.inputs.focal_guess)
+                              focal_guess=cfg.inputs.focal_guess,
+                              affine_features=cfg.prior_settings.pointmap.affine_features)
 
 
 def _classical_depth(location, options, cfg: Config, manager):

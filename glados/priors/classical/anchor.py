@@ -159,8 +159,9 @@ def _fill_all(jobs: list[tuple[np.ndarray, np.ndarray, int, int]]) -> list[torch
 
 class PanoramicBridge(AnchorGenerator):
     def __init__(self, gaps: tuple[float, ...] = (0.25, 0.4, 0.55), focal_guess: float = 0.9, pointmaps=None,
-                 min_matches: int = 80):
+                 min_matches: int = 80, affine_features: bool = True):
         self.gaps = gaps
+        self.affine_features = affine_features
         self.focal_guess = focal_guess
         self._pointmaps = pointmaps
         self.min_matches = min_matches
@@ -170,7 +171,8 @@ class PanoramicBridge(AnchorGenerator):
         if self._pointmaps is None:
             from .pointmap import ClassicalPointmaps
 
-            self._pointmaps = ClassicalPointmaps(min_matches=self.min_matches, focal_guess=self.focal_guess)
+            self._pointmaps = ClassicalPointmaps(min_matches=self.min_matches, focal_guess=self.focal_guess,
+                                                 affine_features=self.affine_features)
         return self._pointmaps
 
     def generate(self, image_a, image_b, prompt, m, seed, K_a=None, K_b=None, layouts=None) -> list[AnchorCandidate]:

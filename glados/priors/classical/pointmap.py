@@ -52,8 +52,9 @@ def _key(arr: np.ndarray) -> tuple:
 
 class ClassicalPointmaps(PointmapModel):
     def __init__(self, min_matches: int = 80, min_inlier_ratio: float = 0.18, depth_long_side: int = 256,
-                 focal_guess: float = 0.9):
+                 focal_guess: float = 0.9, affine_features: bool = True):
         self.min_matches = min_matches
+        self.affine_features = affine_features
         self.min_inlier_ratio = min_inlier_ratio
         self.depth_long_side = depth_long_side
         self.focal_guess = focal_guess
@@ -88,7 +89,7 @@ class ClassicalPointmaps(PointmapModel):
         if cache not in self._pairs:
             kind = "sift"
             m, n_raw, ratio, trusted = self._try(a, b, ki, kj, kind)
-            if m.n_inliers < self.enough_matches:  # depth needs many matches; affine SIFT finds more
+            if self.affine_features and m.n_inliers < self.enough_matches:  # depth needs many: ASIFT finds more
                 alt = self._try(a, b, ki, kj, "asift")
                 if alt[3] and (not trusted or alt[0].n_inliers > m.n_inliers) or not trusted:
                     kind = "asift"
