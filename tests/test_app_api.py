@@ -17,7 +17,7 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
     root = tmp_path_factory.mktemp("app")
-    with running_app(root / "sessions") as info:
+    with running_app(root / "sessions", ["--set", "inputs.scene_long_side=64"]) as info:  # small scenes
         yield info
 
 
@@ -119,7 +119,9 @@ def test_two_clients_get_their_own_sessions(app, tmp_path):
 
 def test_a_full_queue_says_so(tmp_path):
     """One worker, room for one waiting job: a third visitor is told the queue is full."""
-    with running_app(tmp_path / "sessions", extra=["--queue-size", "1"]) as small:
+    # small photos: the test is about the queue, not the candidates
+    queue = ["--queue-size", "1", "--set", "inputs.working_long_side=128"]
+    with running_app(tmp_path / "sessions", extra=queue) as small:
         clients = [_client(small) for _ in range(3)]
         sids = [c.predict([], api_name="/use_example")[0] for c in clients]
         jobs = [c.submit(sid, "", api_name="/generate_anchors") for c, sid in zip(clients, sids)]

@@ -11,13 +11,14 @@ from PIL import Image
 
 from glados.io.ply import read_ply
 
-from helpers.app_server import running_app
+from helpers.app_server import AFFINE_FEATURES, running_app
 from helpers.images import textured, write, write_pair
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 BROWSER_SET = ["--set", "inputs.scene_long_side=64"]  # small scenes: software WebGL is slow
+EXAMPLE = Path(__file__).resolve().parents[1] / "static" / "examples" / "tum_office_desk"
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 if not Path(CHROMIUM).exists():
@@ -83,19 +84,69 @@ def _build(page):
     page.locator("#status").filter(has_text="refine: done").wait_for(timeout=60_000)
 
 
+def _check_layout_gallery(page, thumbs, session) -> int:
+    """Every candidate shows a map of its layout and a one-line reading; returns the
+    candidate to pick: one that places B by a rotation, not the judge's own pick."""
+    from app.layout_map import layout_reading, normalise_layout
+
+    layouts = session.read_output("bridge", "layouts")
+    candidates = session.read_output("bridge", "candidates")
+    assert layouts and len(layouts) == len(candidates) == thumbs.count()
+    captions = page.locator("#gallery .caption-label").all_text_contents()
+    assert len(captions) == len(layouts), captions
+    for i, (cap, lay) in enumerate(zip(captions, layouts)):
+        assert re.search("B is turned|B faces|the photos overlap|field-of-view", cap), cap
+        assert f"#{i}" in cap and "score" in cap and layout_reading(lay) in cap, (cap, lay)
+    # each thumbnail is the candidate with its map beside it: wider than the candidate alone
+    widths = thumbs.locator("img").evaluate_all("imgs => imgs.map(i => [i.naturalWidth, i.naturalHeight])")
+    for (w, h), cand in zip(widths, candidates):
+        assert h == cand.shape[0] and w > cand.shape[1] + 0.5 * cand.shape[0], (w, h, tuple(cand.shape))
+    judge = int(session.read_output("bridge", "anchor_index"))
+    placed = [i for i, lay in enumerate(layouts) if normalise_layout(lay).R_b is not None]
+    assert placed, layouts
+    return next((i for i in placed if i != judge), placed[0])
+
+
+def _check_export_places_b(app, sid, layouts, pick) -> None:
+    """The scene built from the picked candidate puts B where its layout says (cameras.json)."""
+    from app.layout_map import layout_reading, normalise_layout
+    from glados.io.cameras import read_cameras_json
+    from glados.session import SessionStore
+
+    cams = dict(read_cameras_json(app["sessions"] / sid / "exports" / "cameras.json"))
+    names = SessionStore(app["sessions"]).open(sid).manifest["inputs"]
+    cam_a, cam_b = cams[names["view_a"]["original_name"]], cams[names["view_b"]["original_name"]]
+    R_rel = cam_b.world_to_cam[:3, :3] @ cam_a.world_to_cam[:3, :3].T  # B's rotation in A's camera frame
+    want = normalise_layout(layouts[pick]).R_b
+    err = _angle_deg(R_rel, want)
+    others = {i: round(_angle_deg(R_rel, normalise_layout(lay).R_b), 1) for i, lay in enumerate(layouts)
+              if i != pick and normalise_layout(lay).R_b is not None}
+    print(f"layout {pick} ({layout_reading(layouts[pick])}): export vs layout rotation {err:.2f} deg; "
+          f"vs the other layouts {others}")
+    assert err < 15.0, (err, others, R_rel.round(3).tolist(), np.round(want, 3).tolist())
+
+
 def test_the_whole_workflow_in_a_browser(browser, tmp_path):
-    a, b = write_pair(tmp_path, 320, 240, seed=101)
-    with running_app(tmp_path / "sessions", BROWSER_SET) as app:
+    # Upload, candidates with their layouts ("where is view B?"), pick a layout, build, view,
+    # capture, paint, fill, export (B placed as the picked layout says), download, reload.
+    # The bundled example's photos: a built place, so the layouts are vanishing-point turns.
+    from glados.session import SessionStore
+
+    a, b = EXAMPLE / "view_a.jpg", EXAMPLE / "view_b.jpg"
+    with running_app(tmp_path / "sessions", BROWSER_SET + AFFINE_FEATURES) as app:
         ctx, page = _page(browser, app["url"])
         _upload(page, a, b)
         sid = _session_of(page)
         page.click("#generate")
         thumbs = page.locator("#gallery button.thumbnail-item")
-        thumbs.first.wait_for(timeout=120_000)
+        thumbs.first.wait_for(timeout=180_000)
         assert thumbs.count() == 3
         page.locator("#scores").filter(has_text="support").wait_for()
-        thumbs.nth(1).click()
-        page.locator("#status").filter(has_text="Anchor 1 picked").wait_for(timeout=30_000)
+        session = SessionStore(app["sessions"]).open(sid)
+        pick = _check_layout_gallery(page, thumbs, session)
+        layouts = session.read_output("bridge", "layouts")
+        thumbs.nth(pick).click()
+        page.locator("#status").filter(has_text=f"Anchor {pick} picked").wait_for(timeout=30_000)
         _build(page)
         # the viser viewer shows the splats
         frame = page.frame_locator("#viser-frame")
@@ -131,8 +182,9 @@ def test_the_whole_workflow_in_a_browser(browser, tmp_path):
         path = tmp_path / "downloaded.ply"
         dl.value.save_as(path)
         assert len(read_ply(path)) > 100
+        _check_export_places_b(app, sid, layouts, pick)
         manifest = (app["sessions"] / sid / "manifest.json").read_text()
-        assert '"anchor": 1' in manifest and '"masks": [' in manifest and "choices/m0_" in manifest
+        assert f'"anchor": {pick}' in manifest and '"masks": [' in manifest and "choices/m0_" in manifest
         # a reload with the session id resumes where it was
         page.reload()
         page.locator("#status").filter(has_text=sid).wait_for(timeout=60_000)
@@ -208,7 +260,9 @@ def test_a_bad_upload_shows_a_message_and_leaves_no_session(browser, tmp_path):
 def test_killing_the_server_mid_build_keeps_the_finished_stages(browser, tmp_path):
     a, b = write_pair(tmp_path, 320, 240, seed=131)
     sessions = tmp_path / "sessions"
-    slow = BROWSER_SET + ["--set", "expand.fit_steps=400"]  # a long expansion to kill it in
+    # an expansion long enough to kill it in (polled every 0.2 s); the session keeps this config,
+    # so the resumed build runs it again: longer would only make the test slower
+    slow = BROWSER_SET + ["--set", "expand.fit_steps=40"]
     with running_app(sessions, slow) as app:
         ctx, page = _page(browser, app["url"])
         _upload(page, a, b)
@@ -240,57 +294,3 @@ def test_killing_the_server_mid_build_keeps_the_finished_stages(browser, tmp_pat
 def _angle_deg(R1: np.ndarray, R2: np.ndarray) -> float:
     c = (np.trace(np.asarray(R1) @ np.asarray(R2).T) - 1) / 2
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
-
-
-def test_each_candidate_shows_its_layout_and_the_export_places_b_as_picked(browser, tmp_path):
-    # "Where is view B?": every candidate comes with a map of its layout and a one-line reading,
-    # and the scene built from the one picked puts B where that layout says.
-    from app.layout_map import layout_reading, normalise_layout
-    from glados.io.cameras import read_cameras_json
-    from glados.session import SessionStore
-
-    with running_app(tmp_path / "sessions", BROWSER_SET) as app:
-        ctx, page = _page(browser, app["url"])
-        page.click("#example")
-        page.wait_for_function("() => /session=/.test(location.search)", timeout=60_000)
-        sid = _session_of(page)
-        page.click("#generate")
-        thumbs = page.locator("#gallery button.thumbnail-item")
-        thumbs.first.wait_for(timeout=180_000)
-        page.locator("#scores").filter(has_text="support").wait_for()
-        session = SessionStore(app["sessions"]).open(sid)
-        layouts = session.read_output("bridge", "layouts")
-        candidates = session.read_output("bridge", "candidates")
-        assert layouts and len(layouts) == len(candidates) == thumbs.count()
-        captions = page.locator("#gallery .caption-label").all_text_contents()
-        assert len(captions) == len(layouts), captions
-        for i, (cap, lay) in enumerate(zip(captions, layouts)):
-            assert re.search("B is turned|B faces|the photos overlap|field-of-view", cap), cap
-            assert f"#{i}" in cap and "score" in cap and layout_reading(lay) in cap, (cap, lay)
-        # each thumbnail is the candidate with its map beside it: wider than the candidate alone
-        widths = thumbs.locator("img").evaluate_all("imgs => imgs.map(i => [i.naturalWidth, i.naturalHeight])")
-        for (w, h), cand in zip(widths, candidates):
-            assert h == cand.shape[0] and w > cand.shape[1] + 0.5 * cand.shape[0], (w, h, tuple(cand.shape))
-        # pick a layout that places B by a rotation, not the judge's own pick when there is a choice
-        judge = int(session.read_output("bridge", "anchor_index"))
-        placed = [i for i, lay in enumerate(layouts) if normalise_layout(lay).R_b is not None]
-        assert placed, layouts
-        pick = next((i for i in placed if i != judge), placed[0])
-        thumbs.nth(pick).click()
-        page.locator("#status").filter(has_text=f"Anchor {pick} picked").wait_for(timeout=30_000)
-        page.evaluate("document.querySelector('#viser-frame').style.display='none'")  # no live WebGL needed
-        _build(page)
-        page.click("#export")
-        page.wait_for_selector("#download-ply:not([disabled])", timeout=60_000)
-        cams = dict(read_cameras_json(app["sessions"] / sid / "exports" / "cameras.json"))
-        names = SessionStore(app["sessions"]).open(sid).manifest["inputs"]
-        cam_a, cam_b = cams[names["view_a"]["original_name"]], cams[names["view_b"]["original_name"]]
-        R_rel = cam_b.world_to_cam[:3, :3] @ cam_a.world_to_cam[:3, :3].T  # B's rotation in A's camera frame
-        want = normalise_layout(layouts[pick]).R_b
-        err = _angle_deg(R_rel, want)
-        others = {i: round(_angle_deg(R_rel, normalise_layout(lay).R_b), 1) for i, lay in enumerate(layouts)
-                  if i != pick and normalise_layout(lay).R_b is not None}
-        print(f"layout {pick} ({layout_reading(layouts[pick])}): export vs layout rotation {err:.2f} deg; "
-              f"vs the other layouts {others}")
-        assert err < 15.0, (err, others, R_rel.round(3).tolist(), np.round(want, 3).tolist())
-        ctx.close()

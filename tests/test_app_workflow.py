@@ -12,6 +12,7 @@ from helpers.images import write_pair
 
 def _built_session(store: SessionStore, tmp_path, seed: int):
     cfg = preset("test")
+    cfg.prior_settings.pointmap.affine_features = False  # made-up photos: plain SIFT matches them
     cfg.inputs.working_long_side = 64
     folder = tmp_path / f"photos{seed}"
     folder.mkdir()

@@ -18,8 +18,9 @@ from glados.session import SessionStore
 
 from helpers.images import textured, write_pair
 
-SCENES = ["vggt_bedroom", "tum_office_desk", "mipnerf360_kitchen", "strecha_castle_courtyard", "strecha_fountain",
-          "nle_tower", "tnt_family"]
+# indoor clutter, an indoor room, a facade and an overlapping pair: the kinds of pair the
+# generator treats differently (the eval runs every scene)
+SCENES = ["vggt_bedroom", "mipnerf360_kitchen", "strecha_fountain", "tnt_family"]
 
 
 def _t(rgb: np.ndarray) -> torch.Tensor:
@@ -103,6 +104,7 @@ def test_every_candidate_bridges_both_views_and_broken_ones_rank_last(shared_sce
 def test_bridge_stage_in_a_session_records_scores_and_the_users_pick(tmp_path):
     a, b = write_pair(tmp_path, 200, 150, seed=7)
     cfg = preset("test")
+    cfg.prior_settings.pointmap.affine_features = False  # made-up photos: plain SIFT matches them
     cfg.inputs.working_long_side = 192
     session = SessionStore(tmp_path / "s").create(a, b, cfg, seed=3)
     events = []

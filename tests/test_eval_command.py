@@ -15,6 +15,8 @@ from glados.render import render
 
 from helpers.synthetic_scene import textured_room, three_cameras
 
+PLAIN_SIFT = ["--set", "prior_settings.pointmap.affine_features=false"]  # rendered scenes: SIFT suffices
+
 
 def _write_scene(folder):
     scene, cams = textured_room(), three_cameras(width=256, height=192)
@@ -96,7 +98,7 @@ def test_eval_layouts_only_reports_where_each_candidate_places_b(tmp_path, capsy
     _write_box_room_scene(tmp_path / "scenes" / "box")
     report = tmp_path / "layouts.md"
     args = ["--sessions", str(tmp_path / "sessions"), "eval", str(tmp_path / "scenes"), "-o", str(report),
-            "--preset", "test", "--set", "inputs.working_long_side=384", "--layouts-only"]
+            "--preset", "test", "--set", "inputs.working_long_side=384", "--layouts-only", *PLAIN_SIFT]
     code = main(args + ([] if intrinsics else ["--no-intrinsics"]))
     assert code == 0, capsys.readouterr().err
     scene = json.loads(report.with_suffix(".json").read_text())["scenes"][0]

@@ -1,5 +1,7 @@
 """Stage 3: view selection, hole cleaning, depth alignment, the MCS loop and its LCM adapter."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -80,22 +82,33 @@ def test_rectified_noise_reproduces_the_latents():
     assert torch.allclose(eps / eps.std(), raw / raw.std(), atol=1e-5)
 
 
-def _scene_after_expand(tmp_path, restart: bool, photo_guard: float | None = 0.05):
-    a, b = write_pair(tmp_path, 192, 144, seed=61)
+@pytest.fixture(scope="module")
+def expanded(tmp_path_factory):
+    """One small scene built up to the expand stage; the MCS tests run the stage on it with
+    their own settings (the stages before MCS do not read them)."""
+    folder = tmp_path_factory.mktemp("expanded")
+    a, b = write_pair(folder, 192, 144, seed=61)
     cfg = preset("test")
+    cfg.prior_settings.pointmap.affine_features = False  # made-up photos: plain SIFT matches them
     cfg.inputs.working_long_side = 192
-    cfg.mcs.restart = restart
-    cfg.mcs.photo_guard = photo_guard
     cfg.mcs.start_step = 3
-    session = SessionStore(tmp_path / f"s{int(restart)}").create(a, b, cfg, seed=2)
+    cfg.mcs.photo_guard = 0.05
+    session = SessionStore(folder / "s").create(a, b, cfg, seed=2)
     pipe = Pipeline(session)
     pipe.run_all(until="expand")
     return pipe
 
 
+def _mcs_config(pipe, **settings):
+    cfg = copy.deepcopy(pipe.session.config)
+    for name, value in settings.items():
+        setattr(cfg.mcs, name, value)
+    return cfg
+
+
 @pytest.mark.parametrize("restart", [True, False])
-def test_mcs_restart_or_accumulate(tmp_path, monkeypatch, restart):
-    pipe = _scene_after_expand(tmp_path, restart, photo_guard=None)  # (the guard hands on restored copies)
+def test_mcs_restart_or_accumulate(expanded, monkeypatch, restart):
+    cfg = _mcs_config(expanded, restart=restart, photo_guard=None)  # (the guard hands on restored copies)
     starts = []
     real_fit = mcs_stage.fit
 
@@ -106,7 +119,7 @@ def test_mcs_restart_or_accumulate(tmp_path, monkeypatch, restart):
         return out
 
     monkeypatch.setattr(mcs_stage, "fit", spy)
-    state = pipe.run_stage("mcs")
+    state = mcs_stage.run(expanded.load_state("mcs"), expanded.priors, cfg, Emitter("mcs"))
     inputs, outputs = starts[0::2], starts[1::2]
     assert len(inputs) == 3  # one fusion per timestep
     base = inputs[0]
@@ -139,12 +152,12 @@ def test_lcm_adapter_takes_one_scheduler_step_per_timestep_for_the_batch(tmp_pat
     assert den.decode(lat).shape == (3, 32, 32, 3)
 
 
-def test_mcs_leaves_what_the_photos_show_as_it_was(tmp_path):
+def test_mcs_leaves_what_the_photos_show_as_it_was(expanded):
     from glados.render import render
 
-    pipe = _scene_after_expand(tmp_path, restart=False)
+    pipe = expanded
     state = pipe.load_state("mcs")
-    cfg = pipe.session.config
+    cfg = _mcs_config(pipe, restart=False, photo_guard=0.05)
     photos = [state.cameras["view_a"], state.cameras["view_b"]]
 
     def photo_renders(g):

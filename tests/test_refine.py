@@ -124,6 +124,7 @@ def test_onnx_upscaler(tmp_path):
 def _refined_pipeline(tmp_path):
     a, b = write_pair(tmp_path, 192, 144, seed=71)
     cfg = preset("test")
+    cfg.prior_settings.pointmap.affine_features = False  # made-up photos: plain SIFT matches them
     cfg.inputs.working_long_side = 192
     cfg.inputs.scene_long_side = 64
     cfg.refine.cycles = 2

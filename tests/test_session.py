@@ -38,6 +38,7 @@ def store(tmp_path):
 
 def _cfg():
     cfg = preset("test")
+    cfg.prior_settings.pointmap.affine_features = False  # made-up photos: plain SIFT matches them
     cfg.inputs.working_long_side = 64
     return cfg
 

@@ -13,7 +13,12 @@ from pathlib import Path
 from typing import Iterator
 
 ROOT = Path(__file__).resolve().parents[2]
-APP_ARGS = ["--preset", "test", "--set", "inputs.working_long_side=256", "--set", "inputs.scene_long_side=96"]
+APP_ARGS = ["--preset", "test", "--set", "inputs.working_long_side=256", "--set", "inputs.scene_long_side=96",
+            *["--set", "prior_settings.pointmap.affine_features=false"]]  # see PLAIN_SIFT_NOTE
+# PLAIN_SIFT_NOTE: the tests' made-up photos and their anchors match well with plain SIFT, so the
+# app under test skips the affine-simulated features (seconds a pair); a test on real photos
+# passes AFFINE_FEATURES to have them, as users do.
+AFFINE_FEATURES = ["--set", "prior_settings.pointmap.affine_features=true"]
 
 
 def free_port() -> int:
