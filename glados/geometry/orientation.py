@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .vanishing import line_segments
+from .vanishing import _geometry, _residuals, line_segments
 
 __all__ = ["FacingSurface", "segment_directions", "orientation_map", "facing_surfaces"]
 
@@ -38,21 +38,14 @@ class FacingSurface:
 def segment_directions(segments: np.ndarray, R_cam_from_frame: np.ndarray, K: np.ndarray,
                        tol_deg: float = SEGMENT_TOL_DEG) -> np.ndarray:
     """Per segment the frame column it runs along, -1 for none: the angle between the
-    segment and the line from its midpoint to that direction's vanishing point."""
+    segment and the line from its midpoint to that direction's vanishing point (the frame
+    search's own residual)."""
     if len(segments) == 0:
         return np.zeros(0, int)
-    mid = 0.5 * (segments[:, :2] + segments[:, 2:])
-    u = segments[:, 2:] - segments[:, :2]
-    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
-    angles = []
-    for k in range(3):
-        vp = K @ R_cam_from_frame[:, k]               # homogeneous, also at infinity
-        towards = vp[None, :2] - mid * vp[2]
-        towards /= np.maximum(np.linalg.norm(towards, axis=1, keepdims=True), 1e-12)
-        angles.append(np.arccos(np.clip(np.abs((towards * u).sum(1)), 0.0, 1.0)))
-    angles = np.stack(angles, 1)
-    label = angles.argmin(1)
-    label[angles.min(1) > math.radians(tol_deg)] = -1
+    mid, u, _ = _geometry(segments)
+    sines = _residuals(mid, u, np.asarray(K, float) @ np.asarray(R_cam_from_frame, float))  # VPs as columns
+    label = sines.argmin(1)
+    label[sines.min(1) > math.sin(math.radians(tol_deg))] = -1
     return label
 
 
