@@ -35,6 +35,21 @@ def test_degenerate_fits_fall_back_to_the_median_ratio():
     assert align_scale_shift(p, t, np.zeros_like(p, bool)).method == "identity"
 
 
+def test_a_shift_that_squashes_the_unfitted_pixels_is_refused():
+    # fitted on a narrow far band, the least-squares line has a large negative shift: applied
+    # to the whole map (as every caller does) it would put most of the view at the camera
+    rng = np.random.default_rng(2)
+    pred = rng.uniform(1, 10, (40, 50)).astype(np.float32)
+    band = (pred > 5) & (pred < 6)
+    target = 3.0 * pred - 12.0  # positive on the band, not below p = 4
+    fit = align_scale_shift(pred, target, band)
+    assert fit.method == "median-ratio" and fit.shift == 0
+    assert (fit.apply(pred) > 0).all()
+    # a modest negative shift stays a least-squares fit
+    fit = align_scale_shift(pred, 2.0 * pred - 1.0, band)
+    assert fit.method == "least-squares" and fit.shift == pytest.approx(-1.0, abs=1e-3)
+
+
 def test_edge_aware_densification_keeps_a_depth_step_at_the_image_edge():
     H, W = 96, 128
     depth = np.full((H, W), 4.0, np.float32)

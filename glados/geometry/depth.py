@@ -36,8 +36,9 @@ def align_scale_shift(pred: np.ndarray, target: np.ndarray, mask: np.ndarray, *,
     """Least-squares ``scale * pred + shift`` ~ ``target`` on ``mask``.
 
     Falls back to the median ratio (no shift) when the least-squares scale is not
-    positive or the fit is degenerate (too few pixels, no spread in ``pred``), and to
-    the identity when there is nothing to fit.
+    positive, the fit is degenerate (too few pixels, no spread in ``pred``) or its shift
+    would take most of the depth away anywhere in ``pred``, and to the identity when
+    there is nothing to fit.
     """
     m = mask & np.isfinite(pred) & np.isfinite(target) & (target > 0) & (pred > 0)
     n = int(m.sum())
@@ -56,6 +57,13 @@ def align_scale_shift(pred: np.ndarray, target: np.ndarray, mask: np.ndarray, *,
     fitted = scale * p + shift
     if np.any(fitted <= 0) and np.mean(fitted <= 0) > 0.05:  # a shift that flips depths is not a fit
         return ratio
+    # callers apply the fit to every pixel of ``pred``, not only the fitted ones: a negative
+    # shift that takes more than half the depth away out there squashes the unfitted part
+    # towards the camera (a wall seen by one view only came out 200x too near)
+    if shift < 0:
+        whole = pred[np.isfinite(pred) & (pred > 0)].astype(np.float64)
+        if np.mean(-shift > 0.5 * scale * whole) > 0.05:
+            return ratio
     return ScaleShift(scale, shift, "least-squares", n)
 
 

@@ -98,11 +98,12 @@ class ClassicalJudge(AnchorJudge):
         ref_energy = np.concatenate([block_energy(a), block_energy(b)])
         busy = float(np.percentile(ref_energy, 99)) if ref_energy.size else float("inf")
         layouts = list(layouts) if layouts is not None else [None] * len(candidates)
-        return [self._score_one(to_uint8(c), a, b, fa, fb, busy, lay) for c, lay in zip(candidates, layouts)]
+        walls: dict = {}  # each photo's walls, found once for all candidates
+        return [self._score_one(to_uint8(c), a, b, fa, fb, busy, lay, walls) for c, lay in zip(candidates, layouts)]
 
     @staticmethod
     def _score_one(c: np.ndarray, a: np.ndarray, b: np.ndarray, fa: Features, fb: Features, busy: float,
-                   layout: dict | None = None) -> ScoreCard:
+                   layout: dict | None = None, walls: dict | None = None) -> ScoreCard:
         fc = sift(c)
         ma, mb = verify(*match(fc, fa)), verify(*match(fc, fb))
         na, nb = ma.n_inliers, mb.n_inliers
@@ -131,7 +132,7 @@ class ClassicalJudge(AnchorJudge):
             terms["consistency"] = min(1.0, max(0.0, (exact - 0.4) / 0.4))
             terms["overlap"] = min(1.0, max(0.0, (agree - 0.3) / 0.4))
             terms["join"] = join_term(rough)
-            facing, pairs = facing_distance(a, b, layout)
+            facing, pairs = facing_distance(a, b, layout, walls)
             terms["facing"] = facing_term(facing)
             details.update({"laid_agreement": round(exact, 3), "overlap_share": round(share, 4),
                             "overlap_agreement": round(agree, 3), "join_roughness": round(rough, 2),

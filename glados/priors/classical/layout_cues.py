@@ -103,7 +103,29 @@ SAME_FACING = 0.9        # cosine between two walls' normals that counts as faci
 WALL_MAX_UP = 0.7        # |cosine| with the vertical under which a surface is a wall, not a floor
 
 
-def facing_distance(a: np.ndarray, b: np.ndarray, layout: dict | None) -> tuple[float | None, int]:
+@dataclass
+class _Wall:
+    normal_cam: np.ndarray   # unit normal in the photo's camera, pointing at it
+    share: float             # fraction of the photo's pixels
+    colour: np.ndarray       # mean Lab colour
+
+
+def _walls(image: np.ndarray, frame: np.ndarray, K: np.ndarray, memo: dict | None) -> list[_Wall]:
+    """The photo's surfaces in its own camera with their colours; a layout only turns them.
+    ``memo`` keeps them across the candidates of one scoring (the photos and frames repeat)."""
+    key = (image.shape, hash(image[::7, ::7].tobytes()), frame.tobytes(), K.tobytes())
+    if memo is not None and key in memo:
+        return memo[key]
+    lab = _lab(image)
+    walls = [_Wall(s.normal, float(s.mask.mean()), lab[s.mask].mean(0))
+             for s in facing_surfaces(image, frame, K, np.eye(3)) if s.mask.any()]
+    if memo is not None:
+        memo[key] = walls
+    return walls
+
+
+def facing_distance(a: np.ndarray, b: np.ndarray, layout: dict | None,
+                    memo: dict | None = None) -> tuple[float | None, int]:
     """(Lab distance between the mean colours of the walls that ``layout`` makes face the
     same way in A and in B, weighted by their size; the number of such pairs). None where
     the layout carries no frames or no wall of A faces the way one of B does."""
@@ -111,18 +133,17 @@ def facing_distance(a: np.ndarray, b: np.ndarray, layout: dict | None) -> tuple[
         return None, 0
     frame_a, frame_b = np.array(layout["frame_a"], float), np.array(layout["frame_b"], float)
     up = frame_a[:, 1]   # the frame's vertical column, in A's camera = the world
-    walls = lambda surfaces: [s for s in surfaces if abs(float(s.normal @ up)) < WALL_MAX_UP]  # noqa: E731
-    in_a = walls(facing_surfaces(a, frame_a, np.array(layout["K_a"], float), np.eye(3)))
-    in_b = walls(facing_surfaces(b, frame_b, np.array(layout["K_b"], float), np.array(layout["R_b"], float).T))
-    if not in_a or not in_b:
-        return None, 0
-    lab_a, lab_b = _lab(a), _lab(b)
+    R_world_from_b = np.array(layout["R_b"], float).T
+    in_a = [(w.normal_cam, w) for w in _walls(a, frame_a, np.array(layout["K_a"], float), memo)]
+    in_b = [(R_world_from_b @ w.normal_cam, w) for w in _walls(b, frame_b, np.array(layout["K_b"], float), memo)]
+    is_wall = lambda n: abs(float(n @ up)) < WALL_MAX_UP  # noqa: E731
+    in_a, in_b = [x for x in in_a if is_wall(x[0])], [x for x in in_b if is_wall(x[0])]
     dists, weights = [], []
-    for sa in in_a:
-        for sb in in_b:
-            if float(sa.normal @ sb.normal) > SAME_FACING:
-                dists.append(float(np.linalg.norm(lab_a[sa.mask].mean(0) - lab_b[sb.mask].mean(0))))
-                weights.append(float(min(sa.mask.mean(), sb.mask.mean())))
+    for na, wa in in_a:
+        for nb, wb in in_b:
+            if float(na @ nb) > SAME_FACING:
+                dists.append(float(np.linalg.norm(wa.colour - wb.colour)))
+                weights.append(min(wa.share, wb.share))
     if not dists:
         return None, 0
     return float(np.average(dists, weights=weights)), len(dists)
