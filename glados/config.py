@@ -63,6 +63,8 @@ class ExpandConfig:
     max_views: int = setting(20, "expansion views at most")
     neighbour_skip: int = setting(2, "poses within this many of a chosen one are skipped")
     fit_steps: int = setting(256, "fit steps per expansion view")
+    local_fit: bool = setting(True, "fit each view's new splats alone, in the crop they fill (else every "
+                                    "expansion splat over every frame, at full size)")
     depth_edge: float = setting(0.08, "5x5 depth range / scene depth range that marks a depth edge")
     propagate_iters: int = setting(100, "depth residual propagation into the hole (box blur 15x15)")
 

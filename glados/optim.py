@@ -141,6 +141,7 @@ def fit(
     trainable: torch.Tensor | None = None,
     progress: Callable[[int, int, float], None] | None = None,
     coverage: list[Camera] | None = None,
+    extent: float | None = None,
 ) -> tuple[Gaussians, FitReport]:
     """Optimise ``gaussians`` so their renders match ``frames``.
 
@@ -149,6 +150,8 @@ def fit(
     ``coverage``: cameras with no image, where the scene should be opaque; every few
     steps one of them adds ``coverage_weight * mean(1 - alpha)``, which closes the cracks
     between splats that no supervised view sees.
+    ``extent``: the scene's length scale (learning rate of the means, scale penalty) when
+    the frames alone do not show it (a fit of a few new splats in one crop).
     """
     cfg = cfg or FitConfig()
     if not frames:
@@ -159,7 +162,7 @@ def fit(
         return gaussians.clone(), report
 
     rng = np.random.default_rng(cfg.seed)
-    extent = scene_extent(gaussians, frames)
+    extent = scene_extent(gaussians, frames) if extent is None else extent
     g0 = gaussians.clone()
     mask = torch.ones(len(g0), dtype=torch.bool) if trainable is None else trainable.to(torch.bool).clone()
     params = torch.nn.ParameterDict(

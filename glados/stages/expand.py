@@ -1,15 +1,17 @@
 """Stage 3a — iterative context expansion (warp and inpaint), after VistaDream.
 
 Render every pose of the path between the input cameras; holes are alpha below
-``cover_alpha`` (0.7),
-cleaned (erode 5x5 once, dilate 5x5 three times). Take the pose with the most holes,
-skipping poses that are mostly holes (> 60 %, nothing to anchor an inpainting) and the
-neighbours of poses already taken; inpaint its holes with the stage-1 prompt; estimate
-the depth of the result and align it to the rendered depth (least-squares scale and
-shift on the known pixels, the residual propagated into the hole); drop depth-edge
-pixels and points that would hide a ground-truth view; add one Gaussian per remaining
-hole pixel; fit, with the input views always supervised. Stop when the worst pose has
-fewer holes than the threshold or the view budget is spent.
+``cover_alpha`` (0.7), cleaned (erode 5x5 once, dilate 5x5 three times). Take the pose
+with the most holes, skipping poses that are mostly holes (> 60 %, nothing to anchor an
+inpainting) and the neighbours of poses already taken; inpaint its holes with the
+stage-1 prompt; estimate the depth of the result and align it to the rendered depth
+(least-squares scale and shift on the known pixels, the residual propagated into the
+hole); drop depth-edge pixels and points that would hide a ground-truth view; add one
+Gaussian per remaining hole pixel and fit the new ones alone, in the crops they fill,
+the scene frozen around them (a fill costs what it adds). Coverage is
+1 - prod(1 - alpha) whatever the depth order, so the probes are updated by rendering
+the new splats alone. Stop when the worst pose has fewer holes than the threshold or
+the view budget is spent; then one fit of every expansion splat over all the views.
 """
 
 from __future__ import annotations
@@ -26,13 +28,14 @@ from ..config import Config
 from ..events import Emitter
 from ..geometry.depth import aligned_depth, depth_edges
 from ..io.pixels import to_uint8
-from ..optim import Frame, fit
+from ..optim import Frame, fit, scene_extent
 from ..render import render, render_many
 from ..splats import Gaussians, Provenance
 from ..state import SceneState
 from .common import (drop_hiding_photos, made_by, path_cameras, photo_cameras, photo_depths, prune_visible_in,
                      supervision)
 from .contract import StageSpec
+from .local_fit import fit_in_crop
 
 _K5 = np.ones((5, 5), np.uint8)
 FILLED_ALPHA = 0.95  # a pixel at least this opaque is shown well: a fill leaves it alone
@@ -54,10 +57,31 @@ def clean_holes(alpha: np.ndarray, threshold: float, erode: bool = True, min_are
     return cv2.dilate(hole, _K5, iterations=3).astype(bool)
 
 
-def hole_ratios(gaussians: Gaussians, cameras: list[Camera], threshold: float, erode: bool, backend=None) -> np.ndarray:
+def probe_alphas(gaussians: Gaussians, cameras: list[Camera], backend=None) -> list[np.ndarray]:
     with torch.no_grad():
-        outs = render_many(gaussians, cameras, backend=backend)
-    return np.array([clean_holes(o.alpha.numpy(), threshold, erode).mean() for o in outs])
+        return [o.alpha.numpy() for o in render_many(gaussians, cameras, backend=backend)]
+
+
+def with_added(alphas: list[np.ndarray], added: Gaussians, cameras: list[Camera], backend=None) -> list[np.ndarray]:
+    """The probes' alpha after adding splats: coverage is 1 - prod(1 - alpha_i) whatever
+    the depth order, so rendering the added splats alone is enough."""
+    if len(added) == 0:
+        return alphas
+    return [1.0 - (1.0 - a) * (1.0 - b) for a, b in zip(alphas, probe_alphas(added, cameras, backend))]
+
+
+def ratios_of(alphas: list[np.ndarray], threshold: float, erode: bool) -> np.ndarray:
+    return np.array([clean_holes(a, threshold, erode).mean() for a in alphas])
+
+
+def hole_ratios(gaussians: Gaussians, cameras: list[Camera], threshold: float, erode: bool, backend=None) -> np.ndarray:
+    return ratios_of(probe_alphas(gaussians, cameras, backend), threshold, erode)
+
+
+def _tail(n_old: int, n_new: int) -> torch.Tensor:
+    mask = torch.zeros(n_old + n_new, dtype=torch.bool)
+    mask[n_old:] = True
+    return mask
 
 
 def pick_next_view(ratios: np.ndarray, chosen: list[int], skip_ratio: float, neighbour_skip: int) -> int | None:
@@ -82,7 +106,8 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     chosen: list[int] = []
     generated: list[Frame] = []
     history = []
-    initial = hole_ratios(g, probes, cfg.cover_alpha, ec.erode, cfg.render_backend)
+    alphas = probe_alphas(g, probes, cfg.render_backend)
+    initial = ratios_of(alphas, cfg.cover_alpha, ec.erode)
     ratios = initial
     t0 = time.perf_counter()
     for step in range(ec.max_views):
@@ -109,19 +134,30 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         new = Gaussians.from_pixels(painted, torch.from_numpy(depth), cam, Provenance.generated("expand"),
                                     mask=torch.from_numpy(add))
         new, _ = drop_hiding_photos(new, observed_cams, observed_depths)
-        g = Gaussians.concat([g, new])
         chosen.append(idx)
         # a generated view supervises only what it filled, never what the photos show
         generated.append(Frame(painted, cam, mask=torch.from_numpy(open_), weight=1.0, name=f"path{idx}"))
         sub = emit.sub(step, 1, ec.max_views)
-        g, _ = fit(g, gt_frames + generated, cfg.fit_config(ec.fit_steps, seed=state.seed + step),
-                   progress=lambda s, n, loss: sub.progress(s, n, f"fit loss {loss:.4f}"),
-                   trainable=made_by(g, "expand"))
-        g, n_pruned = prune_visible_in(g, observed_cams, g.provenance == Provenance.generated("expand"),
-                                       backend=cfg.render_backend)
+        fit_cfg = cfg.fit_config(ec.fit_steps, seed=state.seed + step)
+        if ec.local_fit:
+            # only the new splats change, fitted in the crop they fill; so only they change the probes
+            new = fit_in_crop(g, new, cam, painted, open_, fit_cfg, scene_extent(g, gt_frames + generated))
+            g, n_pruned = prune_visible_in(Gaussians.concat([g, new]), observed_cams, _tail(len(g), len(new)),
+                                           backend=cfg.render_backend)
+            kept = g.select(torch.arange(len(g) - (len(new) - n_pruned), len(g)))
+            alphas = with_added(alphas, kept, probes, cfg.render_backend)
+            sub.progress(1, 1, f"fitted {len(kept)} new splats")
+        else:
+            g = Gaussians.concat([g, new])
+            g, _ = fit(g, gt_frames + generated, fit_cfg,
+                       progress=lambda s, n, loss: sub.progress(s, n, f"fit loss {loss:.4f}"),
+                       trainable=made_by(g, "expand"))
+            g, n_pruned = prune_visible_in(g, observed_cams, g.provenance == Provenance.generated("expand"),
+                                           backend=cfg.render_backend)
+            alphas = probe_alphas(g, probes, cfg.render_backend)
         emit.preview_gaussians(g, f"expansion view {step + 1}")
         emit.preview_image(to_uint8(painted), f"inpainted view {idx}")
-        ratios = hole_ratios(g, probes, cfg.cover_alpha, ec.erode, cfg.render_backend)
+        ratios = ratios_of(alphas, cfg.cover_alpha, ec.erode)
         history.append({"pose": idx, "hole_ratio_before": round(float(hole.mean()), 5),
                         "added": len(new), "pruned_over_photos": n_pruned, "depth_alignment": align, "path_hole_ratio_after": round(float(ratios.mean()), 5)})
     # consolidate: one more fit in which every path pose asks to be covered, closing the
