@@ -160,3 +160,39 @@ def test_cameras_json_inria_fields(tmp_path):
     assert 2 * math.atan(320 / (2 * entry["fx"])) == pytest.approx(cam.fov_x)
     name, back = read_cameras_json(path)[0]
     assert name == "view_a.png" and np.allclose(back.world_to_cam, cam.world_to_cam) and np.allclose(back.K, cam.K)
+    # the ecosystem's pixel convention: a centred camera has cx = W/2, cy = H/2
+    assert entry["glados_cameras"] == 2
+    assert entry["cx"] == pytest.approx(160.0) and entry["cy"] == pytest.approx(100.0)
+
+
+def test_cameras_json_of_every_version_reads_back(tmp_path):
+    cam = look_at((1, -0.5, -2), (0, 0, 0), width=320, height=200, fov_y_deg=47)
+    entry = json.loads(write_cameras_json(tmp_path / "new.json", [("a.png", cam)]).read_text())[0]
+    old = {k: v for k, v in entry.items() if k != "glados_cameras"}    # GLADOS before version 2
+    old["cx"], old["cy"] = cam.cx, cam.cy
+    inria = {k: v for k, v in old.items() if k not in ("cx", "cy")}    # INRIA's own: no cx, cy
+    for version, e in (("old", old), ("inria", inria)):
+        (tmp_path / f"{version}.json").write_text(json.dumps([e]))
+        _, back = read_cameras_json(tmp_path / f"{version}.json")[0]
+        assert np.allclose(back.K, cam.K), version
+
+
+def test_cameras_json_read_as_gsplat_reads_it_renders_view_a(tmp_path):
+    # K exactly as written, pixel centres at +0.5 (gsplat, nerfstudio): the reference
+    # rasteriser takes K in that convention, so no GLADOS code converts anything here
+    from glados.render import reference
+
+    g = random_gaussians(3000, seed=22)
+    cam = look_at((0.2, 0.1, 0.0), (0, 0, 4), width=128, height=96)
+    e = json.loads(write_cameras_json(tmp_path / "cameras.json", [("view_a.png", cam)]).read_text())[0]
+    c2w = np.eye(4)
+    c2w[:3, :3], c2w[:3, 3] = np.array(e["rotation"]), np.array(e["position"])
+    viewmat = torch.from_numpy(np.linalg.inv(c2w)).float()
+    K = torch.tensor([[e["fx"], 0, e["cx"]], [0, e["fy"], e["cy"]], [0, 0, 1]], dtype=torch.float32)
+    with torch.no_grad():
+        theirs = reference.rasterize(g.means, g.unit_quats(), g.scales(), g.opacities(), g.rgb(), viewmat, K,
+                                     e["width"], e["height"], torch.zeros(3)).rgb
+        ours = render(g, cam).rgb
+    mse = float(((theirs - ours) ** 2).mean())
+    assert ours.std() > 0.05
+    assert mse == 0 or -10 * math.log10(mse) >= 40, -10 * math.log10(mse)
