@@ -21,6 +21,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--prior", action="append", default=[], metavar="ROLE=BACKEND[:PATH]")
     p.add_argument("--queue-size", type=int, default=16, help="jobs that may wait for the one worker")
     p.add_argument("--share", action="store_true", help="open a public Gradio share link (off by default)")
+    p.add_argument("--max-upload-mb", type=float, default=50.0,
+                   help="largest file a visitor may upload, in MB (refused before it is decoded)")
     return p.parse_args(argv)
 
 
@@ -54,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         demo.launch(server_name=args.host, server_port=args.port, share=args.share, allowed_paths=[str(root)],
                     css_paths=[str(STATIC / "app.css")], favicon_path=str(STATIC / "icon.svg"), ssr_mode=False,
-                    show_error=True, footer_links=["api"])
+                    show_error=True, footer_links=["api"], max_file_size=int(args.max_upload_mb * 1024 * 1024))
     finally:
         pool.release_all()
     return 0

@@ -18,13 +18,13 @@ from glados.io.images import ImageInputError
 from glados.session import InvalidSessionId, SessionBusyError, SessionError, StageStatus
 
 from .layout_map import beside_map, layout_reading
-from .viewer import ViewerPool
+from .viewer import VIEWER_BACKGROUND, ViewerPool
 from .workflow import BUILD_STAGES, EXAMPLES, Workflow
 
 __all__ = ["build_ui"]
 
 EXAMPLE = EXAMPLES / "tum_office_desk"
-CAPTURE_LONG_SIDE = 256
+CAPTURE_LONG_SIDE = 512  # painting needs room; the viewer's canvas sets the aspect
 
 UPLOAD_FIRST = "Upload two photos of one place (they need not overlap), or use the example."
 URL_JS = """(sid) => { if (sid) { const u = new URL(window.location); u.searchParams.set('session', sid);
@@ -94,7 +94,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         return (f'<iframe id="viser-frame" src="http://{host}:{viewer.port}/?hideViserLogo" '
                 f'style="width:100%;height:480px;border:0" allow="fullscreen"></iframe>')
 
-    def push(sid: str, request: gr.Request | None, gaussians=None) -> None:
+    def push(sid: str, request: gr.Request | None, gaussians=None, home=None) -> None:
         viewer = pool.existing(request.session_hash) if request is not None else None
         if viewer is None:
             return
@@ -104,7 +104,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
                 return
             viewer.show(gaussians, cams["view_a"])
         else:
-            viewer.show(gaussians)
+            viewer.show(gaussians, home)
 
     # --- handlers ------------------------------------------------------------------------------
     def on_load(recent: list, request: gr.Request):
@@ -115,17 +115,20 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
             # Leave the session, status and upload components alone: a visitor may have uploaded
             # photos (or started a session) while this load, which starts a viewer, was running.
             skip = gr.skip()
-            return (skip, html, skip, skip, skip, skip, skip, skip, gr.Dropdown(choices=choices))
+            return (skip, html, skip, skip, skip, skip, skip, skip, gr.Dropdown(choices=choices), skip)
         try:
             workflow.open(sid)
         except (InvalidSessionId, SessionError) as exc:
             return ("", html, f"Could not open session from the link: {exc}", None, None, "", [], "",
-                    gr.Dropdown(choices=choices))
+                    gr.Dropdown(choices=choices), _bars({}))
         a, b = workflow.working_images(sid)
         cands = workflow.candidates(sid)
         push(sid, request)
+        # a running build's bars come from following it (follow_build); the rest as the manifest says
+        bars = gr.skip() if workflow.building(sid) else _bars(workflow.stage_fractions(sid))
         return (sid, html, _status_of(workflow, sid), a, b, cands["prompt"] if cands else "",
-                _gallery(cands) if cands else [], _score_table(cands) if cands else "", gr.Dropdown(choices=choices))
+                _gallery(cands) if cands else [], _score_table(cands) if cands else "", gr.Dropdown(choices=choices),
+                bars)
 
     def create_session(path_a: str | None, path_b: str | None, recent: list):
         if not path_a or not path_b:
@@ -173,21 +176,37 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
     def select_anchor(sid: str, evt: gr.SelectData):
         return choose_anchor(sid, evt.index)
 
+    def _stream(sid: str, request: gr.Request | None, updates):
+        """A build's updates as (bars, preview, status), its splats pushed to this tab's viewer."""
+        last = None
+        for p in updates:
+            if p.gaussians is not None:  # from the first splats on, the viewer starts at view A
+                push(sid, request, p.gaussians, p.home)
+            if p.preview is not None:
+                last = p.preview
+            yield (_bars(p.fractions, p.message), last if last is not None else gr.skip(),
+                   _status_of(workflow, sid) if p.done or p.error else p.message)
+            if p.error:
+                raise gr.Error(f"The build stopped: {p.error}", print_exception=False)
+        push(sid, request)
+
     def build_scene(sid: str, request: gr.Request):
         sid = _need(sid)
         s = workflow.open(sid)
         if s.status("bridge") != StageStatus.DONE:
             raise gr.Error("Generate the anchors first (stage 1).", print_exception=False)
-        last = None
-        for p in workflow.build(sid):
-            if p.gaussians is not None:
-                push(sid, request, p.gaussians)
-            if p.preview is not None:
-                last = p.preview
-            yield _bars(p.fractions, p.message), last, _status_of(workflow, sid) if p.done or p.error else p.message
-            if p.error:
-                raise gr.Error(f"The build stopped: {p.error}", print_exception=False)
-        push(sid, request)
+        yield from _stream(sid, request, workflow.build(sid))
+
+    def follow_build(sid: str, request: gr.Request):
+        """A page opened on a session whose build runs follows it to the end (a reload, a
+        second tab, the recent-sessions list)."""
+        if not sid:
+            yield gr.skip(), gr.skip(), gr.skip()
+            return
+        if not workflow.building(sid):  # (also a build that ended since the page loaded)
+            yield _bars(workflow.stage_fractions(sid)), gr.skip(), _status_of(workflow, sid)
+            return
+        yield from _stream(sid, request, workflow.follow(sid))
 
     def capture_view(sid: str, path_position: float, request: gr.Request):
         sid = _need(sid)
@@ -198,10 +217,11 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         w = CAPTURE_LONG_SIDE if ref.width >= ref.height else round(CAPTURE_LONG_SIDE * ref.width / ref.height)
         h = round(w * ref.height / ref.width)
         viewer = pool.existing(request.session_hash) if request is not None else None
-        cam = viewer.camera(w, h) if (viewer is not None and path_position < 0) else None
+        cam = viewer.camera(CAPTURE_LONG_SIDE) if (viewer is not None and path_position < 0) else None
         if cam is None:
             cam = workflow.path_camera(sid, 0.5 if path_position < 0 else path_position).resized(w, h)
-        image = workflow.render_view(sid, cam)
+        # on the viewer's own background, so the holes look as they did in the viewer
+        image = workflow.render_view(sid, cam, VIEWER_BACKGROUND)
         rgba = np.concatenate([image, np.full(image.shape[:2] + (1,), 255, np.uint8)], -1)
         editor = {"background": rgba, "layers": [], "composite": rgba}
         return editor, json.dumps(cam.to_dict()), "Paint over what should be filled, then press Fill."
@@ -231,7 +251,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         except (SessionBusyError, SessionError, ValueError) as exc:
             raise _fail(exc) from None
         push(sid, request, g)
-        after = workflow.render_view(sid, cam)
+        after = workflow.render_view(sid, cam, VIEWER_BACKGROUND)
         added = info[0]["added"] if info else 0
         return f"Filled: {added} new Gaussians where you painted. " + _status_of(workflow, sid), after
 
@@ -263,7 +283,8 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
     # --- layout --------------------------------------------------------------------------------------
     with gr.Blocks(title="GLADOS — generative 3D from disjoint views") as demo:
         session_id = gr.Textbox(visible=False, elem_id="session-id", label="session id")
-        camera_json = gr.Textbox(visible=False, elem_id="camera-json", label="captured camera")
+        # in the page (not shown): the camera of the last capture, for tools that check it
+        camera_json = gr.Textbox(elem_id="camera-json", label="captured camera", elem_classes=["machine-readable"])
         path_position = gr.Number(value=-1, visible=False, label="path position (-1: the viewer's camera)")
         recent = gr.BrowserState([], storage_key="glados-recent-sessions")
         gr.Markdown("# GLADOS\nTwo photos of one place that share no pixels in, one 3D Gaussian Splatting "
@@ -324,8 +345,10 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
             video = gr.Video(label="Path from view A to view B", elem_id="path-video")
 
         gpu = {"concurrency_id": "gpu", "concurrency_limit": 1}
-        demo.load(on_load, [recent], [session_id, viewer, status, img_a, img_b, prompt, gallery, scores, recent_dd],
-                  api_visibility="private")
+        demo.load(on_load, [recent], [session_id, viewer, status, img_a, img_b, prompt, gallery, scores, recent_dd,
+                                      progress], api_visibility="private").then(
+            follow_build, [session_id], [progress, preview, status], api_visibility="private",
+            concurrency_limit=None)  # every page may follow; the build itself holds the gpu slot
         outs = [session_id, status, img_a, img_b, prompt, gallery, scores, recent, recent_dd]
         start.click(create_session, [img_a, img_b, recent], outs, api_name="create_session").then(
             None, [session_id], None, js=URL_JS)

@@ -1,6 +1,6 @@
 """The 3D viewer: one viser server per browser tab, fed with a session's Gaussians.
 
-viser's scene is shared by every browser connected to a server, so a demo booth gets
+viser's GUI is shared by every browser connected to a server, so a demo booth gets
 one server per tab, from a pool of ports, stopped when the tab closes. Splats are
 sent scaled up (fp16 covariances lose tiny splats) under a node scaled back down, so
 camera poses read from the browser are in the scene's own coordinates.
@@ -20,6 +20,8 @@ from glados.splats import Gaussians, Provenance
 
 __all__ = ["ViewerPool", "Viewer", "provenance_colours", "splat_arrays", "camera_from_viser"]
 
+VIEWER_BACKGROUND = (1.0, 1.0, 1.0)  # viser's canvas: what "Capture view" renders behind the scene
+NOTICE_MIN_S = 1.5  # the "loading N splats…" notice shows at least this long
 DATA_SCALE = 100.0  # splats are sent this much larger, under a node scaled by its inverse
 CATEGORY_RGB = {"observed": (0.20, 0.55, 0.95), "anchor": (0.98, 0.70, 0.15), "generated": (0.90, 0.25, 0.45)}
 
@@ -79,13 +81,19 @@ def camera_from_viser(wxyz, position, fov_y: float, width: int, height: int) -> 
 
 @dataclass
 class Viewer:
-    """One viser server and the splats it shows."""
+    """One viser server and the splats it shows.
+
+    Splats go to each browser on its own ordered stream (not viser's shared scene), behind
+    a "loading N splats…" notice that the same stream takes down after them (and not
+    within NOTICE_MIN_S): the notice shows until the splats have arrived, also for a
+    browser that connects late."""
 
     server: object
     port: int
     home: Camera | None = None
-    handle: object | None = None
+    handles: dict = field(default_factory=dict)   # client id -> that browser's splats node
     last: Gaussians | None = None
+    arrays: dict | None = None
     by_provenance: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -94,13 +102,34 @@ class Viewer:
             self.last = g
             if home is not None:
                 self.home = home
-            arrays = splat_arrays(g, self.by_provenance)
-            if self.handle is None:
-                self.handle = self.server.scene.add_gaussian_splats("/scene/splats", scale=1.0 / DATA_SCALE, **arrays)
-            else:
-                self.handle.set_gaussians(**arrays)
+            self.arrays = splat_arrays(g, self.by_provenance)
             for client in list(self.server.get_clients().values()):
+                self._send(client)
                 self._home_client(client)
+
+    def connected(self, client) -> None:
+        """A browser opened the viewer: the scene so far, from view A."""
+        with self.lock:
+            if self.arrays is not None:
+                self._send(client)
+            self._home_client(client)
+
+    def disconnected(self, client) -> None:
+        with self.lock:
+            self.handles.pop(client.client_id, None)
+
+    def _send(self, client) -> None:
+        n = len(self.arrays["centers"])
+        notice = client.add_notification(f"loading {n:,} splats…", "", loading=True, with_close_button=False)
+        handle = self.handles.get(client.client_id)
+        if handle is None:
+            self.handles[client.client_id] = client.scene.add_gaussian_splats(
+                "/scene/splats", scale=1.0 / DATA_SCALE, **self.arrays)
+        else:
+            handle.set_gaussians(**self.arrays)
+        # taken down behind the splats on the same stream, and not before it has been seen:
+        # a notice added and removed in one batch of messages is never drawn
+        threading.Timer(NOTICE_MIN_S, notice.remove).start()
 
     def colour_by_provenance(self, on: bool) -> None:
         self.by_provenance = bool(on)
@@ -111,17 +140,31 @@ class Viewer:
         if self.home is None or getattr(client, "_glados_homed", False):
             return
         cam = client.camera
-        cam.wxyz = _R_to_wxyz(self.home.cam_to_world[:3, :3])
-        cam.position = tuple(float(v) for v in self.home.center)
+        with client.atomic():
+            cam.fov = float(self.home.fov_y)  # view A's field of view, not viser's default
+            cam.wxyz = _R_to_wxyz(self.home.cam_to_world[:3, :3])
+            cam.position = tuple(float(v) for v in self.home.center)
         client._glados_homed = True
 
-    def camera(self, width: int, height: int) -> Camera | None:
-        """The view of the browser that moved its camera last (None: nobody connected)."""
+    def go_home(self, client) -> None:
+        """Put this client's camera back at view A (the "View A" button)."""
+        if client is not None:
+            client._glados_homed = False
+            self._home_client(client)
+
+    def camera(self, long_side: int) -> Camera | None:
+        """What the browser that moved its camera last shows: its pose, vertical field of view
+        and canvas aspect, ``long_side`` pixels on the long side (None: nobody connected)."""
         clients = list(self.server.get_clients().values())
         if not clients:
             return None
         client = max(clients, key=lambda c: getattr(c.camera, "update_timestamp", 0.0))
         cam = client.camera
+        aspect = float(getattr(cam, "aspect", 0.0) or 0.0)
+        if not np.isfinite(aspect) or aspect <= 0:
+            return None
+        width, height = (long_side, max(1, round(long_side / aspect))) if aspect >= 1 else \
+            (max(1, round(long_side * aspect)), long_side)
         return camera_from_viser(cam.wxyz, cam.position, cam.fov, width, height)
 
     def stop(self) -> None:
@@ -156,7 +199,10 @@ class ViewerPool:
             server.gui.configure_theme(control_layout="collapsible", control_width="small", show_logo=False,
                                        show_share_button=False)
             viewer = Viewer(server=server, port=server.get_port())
-            server.on_client_connect(lambda client: viewer._home_client(client))
+            server.on_client_connect(viewer.connected)
+            server.on_client_disconnect(viewer.disconnected)
+            home = server.gui.add_button("View A", hint="Back to where photo A was taken")
+            home.on_click(lambda event: viewer.go_home(event.client))
             self._viewers[key] = viewer
             return viewer
 

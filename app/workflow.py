@@ -5,7 +5,6 @@ The UI module turns these calls into panels and events; tests can drive them dir
 
 from __future__ import annotations
 
-import queue
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -26,23 +25,13 @@ from glados.render import render
 from glados.session import InputSpec, Session, SessionStore, StageStatus
 from glados.stages import STAGES
 
-__all__ = ["Workflow", "BuildProgress", "EXAMPLES"]
+from .jobs import BuildProgress, JobRegistry
+
+__all__ = ["Workflow", "BuildProgress", "EXAMPLES"]  # BuildProgress: from .jobs
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "static" / "examples"
 BUILD_STAGES = STAGES[1:]  # what "Build scene" runs: every stage after the bridge
 SCENE_CACHE_SIZE = 8  # scenes of the most recently viewed sessions kept in memory
-
-
-@dataclass
-class BuildProgress:
-    """What the UI shows while the scene is built."""
-
-    fractions: dict[str, float]
-    message: str
-    preview: np.ndarray | None = None
-    gaussians: Any = None
-    done: bool = False
-    error: str | None = None
 
 
 def _layouts(layouts, n: int) -> list[dict | None] | None:
@@ -63,6 +52,7 @@ class Workflow:
         self._priors_lock = threading.Lock()
         self._scenes: OrderedDict[str, tuple] = OrderedDict()  # session id -> (file key, gaussians, cameras)
         self._scenes_lock = threading.Lock()
+        self.jobs = JobRegistry()  # builds run here, not in the page that asked for them
 
     # --- priors are shared by every session of the process (models load once) --------------
     @property
@@ -139,42 +129,33 @@ class Workflow:
         return int(index)
 
     # --- stages 2-4 --------------------------------------------------------------------------------
-    def build(self, session_id: str) -> Iterator[BuildProgress]:
-        """Run every stage after the bridge that is not done; progress as it happens."""
+    def stage_fractions(self, session_id: str) -> dict[str, float]:
+        """How far each build stage is, as the session's manifest says (done: 1)."""
         s = self.open(session_id)
-        events: queue.Queue = queue.Queue()
-        fractions = {n: (1.0 if s.status(n) == StageStatus.DONE else 0.0) for n in BUILD_STAGES}
-        pipe = self.pipeline(s, on_event=events.put)
-        result: dict[str, Any] = {}
+        return {n: (1.0 if s.status(n) == StageStatus.DONE else 0.0) for n in BUILD_STAGES}
 
-        def work():
-            try:
-                pipe.run_all()
-            except Exception as exc:  # reported to the UI as a message, and kept in the manifest
-                result["error"] = str(exc)
-            finally:
-                events.put(None)
+    def build(self, session_id: str) -> Iterator[BuildProgress]:
+        """Run every stage after the bridge that is not done; progress as it happens. The
+        build runs on if the caller stops listening; a build of this session that is already
+        running is followed, not started twice."""
+        s = self.open(session_id)
+        pipe = self.pipeline(s)
 
-        thread = threading.Thread(target=work, daemon=True)
-        thread.start()
-        message = "starting"
-        while True:
-            ev: Event | None = events.get()
-            if ev is None:
-                break
-            if ev.stage in fractions:
-                if ev.kind == "progress" and ev.total:
-                    fractions[ev.stage] = min(1.0, ev.step / ev.total)
-                elif ev.kind == "stage_done":
-                    fractions[ev.stage] = 1.0
-            if ev.message:
-                message = f"{ev.stage}: {ev.message}"
-            preview = ev.image if ev.kind == "preview" and ev.image is not None else None
-            gaussians = ev.gaussians if ev.kind == "preview" else None
-            yield BuildProgress(dict(fractions), message, preview, gaussians)
-        thread.join()
-        error = result.get("error")
-        yield BuildProgress(dict(fractions), error or "the scene is built", done=error is None, error=error)
+        def work(on_event) -> None:
+            pipe.on_event = on_event
+            pipe.run_all()
+
+        job = self.jobs.start(session_id, self.stage_fractions(session_id), work)
+        yield from job.follow()
+
+    def follow(self, session_id: str) -> Iterator[BuildProgress]:
+        """The running build of the session from where it is now (nothing when none runs)."""
+        job = self.jobs.running(session_id)
+        if job is not None:
+            yield from job.follow()
+
+    def building(self, session_id: str) -> bool:
+        return self.jobs.running(session_id) is not None
 
     def scene(self, session_id: str):
         """The newest finished scene and the cameras of its session (None before coarse).
@@ -206,10 +187,10 @@ class Workflow:
         _, cams = self.scene(session_id)
         return interpolate(cams["view_a"], cams["view_b"], float(np.clip(t, 0.0, 1.0)))
 
-    def render_view(self, session_id: str, camera: Camera) -> np.ndarray:
+    def render_view(self, session_id: str, camera: Camera, background=(0.0, 0.0, 0.0)) -> np.ndarray:
         g, _ = self.scene(session_id)
         with torch.no_grad():
-            return to_uint8(render(g, camera).rgb)
+            return to_uint8(render(g, camera, torch.tensor(background, dtype=torch.float32)).rgb)
 
     def fill(self, session_id: str, camera: Camera, mask: np.ndarray):
         s = self.open(session_id)

@@ -22,6 +22,7 @@ class Event:
     message: str = ""
     image: Any = None       # numpy [H,W,3] uint8 preview
     gaussians: Any = None   # Gaussians to stream to a viewer
+    camera: Any = None      # with gaussians: where the photos were taken (view A), for a viewer to start at
     seconds: float | None = None
 
 
@@ -45,8 +46,8 @@ class Emitter:
     def preview_image(self, image: Any, message: str = "") -> None:
         self._send(Event("preview", self.stage, image=image, message=message))
 
-    def preview_gaussians(self, gaussians: Any, message: str = "") -> None:
-        self._send(Event("preview", self.stage, gaussians=gaussians, message=message))
+    def preview_gaussians(self, gaussians: Any, message: str = "", camera: Any = None) -> None:
+        self._send(Event("preview", self.stage, gaussians=gaussians, message=message, camera=camera))
 
     def message(self, text: str) -> None:
         self._send(Event("message", self.stage, message=text))

@@ -17,7 +17,8 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
     root = tmp_path_factory.mktemp("app")
-    with running_app(root / "sessions", ["--set", "inputs.scene_long_side=64"]) as info:  # small scenes
+    with running_app(root / "sessions", ["--set", "inputs.scene_long_side=64",  # small scenes
+                                         "--max-upload-mb", "2"]) as info:
         yield info
 
 
@@ -86,6 +87,19 @@ def test_malformed_uploads_say_why_and_leave_no_session(app, tmp_path, kind):
         _client(app).predict(handle_file(str(good)), handle_file(str(bad)), [], api_name="/create_session")
     assert str(err.value)  # a message, not a traceback
     assert any(w in str(err.value) for w in ("not an image", "truncated", "MP", "cannot"))
+    assert set(p.name for p in app["sessions"].iterdir()) == before
+
+
+def test_an_upload_over_the_size_limit_is_refused_and_leaves_no_session(app, tmp_path):
+    from gradio_client import handle_file
+
+    good = write(tmp_path / "good.png", textured(200, 150, seed=94), format="PNG")
+    big = tmp_path / "big.png"
+    big.write_bytes(good.read_bytes() + b"\0" * (3 * 1024 * 1024))  # a valid PNG, 3 MB with its padding
+    before = set(p.name for p in app["sessions"].iterdir())
+    with pytest.raises(Exception) as err:
+        _client(app).predict(handle_file(str(good)), handle_file(str(big)), [], api_name="/create_session")
+    assert "size" in str(err.value).lower() or "large" in str(err.value).lower(), str(err.value)
     assert set(p.name for p in app["sessions"].iterdir()) == before
 
 

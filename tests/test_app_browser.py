@@ -35,8 +35,37 @@ def browser():
         b.close()
 
 
-def _page(browser, url):
+# in the viser iframe only: remember each "loading N splats" notice it shows (viser's notices
+# live under Mantine's notifications roots, one per corner)
+NOTICES_JS = """(() => { if (!location.search.includes('hideViserLogo')) return;
+  window.__gladosSeen = [];
+  new MutationObserver(() => {
+    const text = [...document.querySelectorAll('.mantine-Notifications-root')].map(r => r.textContent).join(' ');
+    const m = text.match(/loading [0-9,]+ splats/);
+    if (m && !window.__gladosSeen.includes(m[0])) window.__gladosSeen.push(m[0]);
+  }).observe(document, {subtree: true, childList: true, characterData: true}); })();"""
+
+
+@pytest.fixture(autouse=True)
+def _close_pages(request):
+    """A failed test's pages (software-WebGL viewers) must not slow the tests after it."""
+    yield
+    if "browser" in request.fixturenames:
+        for ctx in list(request.getfixturevalue("browser").contexts):
+            ctx.close()
+
+
+NO_VIEWER_JS = """document.addEventListener('DOMContentLoaded', () => { const s = document.createElement('style');
+  s.textContent = '#viser-frame { display: none !important; }'; document.head.appendChild(s); });"""
+
+
+def _page(browser, url, viewer: bool = True):
+    """A new visitor's page; ``viewer=False`` keeps its 3D view hidden (software WebGL takes
+    the CPU that a build under test needs)."""
     ctx = browser.new_context(viewport={"width": 1400, "height": 2600}, accept_downloads=True)
+    ctx.add_init_script(NOTICES_JS)
+    if not viewer:
+        ctx.add_init_script(NO_VIEWER_JS)
     page = ctx.new_page()
     page.goto(url)
     page.wait_for_selector("#start")
@@ -82,6 +111,71 @@ def _build(page):
     page.wait_for_function(
         "() => [...document.querySelectorAll('#progress progress')].every(p => p.value >= 0.999)", timeout=240_000)
     page.locator("#status").filter(has_text="refine: done").wait_for(timeout=60_000)
+
+
+def _bars(page) -> dict[str, float]:
+    return page.evaluate("""() => Object.fromEntries([...document.querySelectorAll('#progress .stage-bar')]
+        .map(b => [b.dataset.stage, b.querySelector('progress').value]))""")
+
+
+def _finished(page) -> bool:
+    bars = _bars(page)
+    return bool(bars) and all(v >= 0.999 for v in bars.values()) and \
+        "refine: done" in page.locator("#status").inner_text()
+
+
+def _ncc(a: np.ndarray, b: np.ndarray) -> float:
+    """Normalised cross-correlation of two pictures' grey levels, ``a`` resized to ``b``."""
+    grey = lambda x: np.asarray(Image.fromarray(np.asarray(x)[..., :3].astype(np.uint8)).convert("L"), float)  # noqa: E731
+    ga = np.asarray(Image.fromarray(grey(a).astype(np.uint8)).resize((b.shape[1], b.shape[0]), Image.BILINEAR), float)
+    gb = grey(b)
+    ga, gb = ga - ga.mean(), gb - gb.mean()
+    return float((ga * gb).sum() / (np.sqrt((ga ** 2).sum() * (gb ** 2).sum()) + 1e-9))
+
+
+def _check_capture_is_the_view(page, session) -> None:
+    """"Capture view" renders what the viewer shows: its camera, field of view and aspect
+    (the capture's camera, rendered by our renderer, against a screenshot of the canvas),
+    at view A and after orbiting."""
+    import json
+
+    from glados.camera import Camera
+    from glados.export import latest_gaussians_path
+    from glados.render import render
+
+    scene = read_ply(latest_gaussians_path(session)[0])
+    canvas = page.frame_locator("#viser-frame").locator("canvas").first
+    # viser's own notices (its warning about software WebGL) sit over the canvas
+    page.locator("#viser-frame").element_handle().content_frame().add_style_tag(
+        content=".mantine-Notifications-root{display:none!important}")
+    previous = page.locator("#camera-json textarea").input_value()
+    for moved in (False, True):
+        if moved:  # orbit: drag across the canvas
+            box = canvas.bounding_box()
+            page.mouse.move(box["x"] + box["width"] * 0.5, box["y"] + box["height"] * 0.5)
+            page.mouse.down()
+            page.mouse.move(box["x"] + box["width"] * 0.53, box["y"] + box["height"] * 0.51, steps=6)
+            page.mouse.up()
+            page.wait_for_timeout(2500)
+        seen = np.asarray(Image.open(__import__("io").BytesIO(canvas.screenshot())))
+        page.click("#capture")
+        page.wait_for_function(f"() => document.querySelector('#camera-json textarea').value !== {previous!r}",
+                               timeout=60_000)
+        previous = page.locator("#camera-json textarea").input_value()
+        cam = Camera.from_dict(json.loads(previous))
+        assert max(cam.width, cam.height) == 512
+        assert abs(cam.width / cam.height - seen.shape[1] / seen.shape[0]) < 0.02, (cam.width, cam.height, seen.shape)
+        import torch
+
+        with torch.no_grad():
+            captured = (render(scene, cam, torch.ones(3)).rgb.clamp(0, 1).numpy() * 255).astype(np.uint8)
+        if not moved:  # the viewer opened at view A, with its field of view
+            home = session.read_output("coarse", "cameras")["view_a"]
+            assert _angle_deg(cam.R, home.R) < 1.0 and np.linalg.norm(cam.center - home.center) < 1e-3
+            assert abs(cam.fov_y - home.fov_y) < 0.01 * home.fov_y, (cam.fov_y, home.fov_y)
+        ncc = _ncc(captured, seen)
+        print(f"capture vs canvas ({'after orbiting' if moved else 'at view A'}): NCC {ncc:.3f}")
+        assert ncc >= 0.8, ncc
 
 
 def _check_layout_gallery(page, thumbs, session) -> int:
@@ -158,9 +252,9 @@ def test_the_whole_workflow_in_a_browser(browser, tmp_path):
             if shot[..., :3].std() > 8:
                 break
         assert shot is not None and shot[..., :3].std() > 8, "the viewer stayed blank"
+        _check_capture_is_the_view(page, SessionStore(app["sessions"]).open(sid))
         page.evaluate("document.querySelector('#viser-frame').style.display='none'")  # one live WebGL view at a time
-        # capture, paint, fill
-        page.click("#capture")
+        # paint on the capture, fill
         page.locator("#status").filter(has_text="Paint over").wait_for(timeout=60_000)
         canvas = page.locator("#editor canvas").first
         canvas.wait_for()
@@ -190,6 +284,15 @@ def test_the_whole_workflow_in_a_browser(browser, tmp_path):
         page.locator("#status").filter(has_text=sid).wait_for(timeout=60_000)
         page.locator("#status").filter(has_text="refine: done").wait_for()
         assert page.locator("#gallery button.thumbnail-item").count() == 3
+        assert all(v >= 0.999 for v in _bars(page).values()), _bars(page)  # finished stages at 100 %
+        # the reopened viewer says it is loading the scene until its splats arrive
+        from glados.export import latest_gaussians_path
+
+        n = len(read_ply(latest_gaussians_path(SessionStore(app["sessions"]).open(sid))[0]))
+        viser = page.locator("#viser-frame").element_handle(timeout=60_000).content_frame()
+        viser.wait_for_function("() => (window.__gladosSeen || []).length > 0", timeout=60_000)
+        seen = viser.evaluate("() => window.__gladosSeen")
+        assert f"loading {n:,} splats" in seen, (n, seen)
         ctx.close()
 
 
@@ -260,9 +363,10 @@ def test_a_bad_upload_shows_a_message_and_leaves_no_session(browser, tmp_path):
 def test_killing_the_server_mid_build_keeps_the_finished_stages(browser, tmp_path):
     a, b = write_pair(tmp_path, 320, 240, seed=131)
     sessions = tmp_path / "sessions"
-    # an expansion long enough to kill it in (polled every 0.2 s); the session keeps this config,
-    # so the resumed build runs it again: longer would only make the test slower
-    slow = BROWSER_SET + ["--set", "expand.fit_steps=40"]
+    # an expansion long enough to kill it in (polled every 0.2 s) and to open a second page
+    # during its resumed run (the whole-scene fit, not the crop-local one); the session keeps
+    # this config, so the resumed build runs it again: longer would only make the test slower
+    slow = BROWSER_SET + ["--set", "expand.fit_steps=100", "--set", "expand.local_fit=false"]
     with running_app(sessions, slow) as app:
         ctx, page = _page(browser, app["url"])
         _upload(page, a, b)
@@ -282,12 +386,37 @@ def test_killing_the_server_mid_build_keeps_the_finished_stages(browser, tmp_pat
     m = json.loads(manifest.read_text())
     assert m["stages"]["coarse"]["status"] == "done" and m["stages"]["expand"]["status"] == "running"
     with running_app(sessions, BROWSER_SET) as app:
-        ctx, page = _page(browser, app["url"] + f"?session={sid}")
+        url = app["url"] + f"?session={sid}"
+        ctx, page = _page(browser, url, viewer=False)
         page.locator("#status").filter(has_text=sid).wait_for(timeout=60_000)
         assert "coarse: done" in page.locator("#status").inner_text()
-        _build(page)
-        m = json.loads(manifest.read_text())
-        assert all(st["status"] == "done" for st in m["stages"].values())
+        bars = _bars(page)
+        assert bars["coarse"] >= 0.999 and bars["refine"] == 0, bars  # what is done shows as done
+        page.click("#build")
+        t_click = time.time()
+        stages = lambda: json.loads(manifest.read_text())["stages"]  # noqa: E731
+        deadline = time.time() + 120
+        while time.time() < deadline and not any(st["status"] == "running" for st in stages().values()):
+            time.sleep(0.2)
+        # a second visitor opens the session while it builds: the page follows the build
+        ctx2, page2 = _page(browser, url, viewer=False)
+        page2.locator("#status").filter(has_text=sid).wait_for(timeout=60_000)
+        opened_mid_build = stages()["refine"]["status"] != "done"
+        print(f"second page up {time.time() - t_click:.1f} s after the click; stages "
+              f"{ {k: st['status'] for k, st in stages().items()} }")
+        done_at: dict[str, float] = {}
+        deadline = time.time() + 300
+        while len(done_at) < 2 and time.time() < deadline:
+            for name, p in (("first", page), ("second", page2)):
+                if name not in done_at and _finished(p):
+                    done_at[name] = time.time()
+            time.sleep(0.25)
+        print(f"opened mid-build: {opened_mid_build}; finished at {done_at}")
+        assert opened_mid_build
+        assert set(done_at) == {"first", "second"}, (done_at, _bars(page2), page2.locator("#status").inner_text())
+        assert abs(done_at["second"] - done_at["first"]) < 5.0, done_at
+        assert all(st["status"] == "done" for st in stages().values())
+        ctx2.close()
         ctx.close()
 
 

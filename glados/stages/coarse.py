@@ -234,7 +234,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
     images = {k: resize_image(sources[k], size[k]) for k in names}
     t2 = time.perf_counter()
     scaffold, scaffold_stats = _scaffold(images, cameras, depths, cfg)
-    emit.preview_gaussians(scaffold, "coarse scaffold")
+    emit.preview_gaussians(scaffold, f"coarse scaffold: {len(scaffold):,} splats", camera=cameras["view_a"])
     # the photos always; the anchor (when used) only where it adds to them
     frames = supervision(dataclasses.replace(state, cameras=cameras, gaussians=scaffold), cfg)
     fit_emit = emit.sub(0, 10, 10)
@@ -243,7 +243,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
     path = trajectory(cameras["view_a"], cameras["view_b"], cfg.expand.n_poses)
     fitted, fit_report = fit(scaffold, frames, cfg.fit_config(cfg.coarse.fit_steps, seed=state.seed),
                              progress=lambda s, n, loss: fit_emit.progress(s, n, f"fit loss {loss:.4f}"), coverage=path)
-    emit.preview_gaussians(fitted, "coarse fit")
+    emit.preview_gaussians(fitted, f"coarse fit: {len(fitted):,} splats", camera=cameras["view_a"])
     t_fit = time.perf_counter() - t2
 
     ab_info = pairs[("view_a", "view_b")].info

@@ -155,7 +155,8 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
             g, n_pruned = prune_visible_in(g, observed_cams, g.provenance == Provenance.generated("expand"),
                                            backend=cfg.render_backend)
             alphas = probe_alphas(g, probes, cfg.render_backend)
-        emit.preview_gaussians(g, f"expansion view {step + 1}")
+        emit.preview_gaussians(g, f"expansion view {step + 1} (at most {ec.max_views}): "
+                                  f"+{len(new) - n_pruned:,} splats, {len(g):,} in all")
         emit.preview_image(to_uint8(painted), f"inpainted view {idx}")
         ratios = ratios_of(alphas, cfg.cover_alpha, ec.erode)
         history.append({"pose": idx, "hole_ratio_before": round(float(hole.mean()), 5),
