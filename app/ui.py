@@ -18,7 +18,7 @@ from glados.io.images import ImageInputError
 from glados.session import InvalidSessionId, SessionBusyError, SessionError, StageStatus
 
 from .layout_map import beside_map, layout_reading
-from .viewer import VIEWER_BACKGROUND, ViewerPool
+from .viewer import VIEWER_BACKGROUND, ViewerPool, long_side_size
 from .workflow import BUILD_STAGES, EXAMPLES, Workflow
 
 __all__ = ["build_ui"]
@@ -213,13 +213,12 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         g, cams = workflow.scene(sid)
         if g is None:
             raise gr.Error("Build the scene first: there is nothing to look at yet.", print_exception=False)
-        ref = cams["view_a"]
-        w = CAPTURE_LONG_SIDE if ref.width >= ref.height else round(CAPTURE_LONG_SIDE * ref.width / ref.height)
-        h = round(w * ref.height / ref.width)
         viewer = pool.existing(request.session_hash) if request is not None else None
         cam = viewer.camera(CAPTURE_LONG_SIDE) if (viewer is not None and path_position < 0) else None
-        if cam is None:
-            cam = workflow.path_camera(sid, 0.5 if path_position < 0 else path_position).resized(w, h)
+        if cam is None:  # no browser camera: a pose of the path, in view A's shape
+            ref = cams["view_a"]
+            size = long_side_size(ref.width / ref.height, CAPTURE_LONG_SIDE)
+            cam = workflow.path_camera(sid, 0.5 if path_position < 0 else path_position).resized(*size)
         # on the viewer's own background, so the holes look as they did in the viewer
         image = workflow.render_view(sid, cam, VIEWER_BACKGROUND)
         rgba = np.concatenate([image, np.full(image.shape[:2] + (1,), 255, np.uint8)], -1)

@@ -18,7 +18,7 @@ import torch
 from glados.camera import Camera
 from glados.splats import Gaussians, Provenance
 
-__all__ = ["ViewerPool", "Viewer", "provenance_colours", "splat_arrays", "camera_from_viser"]
+__all__ = ["ViewerPool", "Viewer", "provenance_colours", "splat_arrays", "camera_from_viser", "long_side_size"]
 
 VIEWER_BACKGROUND = (1.0, 1.0, 1.0)  # viser's canvas: what "Capture view" renders behind the scene
 NOTICE_MIN_S = 1.5  # the "loading N splats…" notice shows at least this long
@@ -66,6 +66,14 @@ def _R_to_wxyz(R: np.ndarray) -> tuple[float, float, float, float]:
 
     x, y, z, w = Rotation.from_matrix(R).as_quat()
     return float(w), float(x), float(y), float(z)
+
+
+def long_side_size(aspect: float, long_side: int) -> tuple[int, int]:
+    """(width, height) of an image of ``aspect`` (width / height) with ``long_side`` pixels
+    on its long side."""
+    if aspect >= 1:
+        return long_side, max(1, round(long_side / aspect))
+    return max(1, round(long_side * aspect)), long_side
 
 
 def camera_from_viser(wxyz, position, fov_y: float, width: int, height: int) -> Camera:
@@ -163,9 +171,7 @@ class Viewer:
         aspect = float(getattr(cam, "aspect", 0.0) or 0.0)
         if not np.isfinite(aspect) or aspect <= 0:
             return None
-        width, height = (long_side, max(1, round(long_side / aspect))) if aspect >= 1 else \
-            (max(1, round(long_side * aspect)), long_side)
-        return camera_from_viser(cam.wxyz, cam.position, cam.fov, width, height)
+        return camera_from_viser(cam.wxyz, cam.position, cam.fov, *long_side_size(aspect, long_side))
 
     def stop(self) -> None:
         try:

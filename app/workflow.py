@@ -139,11 +139,9 @@ class Workflow:
         build runs on if the caller stops listening; a build of this session that is already
         running is followed, not started twice."""
         s = self.open(session_id)
-        pipe = self.pipeline(s)
 
-        def work(on_event) -> None:
-            pipe.on_event = on_event
-            pipe.run_all()
+        def work(on_event) -> None:  # only a build that starts makes a pipeline
+            self.pipeline(s, on_event=on_event).run_all()
 
         job = self.jobs.start(session_id, self.stage_fractions(session_id), work)
         yield from job.follow()

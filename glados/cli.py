@@ -230,7 +230,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", default="cpu", help="cpu (default), paper or test")
+    p.add_argument("--preset", default="cpu", help="cpu (default, 512 px), fast (256 px), quality (1024 px), paper or test")
     p.add_argument("--config", help="a TOML file of settings")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a setting")
     p.add_argument("--prior", action="append", default=[], metavar="ROLE=BACKEND[:PATH]",

@@ -1,4 +1,5 @@
-"""Configuration: the settings as dataclasses, and the ``cpu``, ``paper`` and ``test`` presets.
+"""Configuration: the settings as dataclasses, and the ``cpu`` (512 px, the default), ``fast``
+(256 px), ``quality`` (1024 px), ``paper`` and ``test`` presets.
 
 ``Config.to_dict()`` is what a session records and ``Config.from_dict`` reads it back;
 TOML files and ``--set`` overrides are parsed by :mod:`glados.config_files`.
@@ -51,6 +52,9 @@ class CoarseConfig:
     fit_steps: int = setting(256, "scaffold fit: steps")
     min_matches: int = setting(30, "verified matches a view needs to count as registered")
     max_residual: float = setting(0.05, "aligned pointmap residual (relative to depth) above which a view fails")
+    # a photo's splats overlap their neighbours less: the fit starts nearer the photo
+    photo_splat_size: float = setting(1.0, "a photo's splats start this many times the one-pixel size")
+    photo_splat_opacity: float = setting(0.8, "a photo's splats start with this opacity")
 
 
 @dataclass
@@ -145,6 +149,9 @@ class Config:
     seed: int = setting(0, "session seed (every stage's seed derives from it)")
     render_backend: str | None = setting(None, "cpu, reference or gsplat (none: gsplat with CUDA, else cpu)")
     cover_alpha: float = setting(0.7, "a pixel the scene covers has at least this alpha (holes are below it)")
+    photo_guard: float | None = setting(
+        0.25, "after every stage and at export, a splat not of a photo whose blending weights in view A or B "
+              "sum to more than this many pixels is removed (none: off)")
     inputs: InputConfig = section(InputConfig, "the photos")
     bridge: BridgeConfig = section(BridgeConfig, "stage 1, generative bridging")
     coarse: CoarseConfig = section(CoarseConfig, "stage 2, coarse reconstruction")
@@ -175,9 +182,9 @@ def _paper() -> Config:
     return Config(preset="paper")  # the dataclass defaults are the paper's numbers
 
 
-def _cpu() -> Config:
-    """Sized to finish on a 2-core CPU in minutes."""
-    cfg = Config(preset="cpu")
+def _fast() -> Config:
+    """256-px scenes on a 2-core CPU in about three minutes (the booth)."""
+    cfg = Config(preset="fast")
     cfg.inputs.scene_long_side = 256
     # fewer, bolder steps than the paper's schedule (INRIA's colour rate, 10x its means rate)
     cfg.fit.lr_means = 1e-3
@@ -204,9 +211,39 @@ def _cpu() -> Config:
     return cfg
 
 
+def _cpu() -> Config:
+    """512-px scenes on a 2-core CPU in at most four minutes: the fast preset's schedule,
+    each fit step on a 256-px crop of its frame."""
+    cfg = _fast()
+    cfg.preset = "cpu"
+    cfg.inputs.scene_long_side = 512
+    cfg.fit.crop = 256
+    # measured on the bundled pair, 150 crop steps: view A 33.5 -> 35.7 dB, B 36.9 -> 40.0 dB
+    cfg.coarse.photo_splat_size = 0.5
+    cfg.coarse.photo_splat_opacity = 0.95
+    cfg.expand.probe_scale = 0.5   # 256-px probes, as the fast preset's
+    cfg.expand.max_views = 6       # the bundled pair: views 7 and 8 took the path's holes 0.05 % -> 0.03 %
+    cfg.mcs.start_step = 3         # three denoising steps of 24 fit steps (the fast preset: 4 of 32)
+    cfg.mcs.fit_steps = 24
+    cfg.refine.upscale = 1         # the views are already at the scene's size
+    return cfg
+
+
+def _quality() -> Config:
+    """1024-px scenes: the cpu preset's schedule on frames of four times the pixels."""
+    cfg = _cpu()
+    cfg.preset = "quality"
+    cfg.inputs.working_long_side = 1024
+    cfg.inputs.scene_long_side = 1024
+    cfg.fit.crop = 512
+    cfg.expand.probe_scale = 0.25
+    cfg.mcs.resolution = 512
+    return cfg
+
+
 def _test() -> Config:
     """Tiny: for tests of the whole pipeline on small images."""
-    cfg = _cpu()
+    cfg = _fast()
     cfg.preset = "test"
     cfg.inputs.working_long_side = 128
     cfg.inputs.scene_long_side = 64
@@ -226,7 +263,7 @@ def _test() -> Config:
     return cfg
 
 
-PRESETS = {"cpu": _cpu, "paper": _paper, "test": _test}
+PRESETS = {"cpu": _cpu, "fast": _fast, "quality": _quality, "paper": _paper, "test": _test}
 
 
 def preset(name: str) -> Config:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import zipfile
 from pathlib import Path
@@ -12,6 +13,7 @@ from .io.ply import write_ply
 from .io.splat import write_splat
 from .session import Session, SessionError, StageStatus
 from .stages import STAGES
+from .stages.photo_guard import guard_photos
 from .splats import Gaussians
 
 __all__ = ["latest_gaussians", "latest_gaussians_path", "export_scene", "zip_session", "scene_cameras"]
@@ -43,10 +45,25 @@ def scene_cameras(session: Session) -> list[tuple[str, Camera]]:
     return [(names.get(k, f"{k}.png"), cams[k]) for k in order]
 
 
+def guarded(session: Session, gaussians: Gaussians) -> Gaussians:
+    """The scene as exported: the photo guard once more (every stage applies it; a session
+    written by an older GLADOS may not have), so no splat that is not a photo's own shows
+    in view A or B of the file."""
+    cams = session.read_output("coarse", "cameras") or {}
+    if not {"view_a", "view_b"} <= set(cams):
+        return gaussians
+    cfg = session.config
+    out, removed = guard_photos(gaussians, [cams["view_a"], cams["view_b"]], cfg.photo_guard, cfg.render_backend)
+    if removed:
+        logging.getLogger(__name__).warning("export of %s: the photo guard removed %d splats", session.id, removed)
+    return out
+
+
 def export_scene(session: Session, out_dir: str | os.PathLike, *, video: bool = False, video_frames: int = 200) -> dict[str, Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     gaussians, stage = latest_gaussians(session)
+    gaussians = guarded(session, gaussians)
     paths = {
         "ply": write_ply(out / "scene.ply", gaussians),
         "splat": write_splat(out / "scene.splat", gaussians),

@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 
 from .camera import Camera
-from .render import render
+from .render import render, visible
 from .setting import setting
 from .splats import Gaussians
 
@@ -71,6 +71,8 @@ class FitConfig:
     scale_floor: float | None = setting(None, "no axis may shrink below this fraction of its size at the start")
     coverage_weight: float = setting(0.3, "weight of the coverage loss on the coverage cameras")
     coverage_every: int = setting(4, "a coverage render every this many steps")
+    crop: int | None = setting(None, "each step fits a random crop of its frame with this long side "
+                                     "(none: the whole frame); the cost of a step follows the crop")
 
 
 @dataclass
@@ -81,12 +83,31 @@ class FitReport:
     n_after: int = 0
 
 
-def ssim_map(a: torch.Tensor, b: torch.Tensor, window: int = 11) -> torch.Tensor:
-    """Per-pixel SSIM [H,W] of two [H,W,3] images in [0,1] (kornia, Gaussian window)."""
-    from kornia.metrics import ssim as kornia_ssim
+def _gaussian_window(window: int, sigma: float = 1.5) -> torch.Tensor:
+    x = torch.arange(window, dtype=torch.float32) - (window - 1) / 2
+    w = torch.exp(-x * x / (2 * sigma * sigma))
+    return w / w.sum()
 
-    m = kornia_ssim(a.permute(2, 0, 1)[None], b.permute(2, 0, 1)[None], window, max_val=1.0)
-    return m[0].mean(0)
+
+def ssim_map(a: torch.Tensor, b: torch.Tensor, window: int = 11) -> torch.Tensor:
+    """Per-pixel SSIM [H,W] of two [H,W,3] images in [0,1]: Gaussian window (sigma 1.5),
+    reflected borders, the channels' mean (kornia's definition). The five local moments of
+    the three channels are filtered together, one grouped convolution per axis."""
+    c1, c2 = 0.01 ** 2, 0.03 ** 2
+    x, y = a.permute(2, 0, 1), b.permute(2, 0, 1)
+    stack = torch.cat([x, y, x * x, y * y, x * y])[None]  # [1,15,H,W]
+    k = _gaussian_window(window).to(a.dtype)
+    pad = window // 2
+    n = stack.shape[1]
+    blurred = F.conv2d(F.pad(stack, (pad, pad, 0, 0), mode="reflect"), k.view(1, 1, 1, -1).expand(n, 1, 1, -1),
+                       groups=n)
+    blurred = F.conv2d(F.pad(blurred, (0, 0, pad, pad), mode="reflect"), k.view(1, 1, -1, 1).expand(n, 1, -1, 1),
+                       groups=n)[0]
+    mu_x, mu_y, xx, yy, xy = blurred.split(3)
+    mu_xy, mu_xx, mu_yy = mu_x * mu_y, mu_x * mu_x, mu_y * mu_y
+    num = (2 * mu_xy + c1) * (2 * (xy - mu_xy) + c2)
+    den = (mu_xx + mu_yy + c1) * ((xx - mu_xx) + (yy - mu_yy) + c2)
+    return (num / (den + 1e-12)).mean(0)
 
 
 def ssim(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -133,6 +154,30 @@ def _schedule(frames: list[Frame], steps: int, rng: np.random.Generator) -> list
     return out[:steps]
 
 
+def crop_window(width: int, height: int, long_side: int | None, rng: np.random.Generator) -> tuple[int, int, int, int]:
+    """(x0, y0, w, h): a random window of the image's aspect with ``long_side`` pixels on its
+    long side (the whole image when it is no larger, or when ``long_side`` is None)."""
+    if long_side is None or max(width, height) <= long_side:
+        return 0, 0, width, height
+    s = long_side / max(width, height)
+    w, h = max(16, round(width * s)), max(16, round(height * s))
+    return int(rng.integers(0, width - w + 1)), int(rng.integers(0, height - h + 1)), w, h
+
+
+def random_crop(frame: Frame, long_side: int | None, rng: np.random.Generator, tries: int = 4):
+    """(camera, image, mask) of a random crop of ``frame``; a masked frame's crop holds some of
+    its mask (else, after a few tries, the whole frame)."""
+    cam = frame.camera
+    for _ in range(tries):
+        x0, y0, w, h = crop_window(cam.width, cam.height, long_side, rng)
+        if (w, h) == (cam.width, cam.height):
+            return cam, frame.image, frame.mask
+        mask = None if frame.mask is None else frame.mask[y0:y0 + h, x0:x0 + w]
+        if mask is None or bool(mask.any()):
+            return cam.cropped(x0, y0, w, h), frame.image[y0:y0 + h, x0:x0 + w], mask
+    return cam, frame.image, frame.mask
+
+
 def fit(
     gaussians: Gaussians,
     frames: list[Frame],
@@ -165,72 +210,165 @@ def fit(
     extent = scene_extent(gaussians, frames) if extent is None else extent
     g0 = gaussians.clone()
     mask = torch.ones(len(g0), dtype=torch.bool) if trainable is None else trainable.to(torch.bool).clone()
-    params = torch.nn.ParameterDict(
-        {
-            "means": torch.nn.Parameter(g0.means),
-            "scales": torch.nn.Parameter(g0.log_scales),
-            "quats": torch.nn.Parameter(g0.quats),
-            "opacities": torch.nn.Parameter(g0.opacity_logits),
-            "sh": torch.nn.Parameter(g0.sh),
-            # carried along so densification keeps them in step; never optimised
-            "provenance": torch.nn.Parameter(g0.provenance, requires_grad=False),
-            "trainable": torch.nn.Parameter(mask, requires_grad=False),
-            # a splat made for one pixel that thins out opens cracks in every other view
-            "scale_floor": torch.nn.Parameter(
-                g0.log_scales.min(-1).values + (np.log(cfg.scale_floor) if cfg.scale_floor else -1e9),
-                requires_grad=False),
-        }
-    )
-    lr_means = cfg.lr_means * (extent if cfg.lr_means_relative else 1.0)
     lrs = {
-        "means": lr_means,
-        "scales": cfg.lr_scales,
+        "means": cfg.lr_means * (extent if cfg.lr_means_relative else 1.0),
+        "log_scales": cfg.lr_scales,
         "quats": cfg.lr_rotation,
-        "opacities": cfg.lr_opacity,
+        "opacity_logits": cfg.lr_opacity,
         "sh": cfg.lr_colour,
     }
-    optimizers = {k: torch.optim.Adam([params[k]], lr=lr, eps=1e-15) for k, lr in lrs.items()}
+    loop = _fit_densifying if cfg.densify else _fit_selective
+    result = loop(g0, mask, frames, cfg, lrs, extent, coverage, rng, report, progress)
+    report.steps = cfg.steps
+    report.n_after = len(result)
+    if report.losses and math.isnan(report.losses[-1]):
+        raise FloatingPointError("fitting diverged (loss is NaN); try lower learning rates")
+    return result, report
 
-    strategy = state = None
-    if cfg.densify:
-        from gsplat.strategy import DefaultStrategy
 
-        strategy = DefaultStrategy(
-            refine_start_iter=cfg.densify_start,
-            refine_stop_iter=cfg.densify_stop,
-            refine_every=cfg.densify_every,
-            reset_every=10**9,  # an opacity reset would also hit frozen content
-            verbose=False,
-        )
-        strategy.check_sanity(params, optimizers)
-        state = strategy.initialize_state(scene_scale=extent)
-
-    bg = torch.tensor(cfg.background, dtype=torch.float32)
-    gen = torch.Generator().manual_seed(cfg.seed)
-    schedule = _schedule(frames, cfg.steps, rng)
-    for step, fi in enumerate(schedule):
+def _step_targets(frames: list[Frame], cfg: FitConfig, coverage: list[Camera] | None, rng: np.random.Generator):
+    """Per step: (step, frame, its camera or crop, image, mask, coverage camera or None, the
+    coverage pose at full size)."""
+    for step, fi in enumerate(_schedule(frames, cfg.steps, rng)):
         frame = frames[fi]
+        cam, image, mask = random_crop(frame, cfg.crop, rng)
+        cov = cov_whole = None
+        if coverage and cfg.coverage_weight > 0 and step % cfg.coverage_every == 0:
+            cov_whole = coverage[int(rng.integers(len(coverage)))]
+            cov = cov_whole.cropped(*crop_window(cov_whole.width, cov_whole.height, cfg.crop, rng))
+        yield step, frame, cam, image, mask, cov, cov_whole
+
+
+def _adam(param: torch.Tensor, lr: float) -> torch.optim.Adam:
+    """Adam with INRIA's epsilon; the fused kernel where torch has one (5x the plain loop)."""
+    try:
+        return torch.optim.Adam([param], lr=lr, eps=1e-15, fused=True)
+    except (RuntimeError, TypeError):
+        return torch.optim.Adam([param], lr=lr, eps=1e-15)
+
+
+def _coast(params: dict[str, torch.nn.Parameter], optimizers: list[torch.optim.Adam]) -> None:
+    """A step without gradient: Adam's momentum still moves the splats, as in a dense fit."""
+    for p in params.values():
+        p.grad = torch.zeros_like(p)
+    for opt in optimizers:
+        opt.step()
+
+
+def _fit_selective(g0: Gaussians, mask: torch.Tensor, frames: list[Frame], cfg: FitConfig, lrs: dict[str, float],
+                   extent: float, coverage, rng, report: FitReport, progress) -> Gaussians:
+    """The fit without densification: the frozen splats leave the optimiser and are drawn as
+    fixed splats (no autograd); each step differentiates only the trainable splats that
+    reach its frame (or crop). A step's render costs what it draws; Adam steps every
+    trainable splat (momentum carries the ones a crop left out, as in a whole-frame fit)."""
+    train_idx = torch.nonzero(mask).squeeze(1)
+    frozen, live = g0.select(~mask), g0.select(train_idx)
+    if len(live) == 0:
+        return g0
+    params = {k: torch.nn.Parameter(getattr(live, k)) for k in lrs}
+    values = {k: p.data for k, p in params.items()}  # Adam updates these in place
+    optimizers = [_adam(params[k], lr) for k, lr in lrs.items()]
+    floor = live.log_scales.min(-1).values + (np.log(cfg.scale_floor) if cfg.scale_floor else -1e9)
+    frozen_seen: dict[int, Gaussians] = {}  # camera -> the frozen splats it sees (they never move)
+
+    def fixed_for(whole: Camera) -> Gaussians:
+        if id(whole) not in frozen_seen:
+            frozen_seen[id(whole)] = frozen.select(visible(frozen, whole))
+        return frozen_seen[id(whole)]
+
+    gen = torch.Generator().manual_seed(cfg.seed)
+    bg = torch.tensor(cfg.background, dtype=torch.float32)
+    for step, frame, cam, image, frame_mask, cov, cov_whole in _step_targets(frames, cfg, coverage, rng):
         if cfg.random_background:
             bg = torch.rand(3, generator=gen)
-        g = Gaussians(
-            means=params["means"], log_scales=params["scales"], quats=params["quats"],
-            opacity_logits=params["opacities"], sh=params["sh"], provenance=params["provenance"],
-        )
-        out = render(g, frame.camera, bg, backend=cfg.backend)
-        loss = image_loss(out.rgb, frame.image, frame.mask, cfg)
-        if coverage and cfg.coverage_weight > 0 and step % cfg.coverage_every == 0:
-            cov_cam = coverage[int(rng.integers(len(coverage)))]
-            loss = loss + cfg.coverage_weight * (1.0 - render(g, cov_cam, bg, backend=cfg.backend).alpha).mean()
+        current = Gaussians(provenance=live.provenance, **values)
+        rows = visible(current, cam)
+        cov_rows = visible(current, cov) if cov is not None else None
+        if cov_rows is not None:
+            rows = torch.unique(torch.cat([rows, cov_rows]))
+        if len(rows) == 0:  # no trainable splat reaches this frame: its render teaches nothing
+            _coast(params, optimizers)
+            if progress is not None:
+                progress(step + 1, cfg.steps, report.losses[-1] if report.losses else 0.0)
+            continue
+        leaves = {k: v[rows].clone().requires_grad_(True) for k, v in values.items()}
+        part = Gaussians(provenance=live.provenance[rows], **leaves)
+        out = render(part, cam, bg, backend=cfg.backend, fixed=fixed_for(frame.camera))
+        loss = image_loss(out.rgb, image, frame_mask, cfg)
+        if cov is not None:
+            in_cov = torch.searchsorted(rows, cov_rows)
+            alpha = render(part.select(in_cov), cov, bg, backend=cfg.backend, fixed=fixed_for(cov_whole)).alpha
+            loss = loss + cfg.coverage_weight * (1.0 - alpha).mean()
+        if cfg.scale_reg > 0 and len(rows):  # a mean over every splat (the others are constants here)
+            loss = loss + cfg.scale_reg * leaves["log_scales"].exp().amax(-1).sum() / len(g0) / extent
+        report.losses.append(float(loss.detach()))
+        if progress is not None:
+            progress(step + 1, cfg.steps, report.losses[-1])
+        if not loss.requires_grad:
+            _coast(params, optimizers)
+            continue
+        loss.backward()
+        for k, leaf in leaves.items():
+            grad = torch.zeros_like(values[k])
+            if leaf.grad is not None:
+                grad[rows] = leaf.grad
+            params[k].grad = grad
+        for opt in optimizers:
+            opt.step()
+        if cfg.scale_floor:
+            with torch.no_grad():
+                values["log_scales"].copy_(torch.maximum(values["log_scales"], floor[:, None]))
+    tensors = g0.tensors()  # the trainable splats go back to their places among the frozen ones
+    for k, v in values.items():
+        tensors[k][train_idx] = v
+    return Gaussians(**tensors)
+
+
+def _fit_densifying(g0: Gaussians, mask: torch.Tensor, frames: list[Frame], cfg: FitConfig, lrs: dict[str, float],
+                    extent: float, coverage, rng, report: FitReport, progress) -> Gaussians:
+    """The fit with gsplat's DefaultStrategy: every splat is a parameter (densification
+    needs every screen gradient, in its own order), frozen ones get zero gradients."""
+    from gsplat.strategy import DefaultStrategy
+
+    names = {"means": "means", "log_scales": "scales", "quats": "quats", "opacity_logits": "opacities", "sh": "sh"}
+    params = torch.nn.ParameterDict({names[k]: torch.nn.Parameter(getattr(g0, k)) for k in lrs})
+    # carried along so densification keeps them in step; never optimised
+    params["provenance"] = torch.nn.Parameter(g0.provenance, requires_grad=False)
+    params["trainable"] = torch.nn.Parameter(mask, requires_grad=False)
+    # a splat made for one pixel that thins out opens cracks in every other view
+    params["scale_floor"] = torch.nn.Parameter(
+        g0.log_scales.min(-1).values + (np.log(cfg.scale_floor) if cfg.scale_floor else -1e9), requires_grad=False)
+    optimizers = {names[k]: torch.optim.Adam([params[names[k]]], lr=lr, eps=1e-15) for k, lr in lrs.items()}
+    strategy = DefaultStrategy(
+        refine_start_iter=cfg.densify_start,
+        refine_stop_iter=cfg.densify_stop,
+        refine_every=cfg.densify_every,
+        reset_every=10**9,  # an opacity reset would also hit frozen content
+        verbose=False,
+    )
+    strategy.check_sanity(params, optimizers)
+    state = strategy.initialize_state(scene_scale=extent)
+
+    gen = torch.Generator().manual_seed(cfg.seed)
+    bg = torch.tensor(cfg.background, dtype=torch.float32)
+    for step, frame, cam, image, frame_mask, cov, _ in _step_targets(frames, cfg, coverage, rng):
+        if cfg.random_background:
+            bg = torch.rand(3, generator=gen)
+        g = Gaussians(means=params["means"], log_scales=params["scales"], quats=params["quats"],
+                      opacity_logits=params["opacities"], sh=params["sh"], provenance=params["provenance"])
+        out = render(g, cam, bg, backend=cfg.backend)
+        loss = image_loss(out.rgb, image, frame_mask, cfg)
+        if cov is not None:
+            loss = loss + cfg.coverage_weight * (1.0 - render(g, cov, bg, backend=cfg.backend).alpha).mean()
         if cfg.scale_reg > 0:
             loss = loss + cfg.scale_reg * params["scales"].exp().amax(-1).mean() / extent
-        if strategy is not None:
-            strategy.step_pre_backward(params, optimizers, state, step, out.meta)
+        strategy.step_pre_backward(params, optimizers, state, step, out.meta)
         for opt in optimizers.values():
             opt.zero_grad(set_to_none=True)
         loss.backward()
         frozen = ~params["trainable"].data
         if frozen.any():
-            for k in lrs:
+            for k in names.values():
                 if params[k].grad is not None:
                     params[k].grad[frozen] = 0.0
             m2d = out.meta.get("means2d")
@@ -241,22 +379,10 @@ def fit(
         if cfg.scale_floor:
             with torch.no_grad():
                 params["scales"].data = torch.maximum(params["scales"].data, params["scale_floor"].data[:, None])
-        if strategy is not None:
-            strategy.step_post_backward(params, optimizers, state, step, out.meta, packed=False)
+        strategy.step_post_backward(params, optimizers, state, step, out.meta, packed=False)
         report.losses.append(float(loss.detach()))
         if progress is not None:
             progress(step + 1, cfg.steps, report.losses[-1])
-
-    report.steps = cfg.steps
-    result = Gaussians(
-        means=params["means"].detach().clone(),
-        log_scales=params["scales"].detach().clone(),
-        quats=params["quats"].detach().clone(),
-        opacity_logits=params["opacities"].detach().clone(),
-        sh=params["sh"].detach().clone(),
-        provenance=params["provenance"].detach().clone(),
-    )
-    report.n_after = len(result)
-    if math.isnan(report.losses[-1]):
-        raise FloatingPointError("fitting diverged (loss is NaN); try lower learning rates")
-    return result, report
+    return Gaussians(means=params["means"].detach().clone(), log_scales=params["scales"].detach().clone(),
+                     quats=params["quats"].detach().clone(), opacity_logits=params["opacities"].detach().clone(),
+                     sh=params["sh"].detach().clone(), provenance=params["provenance"].detach().clone())

@@ -19,6 +19,8 @@ import torch
 from .events import Emitter, Event, EventSink
 from .session import Session, SessionError, StageStatus
 from .stages import STAGES, StageSpec, default_stages, stage_seed
+from .stages.common import photo_cameras
+from .stages.photo_guard import guard_photos
 from .state import FIELD_KINDS, SceneState, UserMask
 
 __all__ = ["Pipeline", "StageFailed"]
@@ -125,6 +127,17 @@ class Pipeline:
         np.random.seed(state.seed % (2**32))
         return state
 
+    def _guard_photos(self, spec: StageSpec, state: SceneState) -> SceneState:
+        """The stage's scene without the splats that show in a photo's view and are not the
+        photo's own; its report says how many went (``photo_guard`` in the stage's report)."""
+        cfg = self.session.config
+        if "gaussians" not in spec.outputs or state.gaussians is None or not {"view_a", "view_b"} <= set(state.cameras):
+            return state
+        g, removed = guard_photos(state.gaussians, photo_cameras(state), cfg.photo_guard, cfg.render_backend)
+        report = dict(state.reports.get(spec.name) or {})
+        report["photo_guard"] = {"bound_px": cfg.photo_guard, "removed": removed}
+        return dataclasses.replace(state, gaussians=g, reports={**state.reports, spec.name: report})
+
     def _commit(self, spec: StageSpec, state: SceneState, seconds: float) -> None:
         """Persist the fields the stage declares and its report: the one way a stage's
         results reach the session, for a run and for a user's edit alike."""
@@ -148,6 +161,7 @@ class Pipeline:
                 session.fail_stage(name, message)
                 self._emit(Event("stage_failed", name, message=message))
                 raise StageFailed(name, message) from exc
+            new_state = self._guard_photos(spec, new_state)
             seconds = time.perf_counter() - t0
             self._commit(spec, new_state, seconds)
             self._emit(Event("stage_done", name, seconds=seconds, message=f"{spec.title} done in {seconds:.1f} s"))
@@ -199,6 +213,7 @@ class Pipeline:
         t0 = time.perf_counter()
         new_state = spec.edit(state, self.priors, self.session.config, Emitter(spec.name, self.on_event),
                               edit_input, index)
+        new_state = self._guard_photos(spec, new_state)
         seconds = time.perf_counter() - t0
         self._commit(spec, new_state, seconds)
         self._emit(Event("stage_done", spec.name, seconds=seconds, message=f"{what} applied"))

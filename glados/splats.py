@@ -256,11 +256,12 @@ class Gaussians:
         mask: torch.Tensor | None = None,
         opacity: float = 0.8,
         sh_degree: int = 0,
+        size: float = 1.0,
     ) -> "Gaussians":
         """One Gaussian per (masked) pixel of an RGB + z-depth image seen by ``camera``.
 
-        Isotropic scale ``depth / f / sqrt(2)`` (a splat about one pixel wide), identity
-        rotation and opacity 0.8 (not 1: its logit would be infinite).
+        Isotropic scale ``size * depth / f / sqrt(2)`` (a splat about one pixel wide at
+        ``size`` 1), identity rotation and opacity 0.8 (not 1: its logit would be infinite).
         """
         H, W = camera.height, camera.width
         if tuple(rgb.shape) != (H, W, 3) or tuple(depth.shape) != (H, W):
@@ -274,7 +275,7 @@ class Gaussians:
         means = points[sel]
         z = depth.detach().cpu()[sel].float()
         f = 0.5 * (camera.fx + camera.fy)
-        scale = (z / f / math.sqrt(2.0))[:, None].expand(-1, 3)
+        scale = (size * z / f / math.sqrt(2.0))[:, None].expand(-1, 3)
         colours = rgb.detach().cpu()[sel].float().clamp(0.0, 1.0)
         ops = torch.full((means.shape[0],), float(opacity))
         return Gaussians.from_params(means, scale, colours, ops, provenance=provenance, sh_degree=sh_degree).to(

@@ -76,7 +76,7 @@ def test_overlapping_real_pair_uses_the_direct_pair(shared_scenes, tmp_path):
     d = shared_scenes / "tnt_family"
     meta = json.loads((d / "scene.json").read_text())
     va, vb = meta["views"]["view_a"], meta["views"]["view_b"]
-    cfg = load_config("cpu")
+    cfg = load_config("fast")  # the 256-px preset: the 512-px default takes minutes here
     session = SessionStore(tmp_path / "s").create(InputSpec(d / "view_a.jpg", np.array(va["K"])),
                                                   InputSpec(d / "view_b.jpg", np.array(vb["K"])), cfg, seed=0)
     pipe = Pipeline(session)

@@ -13,9 +13,14 @@ def test_presets_differ_where_they_should():
     assert paper.mcs.start_step * paper.mcs.fit_steps == 2560
     assert paper.expand.fit_steps == 256 and paper.refine.cycles == 5 and paper.refine.fit_steps == 300
     assert (paper.refine.noise_start, paper.refine.noise_end) == (0.20, 0.0005)
-    assert cpu.inputs.scene_long_side < paper.inputs.scene_long_side
     assert cpu.inputs.working_long_side == paper.inputs.working_long_side == 512
     assert all(v == "classical" for v in cpu.priors.values())
+    # the default builds what the paper builds, 512 px, each fit step on a 256-px crop
+    fast, quality = preset("fast"), preset("quality")
+    assert (fast.inputs.scene_long_side, cpu.inputs.scene_long_side, quality.inputs.scene_long_side) == (256, 512, 1024)
+    assert cpu.inputs.scene_long_side == paper.inputs.scene_long_side and paper.fit.crop is None
+    assert (fast.fit.crop, cpu.fit.crop) == (None, 256) and quality.inputs.working_long_side >= 1024
+    assert cpu.coarse.fit_steps == fast.coarse.fit_steps  # the same schedule, at four times the pixels
 
 
 def test_toml_then_overrides_then_priors(tmp_path):

@@ -93,6 +93,7 @@ def expanded(tmp_path_factory):
     cfg.inputs.working_long_side = 192
     cfg.mcs.start_step = 3
     cfg.mcs.photo_guard = 0.05
+    cfg.photo_guard = None  # these tests weigh MCS's own guard, not the pipeline's after each stage
     session = SessionStore(folder / "s").create(a, b, cfg, seed=2)
     pipe = Pipeline(session)
     pipe.run_all(until="expand")

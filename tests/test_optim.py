@@ -94,3 +94,20 @@ def test_frame_validation():
         Frame(torch.zeros(8, 16, 3), cam)
     with pytest.raises(ValueError):
         fit(Gaussians.empty(), [], FitConfig())
+
+
+def test_ssim_map_is_kornias():
+    # our one-pass SSIM against an independent implementation of the same definition
+    from kornia.metrics import ssim as kornia_ssim
+
+    from glados.optim import ssim_map
+
+    gen = torch.Generator().manual_seed(3)
+    for h, w in ((48, 64), (19, 23)):
+        a = torch.rand(h, w, 3, generator=gen)
+        b = (a + 0.2 * torch.randn(h, w, 3, generator=gen)).clamp(0, 1)
+        want = kornia_ssim(a.permute(2, 0, 1)[None], b.permute(2, 0, 1)[None], 11, max_val=1.0)[0].mean(0)
+        got = ssim_map(a, b)
+        assert got.shape == (h, w) and (got - want).abs().max() < 1e-5
+        assert 0.1 < float(got.mean()) < 0.9
+

@@ -153,7 +153,9 @@ def test_refine_leaves_observed_content_alone_and_user_masks_stay_local(tmp_path
     info = after_state.reports["refine"]["user_masks"][-1]
     assert info["added"] > 0
     new = after_state.gaussians.provenance == Provenance.generated("user")
-    assert int(new.sum()) == info["added"]
+    # what of the fill would show in a photo's view is taken out by the photo guard
+    guarded = after_state.reports["refine"]["photo_guard"]["removed"]
+    assert int(new.sum()) == info["added"] - guarded and guarded < 0.5 * info["added"]
     # other views change only where the mask projects: the new Gaussians and the ones it removed
     kept = {tuple(m) for m in after_state.gaussians.means.numpy().tolist()}
     removed = torch.tensor([tuple(m) not in kept for m in state.gaussians.means.numpy().tolist()])

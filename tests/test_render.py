@@ -133,3 +133,62 @@ def test_gsplat_backend_matches_cpu():  # pragma: no cover - runs on GPU machine
     a = render(g, cam, backend="gsplat")
     b = render(g.to("cpu"), cam, backend="cpu")
     assert (a.rgb.cpu() - b.rgb).abs().mean() < 2e-3
+
+
+@pytest.mark.parametrize("backend", ["cpu", "reference"])
+def test_fixed_splats_render_as_part_of_the_scene_and_take_no_gradient(backend):
+    # Frozen content drawn as `fixed` must look exactly as when it is part of the scene, and
+    # the trainable splats' gradients must be those of the whole render.
+    g = random_gaussians(1200, seed=5)
+    cam = look_at((0.1, 0.2, 0.0), (0.0, 0.0, 4.0), width=72, height=56, fov_y_deg=55)
+    bg = (0.3, 0.1, 0.7)
+    frozen = torch.zeros(len(g), dtype=torch.bool)
+    frozen[::3] = True
+    out_all, grads_all = _grads(g, cam, backend, bg)
+
+    moving = g.select(~frozen)
+    params = {k: v.clone().requires_grad_(True) for k, v in moving.tensors().items() if k != "provenance"}
+    gg = Gaussians(provenance=moving.provenance, **params)
+    out = render(gg, cam, torch.tensor(bg), backend=backend, fixed=g.select(frozen))
+    w = torch.randn(out.rgb.shape, generator=torch.Generator().manual_seed(7))
+    wa = torch.randn(out.alpha.shape, generator=torch.Generator().manual_seed(8))
+    ((out.rgb * w).sum() + (out.alpha * wa).sum() + 0.05 * (out.depth * out.alpha).sum()).backward()
+    assert (out.rgb - out_all.rgb).abs().max() < 1e-5
+    assert (out.alpha - out_all.alpha).abs().max() < 1e-5
+    assert out.alpha.mean() > 0.15 and out_all.rgb.std() > 0.05  # the scene is on screen
+    for name, p in params.items():
+        want = grads_all[name][~frozen]
+        assert (p.grad - want).norm() <= 1e-4 * want.norm(), name
+
+
+def test_a_render_of_the_visible_splats_is_the_render_of_all():
+    from glados.render import visible
+
+    g = random_gaussians(3000, seed=6)
+    cam = look_at((2.2, 0.0, 0.0), (2.2, 0.0, 4.0), width=64, height=48, fov_y_deg=40)  # sees part of them
+    idx = visible(g, cam)
+    assert 100 < len(idx) < 0.8 * len(g)
+    with torch.no_grad():
+        full, part = render(g, cam, backend="cpu"), render(g.select(idx), cam, backend="cpu")
+    assert full.alpha.mean() > 0.1
+    assert (full.rgb - part.rgb).abs().max() < 1e-6 and (full.alpha - part.alpha).abs().max() < 1e-6
+
+
+def test_blend_weights_of_some_splats_in_the_crop_they_reach_are_those_of_the_whole_render():
+    from glados.render import footprint_box
+    from glados.stages.common import seen_among, seen_by
+
+    g = random_gaussians(2500, seed=9)
+    cam = look_at((0.0, 0.0, 0.0), (0.0, 0.0, 4.0), width=80, height=60, fov_y_deg=50)
+    which = torch.zeros(len(g), dtype=torch.bool)
+    which[torch.nonzero(g.means[:, 0] > 0.6).squeeze(1)[:40]] = True  # a few, on one side
+    box = footprint_box(g.select(which), cam)
+    assert box is not None and box[2] < cam.width  # the crop is smaller than the view
+    full = blend_weights(g, cam, backend="cpu")
+    assert full[which].max() > 0.5
+    for t in (0.05, 0.25, 1.0):
+        want = which & seen_by(g, [cam], t, "cpu")
+        assert torch.equal(seen_among(g, which, [cam], t, "cpu"), want)
+    behind = look_at((0.0, 0.0, 8.0), (0.0, 0.0, 12.0), width=80, height=60, fov_y_deg=50)  # sees none of them
+    assert footprint_box(g.select(which), behind) is None
+    assert not seen_among(g, which, [behind], 0.05, "cpu").any()

@@ -258,6 +258,10 @@ def evaluate_scene(scene: SceneData, store: SessionStore, cfg: Config, *, seed: 
     result["coarse only"] = scene_metrics(states["coarse"], scene, cfg, path)
     result["after_stage"] = {name: stage_metrics(states[name], path[::5], cfg) for name in GAUSSIAN_STAGES}
     result["observed_colour_change"] = observed_colour_change(states["coarse"].gaussians, final.gaussians)
+    result["export"] = export_metrics(session, final, cfg)
+    expand_share = timings["expand"] / timings["pipeline"] if timings["pipeline"] else float("nan")
+    result["expand_share"] = {"of_wall": round(expand_share, 4),
+                              "of_coarse": round(timings["expand"] / timings["coarse"], 3) if timings["coarse"] else None}
     result.update(_layouts(pipe, states["bridge"], states["coarse"], scene, cfg, log))
     log(f"  {scene.name}: no-anchor baseline")
     na = _no_anchor(pipe, cfg)
@@ -266,6 +270,27 @@ def evaluate_scene(scene: SceneData, store: SessionStore, cfg: Config, *, seed: 
     result["timings_s"]["metrics"] = round(time.perf_counter() - t, 2)
     result["_states"] = {"final": final, "coarse": states["coarse"], "path": path}
     return result
+
+
+def export_metrics(session, final: SceneState, cfg: Config) -> dict[str, Any]:
+    """The exported scene as another program reads it (plyfile, cameras.json as written):
+    PSNR at the photos' views against the photos at the scene's size, and how many splats
+    that are not a photo's own still show there over the photo guard's bound."""
+    from ..export import export_scene
+    from ..stages.common import photo_cameras
+    from ..stages.photo_guard import photo_intrusions
+    from ..io.ply import read_ply
+    from .export_check import photo_views_as_others_see_them
+
+    paths = export_scene(session, session.path / "exports")
+    out: dict[str, Any] = {}
+    for key, (name, rgb) in zip(("view_a", "view_b"), photo_views_as_others_see_them(paths["ply"], paths["cameras"])):
+        cam = final.cameras[key]
+        out[f"psnr_{key}"] = M.psnr(rgb, resize_image(getattr(final, key), (cam.width, cam.height)))
+    if cfg.photo_guard is not None:
+        g = read_ply(paths["ply"])
+        out["intruding_splats"] = int(photo_intrusions(g, photo_cameras(final), cfg.photo_guard, cfg.render_backend).sum())
+    return out
 
 
 def finite_mean(values: list[float]) -> float:

@@ -174,6 +174,17 @@ def write_report(results: list[dict[str, Any]], md: Path, *, header: dict[str, A
     lines += ["", "| scene | observed Δ colour (max) |", "|---|---|"]
     for r in results:
         lines.append(f"| {r['scene']} | {_fmt(r.get('observed_colour_change'), 6)} |")
+    lines += ["", "## The export as another program reads it", "",
+              "`scene.ply` read with plyfile, `cameras.json` as written (pixel centres at +0.5), rasterised "
+              "with those numbers: PSNR at the photos' views against the photos at the scene's size; splats "
+              "not of a photo that still show in view A or B over the photo guard's bound (0 is the goal); "
+              "the expand stage's share of the wall time and its time over the coarse stage's.", "",
+              "| scene | PSNR A (export) | PSNR B (export) | intruding splats | expand / wall | expand / coarse |",
+              "|---|---|---|---|---|---|"]
+    for r in results:
+        e, share = r.get("export") or {}, r.get("expand_share") or {}
+        lines.append(f"| {r['scene']} | {_fmt(e.get('psnr_view_a'))} | {_fmt(e.get('psnr_view_b'))} | "
+                     f"{e.get('intruding_splats', '—')} | {_fmt(share.get('of_wall'), 3)} | {_fmt(share.get('of_coarse'), 2)} |")
     lines += [""] + layout_lines(results)
     timed = (*STAGES, "pipeline", "metrics")
     lines += ["", "## Time per stage (s)", "", "| scene | " + " | ".join(timed) + " |", "|---|" + "---|" * len(timed)]

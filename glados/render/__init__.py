@@ -20,7 +20,7 @@ from . import conventions
 from .sh import eval_sh
 from .types import RasterResult, RenderOutput
 
-__all__ = ["render", "render_many", "blend_weights", "RenderOutput", "available_backends", "default_backend", "conventions"]
+__all__ = ["render", "render_many", "visible", "footprints", "footprint_box", "blend_weights", "RenderOutput", "available_backends", "default_backend", "conventions"]
 
 Backend = Callable[..., RasterResult]
 
@@ -76,11 +76,61 @@ def view_colors(gaussians: Gaussians, camera: Camera, sh_degree: int | None = No
 
 
 def _rasterize(gaussians: Gaussians, camera: Camera, colours: torch.Tensor, background: torch.Tensor,
-               backend: str) -> RasterResult:
-    """The backend's rasteriser on ``gaussians`` with the given per-Gaussian colours."""
+               backend: str, fixed: Gaussians | None = None, sh_degree: int | None = None) -> RasterResult:
+    """The backend's rasteriser on ``gaussians`` with the given per-Gaussian colours, and the
+    ``fixed`` splats (no gradient) drawn with them."""
     viewmat, K = camera_tensors(camera, gaussians.device)
+    if fixed is not None and len(fixed):
+        with torch.no_grad():
+            fixed_colours = view_colors(fixed, camera, sh_degree)
+        if backend == "cpu":  # projects the fixed splats without autograd
+            from .cpu import rasterize
+
+            return rasterize(gaussians.means, gaussians.quats, gaussians.scales(), gaussians.opacities(), colours,
+                             viewmat, K, camera.width, camera.height, background,
+                             fixed=(fixed.means, fixed.quats, fixed.scales(), fixed.opacities(), fixed_colours))
+        gaussians = Gaussians.concat([fixed.detach(), gaussians])
+        colours = torch.cat([fixed_colours, colours])
     return _backend(backend)(gaussians.means, gaussians.quats, gaussians.scales(), gaussians.opacities(), colours,
                              viewmat, K, camera.width, camera.height, background)
+
+
+def footprints(gaussians: Gaussians, camera: Camera) -> tuple[torch.Tensor, torch.Tensor]:
+    """(centres [N,2] in pixels, half-pixel convention; half-extents [N,2], 0 where culled):
+    where on ``camera``'s image each Gaussian is binned, by the rasteriser's own culling."""
+    from .cpu import footprints as cpu_footprints
+
+    with torch.no_grad():
+        viewmat, K = camera_tensors(camera, torch.device("cpu"))
+        g = gaussians.detach().to("cpu")
+        return cpu_footprints(g.means, g.quats, g.scales(), g.opacities(), viewmat, K, camera.width, camera.height)
+
+
+def visible(gaussians: Gaussians, camera: Camera) -> torch.Tensor:
+    """Indices of the Gaussians whose footprint reaches ``camera``'s image (in front, opaque
+    enough, inside): a render of these alone is the render of all of them."""
+    if len(gaussians) == 0:
+        return torch.zeros(0, dtype=torch.long)
+    _, radii = footprints(gaussians, camera)
+    return torch.nonzero((radii > 0).all(-1)).squeeze(1).to(gaussians.device)
+
+
+def footprint_box(gaussians: Gaussians, camera: Camera) -> tuple[int, int, int, int] | None:
+    """(x0, y0, width, height) of the part of ``camera``'s image the Gaussians' footprints
+    cover (None: none reaches it); a render of that crop holds all they draw."""
+    if len(gaussians) == 0:
+        return None
+    centres, radii = footprints(gaussians, camera)
+    on = (radii > 0).all(-1)
+    if not bool(on.any()):
+        return None
+    lo = (centres[on] - radii[on]).floor().amin(0).clamp_min(0).long()
+    hi = (centres[on] + radii[on]).ceil().amax(0).long()
+    x0, y0 = int(lo[0]), int(lo[1])
+    x1, y1 = min(int(hi[0]), camera.width), min(int(hi[1]), camera.height)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return x0, y0, x1 - x0, y1 - y0
 
 
 def render(
@@ -90,12 +140,15 @@ def render(
     *,
     backend: str | None = None,
     sh_degree: int | None = None,
+    fixed: Gaussians | None = None,
 ) -> RenderOutput:
     """Render ``gaussians`` from ``camera``: RGB [H,W,3], alpha [H,W], expected depth [H,W].
 
     Differentiable with respect to every Gaussian parameter (and the background).
-    ``meta`` holds ``means2d`` (whose ``.grad`` densification reads), ``radii``,
-    ``width``, ``height`` and ``n_cameras`` in the layout gsplat's strategies expect.
+    ``fixed``: more Gaussians drawn with them that take no gradient (frozen content; the
+    cpu backend projects them without autograd). ``meta`` holds ``means2d`` (whose
+    ``.grad`` densification reads), ``radii``, ``width``, ``height`` and ``n_cameras`` in
+    the layout gsplat's strategies expect; with ``fixed``, they list the fixed ones first.
     """
     device = gaussians.device
     name = backend or default_backend()
@@ -104,11 +157,13 @@ def render(
     else:
         bg = torch.as_tensor(background, dtype=torch.float32, device=device)
     W, H = camera.width, camera.height
+    if len(gaussians) == 0 and fixed is not None and len(fixed):
+        gaussians, fixed = fixed.detach(), None
     if len(gaussians) == 0:
         rgb = bg.expand(H, W, 3).clone()
         zero = torch.zeros(H, W, device=device)
         return RenderOutput(rgb, zero, zero.clone(), {"width": W, "height": H, "n_cameras": 1})
-    res = _rasterize(gaussians, camera, view_colors(gaussians, camera, sh_degree), bg, name)
+    res = _rasterize(gaussians, camera, view_colors(gaussians, camera, sh_degree), bg, name, fixed, sh_degree)
     alpha = res.alpha
     depth = torch.where(alpha > 1e-6, res.depth_acc / alpha.clamp_min(1e-6), torch.zeros_like(alpha))
     meta = {
@@ -129,9 +184,11 @@ def render_many(gaussians: Gaussians, cameras: list[Camera], background=None, ba
     return [render(gaussians, cam, background, backend=backend) for cam in cameras]
 
 
-def blend_weights(gaussians: Gaussians, camera: Camera, *, backend: str | None = None) -> torch.Tensor:
+def blend_weights(gaussians: Gaussians, camera: Camera, *, backend: str | None = None,
+                  fixed: Gaussians | None = None) -> torch.Tensor:
     """[N] How many pixels' worth each Gaussian makes of the render from ``camera``: the sum
     over pixels of its blending weight alpha * T (they add up to the render's alpha sum).
+    ``fixed``: the rest of the scene, drawn with them (it hides them or not), not weighed.
 
     Read off the gradient of the image with respect to a per-Gaussian colour, so it is exact
     whatever the Gaussians' own colours are (and uses the same backend as the render).
@@ -139,8 +196,8 @@ def blend_weights(gaussians: Gaussians, camera: Camera, *, backend: str | None =
     if len(gaussians) == 0:
         return torch.zeros(0)
     device = gaussians.device
-    fixed = Gaussians(**{k: v.detach() for k, v in gaussians.tensors().items()})  # only the colours get a gradient
+    weighed = gaussians.detach()  # only the colours get a gradient
     colours = torch.zeros(len(gaussians), 3, device=device, requires_grad=True)
-    res = _rasterize(fixed, camera, colours, torch.zeros(3, device=device), backend or default_backend())
+    res = _rasterize(weighed, camera, colours, torch.zeros(3, device=device), backend or default_backend(), fixed)
     (grad,) = torch.autograd.grad(res.rgb[..., 0].sum(), colours)
     return grad[:, 0]

@@ -71,7 +71,15 @@ def _project_no_grad(means, quats, scales, opacities, viewmat, K, width, height)
     return Projected(torch.from_numpy(m2), torch.from_numpy(con), torch.from_numpy(dep), torch.from_numpy(rad), opacities)
 
 
-def rasterize(means, quats, scales, opacities, colors, viewmat, K, width, height, background) -> RasterResult:
+def _join(a: Projected, b: Projected) -> Projected:
+    return Projected(*(torch.cat([x, y]) for x, y in zip(
+        (a.means2d, a.conics, a.depths, a.radii, a.opacities), (b.means2d, b.conics, b.depths, b.radii, b.opacities))))
+
+
+def rasterize(means, quats, scales, opacities, colors, viewmat, K, width, height, background,
+              fixed=None) -> RasterResult:
+    """``fixed``: (means, quats, scales, opacities, colours) of more splats to draw that take no
+    gradient; they are projected without autograd, so frozen content costs only its pixels."""
     needs_grad = torch.is_grad_enabled() and any(
         t.requires_grad for t in (means, quats, scales, opacities, colors, background)
     )
@@ -83,7 +91,19 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, width, height
     else:
         proj = _project_no_grad(means, quats, scales, opacities, viewmat, K, width, height)
         means2d = proj.means2d[None]
+    if fixed is not None:  # fixed splats first: the meta's means2d and radii list them first too
+        f_means, f_quats, f_scales, f_opacities, f_colors = (t.detach() for t in fixed)
+        proj = _join(_project_no_grad(f_means, f_quats, f_scales, f_opacities, viewmat, K, width, height), proj)
+        colors = torch.cat([f_colors, colors])
+        means2d = proj.means2d[None]
     rgb, depth_acc, alpha = _Composite.apply(
-        means2d[0], proj.conics, opacities, colors, proj.depths, background, proj.radii, width, height
+        means2d[0], proj.conics, proj.opacities, colors, proj.depths, background, proj.radii, width, height
     )
     return RasterResult(rgb=rgb, alpha=alpha, depth_acc=depth_acc, means2d=means2d, radii=proj.radii[None])
+
+
+def footprints(means, quats, scales, opacities, viewmat, K, width, height) -> tuple[torch.Tensor, torch.Tensor]:
+    """Screen centres [N,2] and the rasteriser's binning half-extents [N,2] (0: the splat does
+    not reach the image)."""
+    proj = _project_no_grad(means, quats, scales, opacities, viewmat, K, width, height)
+    return proj.means2d, proj.radii

@@ -178,7 +178,9 @@ def _scaffold(images, cameras, depths, cfg: Config) -> tuple[Gaussians, dict]:
         if parts:
             mask &= ~_explained(Gaussians.concat(parts), cam, rgb, cfg)
         observed = prov < Provenance.ANCHOR
-        g = Gaussians.from_pixels(rgb, torch.from_numpy(depths[name]), cam, prov, mask=mask)
+        size, opacity = (cfg.coarse.photo_splat_size, cfg.coarse.photo_splat_opacity) if observed else (1.0, 0.8)
+        g = Gaussians.from_pixels(rgb, torch.from_numpy(depths[name]), cam, prov, mask=mask, size=size,
+                                  opacity=opacity)
         if observed and parts:  # observed splats that hide another observed photo go behind it
             for k, (part, origin) in enumerate(zip(parts, origins)):
                 parts[k], n_moved = push_behind(part, cameras[origin], cam, depths[name], rgb)

@@ -10,7 +10,7 @@ import torch
 
 from ..camera import Camera, trajectory
 from ..optim import Frame
-from ..render import blend_weights, render
+from ..render import blend_weights, footprint_box, render, visible
 from ..splats import Gaussians, Provenance
 
 if TYPE_CHECKING:
@@ -110,11 +110,30 @@ def seen_by(gaussians, cameras: list[Camera], threshold: float, backend=None) ->
     return seen
 
 
+def seen_among(gaussians, which: torch.Tensor, cameras: list[Camera], threshold: float, backend=None) -> torch.Tensor:
+    """``seen_by`` for the Gaussians flagged in ``which`` only (the others hide them or not):
+    a camera none of them reaches costs nothing, and only the crop they reach is rendered."""
+    seen = torch.zeros(len(gaussians), dtype=torch.bool)
+    asked = torch.nonzero(which).squeeze(1)
+    if len(asked) == 0:
+        return seen
+    them, rest = gaussians.select(asked), gaussians.select(~which)
+    for cam in cameras:
+        box = footprint_box(them, cam)
+        if box is None:
+            continue
+        crop = cam.cropped(*box)
+        near = visible(them, crop)
+        w = blend_weights(them.select(near), crop, backend=backend, fixed=rest.select(visible(rest, crop)))
+        seen[asked[near[w > threshold]]] = True
+    return seen
+
+
 def prune_visible_in(gaussians, cameras: list[Camera], which: torch.Tensor, max_weight: float = 0.25, backend=None):
     """Drop the Gaussians flagged in ``which`` that show in any of ``cameras`` (the
     ground-truth views: generated content must not paint over a photo), also those whose
     centre lies outside the photo: their footprint can still reach into it."""
-    drop = which & seen_by(gaussians, cameras, max_weight, backend)
+    drop = seen_among(gaussians, which.to(torch.bool), cameras, max_weight, backend)
     return gaussians.select(~drop), int(drop.sum())
 
 

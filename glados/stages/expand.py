@@ -106,7 +106,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     chosen: list[int] = []
     generated: list[Frame] = []
     history = []
-    alphas = probe_alphas(g, probes, cfg.render_backend)
+    alphas = before_alphas = probe_alphas(g, probes, cfg.render_backend)
     initial = ratios_of(alphas, cfg.cover_alpha, ec.erode)
     ratios = initial
     t0 = time.perf_counter()
@@ -114,6 +114,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         idx = pick_next_view(ratios, chosen, ec.skip_ratio, ec.neighbour_skip)
         if idx is None or ratios[idx] < ec.stop_ratio:
             break
+        t_view, probe_before = time.perf_counter(), float(ratios[idx])
         cam = poses[idx]
         emit.progress(step, ec.max_views, f"view {idx} of the path: {100 * ratios[idx]:.1f}% holes")
         with torch.no_grad():
@@ -138,6 +139,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         # a generated view supervises only what it filled, never what the photos show
         generated.append(Frame(painted, cam, mask=torch.from_numpy(open_), weight=1.0, name=f"path{idx}"))
         sub = emit.sub(step, 1, ec.max_views)
+        n_before = len(g)
         fit_cfg = cfg.fit_config(ec.fit_steps, seed=state.seed + step)
         if ec.local_fit:
             # only the new splats change, fitted in the crop they fill; so only they change the probes
@@ -156,11 +158,15 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
                                            backend=cfg.render_backend)
             alphas = probe_alphas(g, probes, cfg.render_backend)
         emit.preview_gaussians(g, f"expansion view {step + 1} (at most {ec.max_views}): "
-                                  f"+{len(new) - n_pruned:,} splats, {len(g):,} in all")
+                                  f"+{len(g) - n_before:,} splats, {len(g):,} in all")
         emit.preview_image(to_uint8(painted), f"inpainted view {idx}")
         ratios = ratios_of(alphas, cfg.cover_alpha, ec.erode)
         history.append({"pose": idx, "hole_ratio_before": round(float(hole.mean()), 5),
-                        "added": len(new), "pruned_over_photos": n_pruned, "depth_alignment": align, "path_hole_ratio_after": round(float(ratios.mean()), 5)})
+                        "probe_hole_ratio": {"before": round(probe_before, 5), "after": round(float(ratios[idx]), 5)},
+                        "added": len(new),
+                        "pruned_over_photos": n_pruned, "depth_alignment": align,
+                        "path_hole_ratio_after": round(float(ratios.mean()), 5),
+                        "seconds": round(time.perf_counter() - t_view, 2)})
     # consolidate: one more fit in which every path pose asks to be covered, closing the
     # cracks between splats that turning views open (they are too thin to inpaint)
     sub = emit.sub(ec.max_views, 0, ec.max_views)
@@ -168,7 +174,9 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
                progress=lambda s, n, loss: sub.progress(s, n, f"consolidating, loss {loss:.4f}"),
                trainable=made_by(g, "expand"))
     g, _ = prune_visible_in(g, observed_cams, g.provenance == Provenance.generated("expand"), backend=cfg.render_backend)
-    ratios = hole_ratios(g, probes, cfg.cover_alpha, ec.erode, cfg.render_backend)
+    # only expansion splats changed, and coverage is 1 - prod(1 - alpha) in any order
+    ratios = ratios_of(with_added(before_alphas, g.select(made_by(g, "expand")), probes, cfg.render_backend),
+                       cfg.cover_alpha, ec.erode)
     emit.preview_gaussians(g, "expansion consolidated")
     emit.progress(ec.max_views, ec.max_views, "expansion done")
     report = {

@@ -16,6 +16,7 @@ import torch
 
 from ..camera import Camera
 from ..optim import FitConfig, Frame, fit
+from ..render.conventions import NEAR
 from ..splats import Gaussians
 
 __all__ = ["crop_box", "crop_boxes", "reaching_into", "fit_in_crop"]
@@ -51,10 +52,11 @@ def reaching_into(g: Gaussians, cam: Camera) -> torch.Tensor:
     means = g.means.detach().numpy().astype(np.float64)
     uv, z = cam.project(means)
     radius = SIGMAS * g.log_scales.detach().exp().amax(-1).numpy() * max(cam.fx, cam.fy) / np.maximum(z, 1e-9)
+    # a comparison with NaN (a splat on the camera's plane) is false: such a splat is left out
     with np.errstate(invalid="ignore"):
-        inside = ((z > 1e-6) & (uv[:, 0] + radius >= 0) & (uv[:, 0] - radius <= cam.width)
+        inside = ((z > NEAR) & (uv[:, 0] + radius >= 0) & (uv[:, 0] - radius <= cam.width)
                   & (uv[:, 1] + radius >= 0) & (uv[:, 1] - radius <= cam.height))
-    return torch.from_numpy(np.nan_to_num(inside, nan=False).astype(bool))
+    return torch.from_numpy(inside)
 
 
 def crop_boxes(mask: np.ndarray, pad: int = 8, min_size: int = 16, max_boxes: int = 4) -> list[tuple[int, int, int, int]]:
@@ -77,8 +79,8 @@ def crop_boxes(mask: np.ndarray, pad: int = 8, min_size: int = 16, max_boxes: in
 def fit_in_crop(scene: Gaussians, new: Gaussians, camera: Camera, target: torch.Tensor, mask: np.ndarray,
                 cfg: FitConfig, extent: float) -> Gaussians:
     """``new`` fitted to ``target`` [H,W,3] on ``mask`` [H,W] (``camera``'s pixels), in the
-    crops the mask covers (``cfg.steps`` for each, up to four), with the splats of ``scene``
-    that reach into them frozen."""
+    crops the mask covers (up to four, ``cfg.steps`` steps among them), with the splats of
+    ``scene`` that reach into them frozen."""
     boxes = crop_boxes(mask)
     if not boxes or len(new) == 0 or cfg.steps <= 0:
         return new.clone()
@@ -93,7 +95,8 @@ def fit_in_crop(scene: Gaussians, new: Gaussians, camera: Camera, target: torch.
     both = Gaussians.concat([context, new])
     trainable = torch.zeros(len(both), dtype=torch.bool)
     trainable[len(context):] = True
-    # densification would reorder the splats; a few hundred new ones do not need it
-    local = dataclasses.replace(cfg, densify=False, steps=cfg.steps * len(frames))
+    # densification would reorder the splats; a few hundred new ones do not need it. The crops
+    # share the steps (in turn): a fill in four pieces costs what one in a piece does.
+    local = dataclasses.replace(cfg, densify=False, steps=max(cfg.steps, 2 * len(frames)))
     fitted, _ = fit(both, frames, local, trainable=trainable, extent=extent)
     return fitted.select(torch.arange(len(context), len(both)))

@@ -29,10 +29,10 @@ from ..optim import Frame, fit
 from ..render import render_many
 from ..splats import Gaussians
 from ..state import SceneState
-from .common import not_observed, path_cameras, photo_cameras, scene_size, seen_by, supervision
+from .common import not_observed, path_cameras, photo_cameras, scene_size, seen_among, seen_by, supervision
 from .contract import StageSpec
 
-__all__ = ["run", "mcs_views", "rectified_noise", "restore", "SPEC"]
+__all__ = ["run", "mcs_views", "rectified_noise", "restore", "restore_unseen", "SPEC"]
 
 
 def mcs_views(state: SceneState, n: int, long_side: int) -> list[Camera]:
@@ -55,6 +55,21 @@ def restore(fitted: Gaussians, before: Gaussians, which: torch.Tensor) -> Gaussi
                         for k, v in fitted.tensors().items()})
 
 
+def restore_unseen(g: Gaussians, base: Gaussians, free: torch.Tensor, photos: list[Camera], guard: float,
+                   backend=None, rounds: int = 6) -> tuple[Gaussians, int]:
+    """``g`` with every free Gaussian that shows in a photo (blending weights over ``guard``
+    pixels) back at its ``base`` values; a restored one may uncover another behind it, so
+    weigh again until none shows. Returns the scene and how many went back."""
+    back = torch.zeros(len(g), dtype=torch.bool)
+    for _ in range(rounds):
+        now = free & ~back & seen_among(g, free & ~back, photos, guard, backend)
+        if not bool(now.any()):
+            break
+        back |= now
+        g = restore(g, base, now)
+    return g, int(back.sum())
+
+
 def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     mc = cfg.mcs
     if not mc.enabled or mc.n_views < 1:
@@ -62,7 +77,8 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     t0 = time.perf_counter()
     den = priors.denoiser
     views = mcs_views(state, mc.n_views, mc.resolution)
-    check = path_cameras(state, 24)
+    # measured at the size MCS denoises at: a 512-px scene's 24 renders would cost half the stage
+    check = [c.resized(views[0].width, views[0].height) for c in path_cameras(state, 24)]
     before = consistency_error(state.gaussians, check, cfg.render_backend)
     gt = supervision(state, cfg)
     gt_weight = float(mc.gt_weight if mc.gt_weight is not None else mc.n_views)
@@ -92,8 +108,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         g, rep = fit(start, frames, fit_cfg, trainable=free)
         restored = 0
         if seen_before is not None:  # what moved into a photo's view goes back to where it was
-            back = free & seen_by(g, photos, guard, cfg.render_backend)
-            g, restored = restore(g, base, back), int(back.sum())
+            g, restored = restore_unseen(g, base, free, photos, guard, cfg.render_backend)
         with torch.no_grad():
             fused = torch.stack([o.rgb.clamp(0, 1) for o in render_many(g, views, backend=cfg.render_backend)])
         ab = den.alpha_bar(t)

@@ -23,6 +23,7 @@ import numpy as np
 
 from ...geometry.orientation import facing_surfaces
 from ...geometry.panorama import warp_rotation
+from .memo import content_key
 
 __all__ = ["LaidPhotos", "lay_photos", "agreement", "overlap_agreement", "join_roughness", "facing_distance",
            "facing_term"]
@@ -113,7 +114,7 @@ class _Wall:
 def _walls(image: np.ndarray, frame: np.ndarray, K: np.ndarray, memo: dict | None) -> list[_Wall]:
     """The photo's surfaces in its own camera with their colours; a layout only turns them.
     ``memo`` keeps them across the candidates of one scoring (the photos and frames repeat)."""
-    key = (image.shape, hash(image[::7, ::7].tobytes()), frame.tobytes(), K.tobytes())
+    key = (content_key(image), frame.tobytes(), K.tobytes())
     if memo is not None and key in memo:
         return memo[key]
     lab = _lab(image)

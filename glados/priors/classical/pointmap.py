@@ -27,6 +27,7 @@ from ...geometry.panorama import default_K
 from ...geometry.two_view import TwoView, estimate_shared_focal, pixel_rays, rays, relative_geometry
 from ..base import PairPointmaps, PointmapModel
 from .depth import popup_depth
+from .memo import content_key
 
 __all__ = ["ClassicalPointmaps", "asift"]
 
@@ -42,12 +43,6 @@ def asift(image: np.ndarray) -> Features:
     pts = np.array([k.pt for k in kps], np.float64).reshape(-1, 2)
     desc = np.zeros((0, 128), np.float32) if desc is None else desc.astype(np.float32)
     return Features(pts, desc, (gray.shape[1], gray.shape[0]))
-
-
-def _key(arr: np.ndarray) -> tuple:
-    import hashlib
-
-    return (arr.shape, hashlib.sha1(np.ascontiguousarray(arr).tobytes()).hexdigest())
 
 
 class ClassicalPointmaps(PointmapModel):
@@ -84,7 +79,7 @@ class ClassicalPointmaps(PointmapModel):
         (enough for an anchor that carries warped copies of the views); affine-simulated
         SIFT only when that fails, for real pairs seen from very different angles."""
         a, b = to_uint8(image_i), to_uint8(image_j)
-        ki, kj = _key(a), _key(b)
+        ki, kj = content_key(a), content_key(b)
         cache = (ki, kj)
         if cache not in self._pairs:
             kind = "sift"
@@ -183,10 +178,10 @@ class ClassicalPointmaps(PointmapModel):
         return resize_depth(popup_depth(small, Ks), (img.shape[1], img.shape[0]))
 
     def _cached(self, img: np.ndarray, K: np.ndarray) -> np.ndarray | None:
-        return self._depths.get((_key(img), K.tobytes()))
+        return self._depths.get((content_key(img), K.tobytes()))
 
     def _store(self, img: np.ndarray, K: np.ndarray, depth: np.ndarray) -> np.ndarray:
-        self._depths[(_key(img), K.tobytes())] = depth
+        self._depths[(content_key(img), K.tobytes())] = depth
         while len(self._depths) > 8:
             self._depths.popitem(last=False)
         return depth

@@ -1,0 +1,57 @@
+"""The exported scene read the way another program reads it.
+
+``scene.ply`` is read with plyfile and activated by hand (exp of the log-scales, sigmoid of
+the opacity logits, the SH DC term + 0.5), ``cameras.json`` as written (cx, cy with pixel
+centres at +0.5, COLMAP's and gsplat's convention), and the splats rasterised with those
+numbers as they are: no GLADOS reader or camera conversion is on this path. What the photos'
+views show there is what a user of another 3DGS tool sees.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..render import cpu
+
+__all__ = ["read_ply_as_others_do", "render_as_others_do", "photo_views_as_others_see_them"]
+
+SH_C0 = 0.28209479177387814
+
+
+def read_ply_as_others_do(path: Path) -> dict[str, torch.Tensor]:
+    """Activated splats of an INRIA-layout PLY: means, unit quats (wxyz), scales, opacities, rgb."""
+    from plyfile import PlyData
+
+    v = PlyData.read(str(path))["vertex"]
+    col = lambda *names: torch.from_numpy(np.stack([np.asarray(v[n], np.float32) for n in names], -1))  # noqa: E731
+    quats = col("rot_0", "rot_1", "rot_2", "rot_3")
+    return {
+        "means": col("x", "y", "z"),
+        "quats": quats / quats.norm(dim=-1, keepdim=True).clamp_min(1e-12),
+        "scales": col("scale_0", "scale_1", "scale_2").exp(),
+        "opacities": torch.sigmoid(col("opacity")[:, 0]),
+        "rgb": (col("f_dc_0", "f_dc_1", "f_dc_2") * SH_C0 + 0.5).clamp_min(0.0),
+    }
+
+
+def render_as_others_do(splats: dict[str, torch.Tensor], entry: dict) -> torch.Tensor:
+    """[H,W,3] of one cameras.json entry, its K and pose used as written."""
+    c2w = np.eye(4)
+    c2w[:3, :3], c2w[:3, 3] = np.array(entry["rotation"]), np.array(entry["position"])
+    viewmat = torch.from_numpy(np.linalg.inv(c2w)).float()
+    K = torch.tensor([[entry["fx"], 0, entry["cx"]], [0, entry["fy"], entry["cy"]], [0, 0, 1]], dtype=torch.float32)
+    with torch.no_grad():
+        out = cpu.rasterize(splats["means"], splats["quats"], splats["scales"], splats["opacities"], splats["rgb"],
+                            viewmat, K, int(entry["width"]), int(entry["height"]), torch.zeros(3))
+    return out.rgb.clamp(0, 1)
+
+
+def photo_views_as_others_see_them(ply: Path, cameras_json: Path) -> list[tuple[str, torch.Tensor]]:
+    """(file name, render) of the first two entries of cameras.json: the photos, A then B."""
+    splats = read_ply_as_others_do(ply)
+    entries = json.loads(Path(cameras_json).read_text())[:2]
+    return [(e["img_name"], render_as_others_do(splats, e)) for e in entries]
