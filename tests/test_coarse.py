@@ -76,7 +76,9 @@ def test_overlapping_real_pair_uses_the_direct_pair(shared_scenes, tmp_path):
     d = shared_scenes / "tnt_family"
     meta = json.loads((d / "scene.json").read_text())
     va, vb = meta["views"]["view_a"], meta["views"]["view_b"]
-    cfg = load_config("fast")  # the 256-px preset: the 512-px default takes minutes here
+    cfg = load_config("fast")  # the 256-px preset, smaller still: what is tested is where B goes
+    cfg.inputs.scene_long_side = 160
+    cfg.coarse.fit_steps = 80
     session = SessionStore(tmp_path / "s").create(InputSpec(d / "view_a.jpg", np.array(va["K"])),
                                                   InputSpec(d / "view_b.jpg", np.array(vb["K"])), cfg, seed=0)
     pipe = Pipeline(session)

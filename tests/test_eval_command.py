@@ -55,6 +55,10 @@ def test_eval_writes_a_report_with_every_variant_and_its_images(tmp_path, capsys
     assert after["refine"]["holes"] <= after["coarse"]["holes"]
     assert all(math.isfinite(m["consistency"]) for m in after.values())
     assert data["scenes"][0]["observed_colour_change"] < 1e-6
+    # the export, read as another program reads it, shows the photos as the scene does
+    export = data["scenes"][0]["export"]
+    assert abs(export["psnr_view_a"] - full["psnr_view_a"]) < 0.5 and export["intruding_splats"] == 0
+    assert "## The export as another program reads it" in text
     assert "## After each stage" in text
     # images live in a folder named after the report, linked relative to it
     sheet = tmp_path / "docs" / "room-eval" / "room_contact.png"
