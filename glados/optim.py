@@ -299,7 +299,7 @@ def _fit_selective(g0: Gaussians, mask: torch.Tensor, frames: list[Frame], cfg: 
             in_cov = torch.searchsorted(rows, cov_rows)
             alpha = render(part.select(in_cov), cov, bg, backend=cfg.backend, fixed=fixed_for(cov_whole)).alpha
             loss = loss + cfg.coverage_weight * (1.0 - alpha).mean()
-        if cfg.scale_reg > 0 and len(rows):  # a mean over every splat (the others are constants here)
+        if cfg.scale_reg > 0:  # a mean over every splat (the others are constants here)
             loss = loss + cfg.scale_reg * leaves["log_scales"].exp().amax(-1).sum() / len(g0) / extent
         report.losses.append(float(loss.detach()))
         if progress is not None:

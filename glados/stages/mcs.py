@@ -31,6 +31,7 @@ from ..splats import Gaussians
 from ..state import SceneState
 from .common import not_observed, path_cameras, photo_cameras, scene_size, seen_among, seen_by, supervision
 from .contract import StageSpec
+from .photo_guard import MAX_ROUNDS
 
 __all__ = ["run", "mcs_views", "rectified_noise", "restore", "restore_unseen", "SPEC"]
 
@@ -56,13 +57,13 @@ def restore(fitted: Gaussians, before: Gaussians, which: torch.Tensor) -> Gaussi
 
 
 def restore_unseen(g: Gaussians, base: Gaussians, free: torch.Tensor, photos: list[Camera], guard: float,
-                   backend=None, rounds: int = 6) -> tuple[Gaussians, int]:
+                   backend=None, rounds: int = MAX_ROUNDS) -> tuple[Gaussians, int]:
     """``g`` with every free Gaussian that shows in a photo (blending weights over ``guard``
     pixels) back at its ``base`` values; a restored one may uncover another behind it, so
     weigh again until none shows. Returns the scene and how many went back."""
     back = torch.zeros(len(g), dtype=torch.bool)
     for _ in range(rounds):
-        now = free & ~back & seen_among(g, free & ~back, photos, guard, backend)
+        now = seen_among(g, free & ~back, photos, guard, backend)  # flags only the ones asked about
         if not bool(now.any()):
             break
         back |= now
