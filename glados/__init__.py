@@ -4,31 +4,32 @@ The public surface::
 
     from glados import Pipeline, SessionStore, InputSpec, load_config, render, Gaussians, Camera
 
-``Pipeline`` is imported on first use, so that importing any part of the library (the
-stages, the renderer, the config) never pulls in the pipeline that drives them.
+Each name is imported on first use: importing any part of the library (the stages, the
+renderer, the config) never pulls in the pipeline that drives them, and the command line's
+session commands start without torch.
 """
 
 from __future__ import annotations
 
+import importlib
 from typing import TYPE_CHECKING, Any
 
-from .camera import Camera
-from .config import Config
-from .config_files import load_config
-from .render import render
-from .session import InputSpec, Session, SessionStore
-from .splats import Gaussians
-
 if TYPE_CHECKING:
+    from .camera import Camera
+    from .config import Config
+    from .config_files import load_config
     from .pipeline import Pipeline
+    from .render import render
+    from .session import InputSpec, Session, SessionStore
+    from .splats import Gaussians
 
-__all__ = ["Pipeline", "SessionStore", "Session", "InputSpec", "load_config", "Config", "render", "Gaussians",
-           "Camera"]
+_HOMES = {"Pipeline": "pipeline", "SessionStore": "session", "Session": "session", "InputSpec": "session",
+          "load_config": "config_files", "Config": "config", "render": "render", "Gaussians": "splats",
+          "Camera": "camera"}
+__all__ = list(_HOMES)
 
 
 def __getattr__(name: str) -> Any:
-    if name == "Pipeline":
-        from .pipeline import Pipeline
-
-        return Pipeline
-    raise AttributeError(f"module 'glados' has no attribute {name!r}")
+    if name not in _HOMES:
+        raise AttributeError(f"module 'glados' has no attribute {name!r}")
+    return getattr(importlib.import_module(f".{_HOMES[name]}", __name__), name)

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 __all__ = [
     "Camera",
@@ -241,6 +240,8 @@ def interpolate(a: Camera, b: Camera, t: float, *, width: int | None = None, hei
         end = a if t <= 0.0 else b
         return end if (end.width, end.height) == (width, height) else end.resized(width, height)
     centre = (1 - t) * a.center + t * b.center
+    from scipy.spatial.transform import Rotation, Slerp  # 0.8 s to import: only where a path is made
+
     rots = Rotation.from_matrix(np.stack([a.R, b.R]))
     R = Slerp([0.0, 1.0], rots)([t]).as_matrix()[0]
     n = (1 - t) * _normalised_intrinsics(a) + t * _normalised_intrinsics(b)

@@ -331,14 +331,15 @@ def _exit_code(exc: BaseException) -> int:
     from .config import ConfigError
     from .io.images import ImageInputError
     from .io.intrinsics import IntrinsicsError
-    from .pipeline import StageFailed
     from .session import InvalidSessionId, SessionBusyError
+
+    pipeline = sys.modules.get(f"{__package__}.pipeline")  # a stage can only fail once it is imported
 
     if isinstance(exc, (ImageInputError, ConfigError, InvalidSessionId, IntrinsicsError)):
         return EXIT_INPUT
     if isinstance(exc, SessionBusyError):
         return EXIT_BUSY
-    if isinstance(exc, StageFailed):
+    if pipeline is not None and isinstance(exc, pipeline.StageFailed):
         return EXIT_STAGE
     return EXIT_ERROR
 

@@ -12,7 +12,7 @@ import typing
 from dataclasses import dataclass
 from typing import Any
 
-from .optim import FitConfig
+from .fit_config import FitConfig
 from .setting import section, setting
 
 __all__ = [

@@ -15,6 +15,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .adam import Adam
+from .fit_config import FitConfig
 from .camera import Camera
 from .render import render, visible
 from .setting import setting
@@ -44,35 +46,6 @@ class Frame:
             raise ValueError(f"frame {self.name!r}: mask {tuple(self.mask.shape)} does not match camera {H}x{W}")
         if self.weight <= 0:
             raise ValueError("frame weight must be positive")
-
-
-@dataclass
-class FitConfig:
-    steps: int = setting(256, "steps (each stage sets its own)")
-    lr_means: float = setting(1e-4, "learning rate of the means")
-    lr_colour: float = setting(5e-4, "learning rate of the SH colours")
-    lr_scales: float = setting(5e-3, "learning rate of the log-scales")
-    lr_opacity: float = setting(5e-2, "learning rate of the opacity logits")
-    lr_rotation: float = setting(1e-3, "learning rate of the quaternions")
-    lr_means_relative: bool = setting(True, "multiply lr_means by the scene extent (INRIA's habit)")
-    ssim_weight: float = setting(0.2, "weight of 1 - SSIM in the photometric loss")
-    smooth_l1_beta: float = setting(0.01, "beta of the smooth L1 term")
-    scale_reg: float = setting(1e-3, "weight of the mean largest scale / scene extent")
-    background: tuple[float, float, float] = setting((0.0, 0.0, 0.0), "background when not random")
-    # photos are opaque everywhere, and a fixed background lets the fit trade coverage
-    # for brighter colours
-    random_background: bool = setting(True, "a new random background each step")
-    densify: bool = setting(False, "densify and prune with gsplat's default strategy")
-    densify_start: int = setting(50, "first densification step")
-    densify_every: int = setting(50, "densify every this many steps")
-    densify_stop: int = setting(10_000, "last densification step")
-    seed: int = setting(0, "seed of the fit's random backgrounds (each stage sets its own)")
-    backend: str | None = setting(None, "render backend (set from render_backend)")
-    scale_floor: float | None = setting(None, "no axis may shrink below this fraction of its size at the start")
-    coverage_weight: float = setting(0.3, "weight of the coverage loss on the coverage cameras")
-    coverage_every: int = setting(4, "a coverage render every this many steps")
-    crop: int | None = setting(None, "each step fits a random crop of its frame with this long side "
-                                     "(none: the whole frame); the cost of a step follows the crop")
 
 
 @dataclass
@@ -239,20 +212,10 @@ def _step_targets(frames: list[Frame], cfg: FitConfig, coverage: list[Camera] | 
         yield step, frame, cam, image, mask, cov, cov_whole
 
 
-def _adam(param: torch.Tensor, lr: float) -> torch.optim.Adam:
-    """Adam with INRIA's epsilon; the fused kernel where torch has one (5x the plain loop)."""
-    try:
-        return torch.optim.Adam([param], lr=lr, eps=1e-15, fused=True)
-    except (RuntimeError, TypeError):
-        return torch.optim.Adam([param], lr=lr, eps=1e-15)
-
-
-def _coast(params: dict[str, torch.nn.Parameter], optimizers: list[torch.optim.Adam]) -> None:
+def _coast(optimizers: list[Adam]) -> None:
     """A step without gradient: Adam's momentum still moves the splats, as in a dense fit."""
-    for p in params.values():
-        p.grad = torch.zeros_like(p)
     for opt in optimizers:
-        opt.step()
+        opt.step(torch.zeros_like(opt.value))
 
 
 def _fit_selective(g0: Gaussians, mask: torch.Tensor, frames: list[Frame], cfg: FitConfig, lrs: dict[str, float],
@@ -265,9 +228,8 @@ def _fit_selective(g0: Gaussians, mask: torch.Tensor, frames: list[Frame], cfg: 
     frozen, live = g0.select(~mask), g0.select(train_idx)
     if len(live) == 0:
         return g0
-    params = {k: torch.nn.Parameter(getattr(live, k)) for k in lrs}
-    values = {k: p.data for k, p in params.items()}  # Adam updates these in place
-    optimizers = [_adam(params[k], lr) for k, lr in lrs.items()]
+    values = {k: getattr(live, k).detach().clone() for k in lrs}  # Adam updates these in place
+    optimizers = {k: Adam(values[k], lr, eps=1e-15) for k, lr in lrs.items()}  # INRIA's epsilon
     floor = live.log_scales.min(-1).values + (np.log(cfg.scale_floor) if cfg.scale_floor else -1e9)
     frozen_seen: dict[int, Gaussians] = {}  # camera -> the frozen splats it sees (they never move)
 
@@ -287,7 +249,7 @@ def _fit_selective(g0: Gaussians, mask: torch.Tensor, frames: list[Frame], cfg: 
         if cov_rows is not None:
             rows = torch.unique(torch.cat([rows, cov_rows]))
         if len(rows) == 0:  # no trainable splat reaches this frame: its render teaches nothing
-            _coast(params, optimizers)
+            _coast(list(optimizers.values()))
             if progress is not None:
                 progress(step + 1, cfg.steps, report.losses[-1] if report.losses else 0.0)
             continue
@@ -305,16 +267,14 @@ def _fit_selective(g0: Gaussians, mask: torch.Tensor, frames: list[Frame], cfg: 
         if progress is not None:
             progress(step + 1, cfg.steps, report.losses[-1])
         if not loss.requires_grad:
-            _coast(params, optimizers)
+            _coast(list(optimizers.values()))
             continue
         loss.backward()
         for k, leaf in leaves.items():
             grad = torch.zeros_like(values[k])
             if leaf.grad is not None:
                 grad[rows] = leaf.grad
-            params[k].grad = grad
-        for opt in optimizers:
-            opt.step()
+            optimizers[k].step(grad)
         if cfg.scale_floor:
             with torch.no_grad():
                 values["log_scales"].copy_(torch.maximum(values["log_scales"], floor[:, None]))

@@ -32,8 +32,6 @@ import numpy as np
 
 from .camera import Camera
 from .config import Config
-from .io.artefacts import read_field, write_field
-from .io.pixels import from_uint8
 from .io.atomic import atomic_write_text, fsync_dir
 from .io.images import LoadedImage, load_image, read_png, save_png
 from .session_inputs import InputSpec, write_input
@@ -121,6 +119,8 @@ class Session:
 
     # --- inputs --------------------------------------------------------------------
     def input_image(self, key: str):
+        from .io.pixels import from_uint8
+
         return from_uint8(read_png(self.path / self.manifest["inputs"][key]["working"]))
 
     def input_K(self, key: str) -> np.ndarray | None:
@@ -191,6 +191,8 @@ class Session:
         self._require_lock()
         run = f"r{secrets.token_hex(4)}"
         folder = self.path / "stages" / name / run
+        from .io.artefacts import write_field
+
         entries = {f: write_field(kind, folder, f, value) for f, (kind, value) in outputs.items()}
         fsync_dir(folder)
         st = self.stage(name)
@@ -231,6 +233,8 @@ class Session:
         if not st.get("run"):
             return {}
         folder = self.path / "stages" / name / st["run"]
+        from .io.artefacts import read_field
+
         return {f: read_field(folder, entry) for f, entry in st["outputs"].items()}
 
     def read_output(self, name: str, field: str) -> Any:
@@ -238,6 +242,8 @@ class Session:
         st = self.stage(name)
         if not st.get("run") or field not in st.get("outputs", {}):
             return None
+        from .io.artefacts import read_field
+
         return read_field(self.path / "stages" / name / st["run"], st["outputs"][field])
 
     def output_path(self, name: str, field: str) -> Path | None:

@@ -106,6 +106,41 @@ def _upload(page, a: Path, b: Path):
     raise AssertionError("the uploads never reached the server: Start kept asking for both photos")
 
 
+NOTHING_PAINTED = "Nothing is painted"
+
+
+def _paint_and_fill(page):
+    """Stroke across the middle of the editor's picture and press Fill.
+
+    A stroke made before the editor has taken its background can be lost on a slow machine;
+    the app then answers "Nothing is painted" as a user would see it, so paint again."""
+    canvas = page.locator("#editor canvas").first
+    canvas.wait_for()
+    for _ in range(4):
+        page.wait_for_timeout(1000)
+        box = canvas.bounding_box()
+        page.mouse.move(box["x"] + box["width"] * 0.44, box["y"] + box["height"] * 0.5)
+        page.mouse.down()
+        for k in range(12):
+            page.mouse.move(box["x"] + box["width"] * (0.44 + 0.01 * k), box["y"] + box["height"] * 0.52, steps=2)
+        page.mouse.up()
+        toasts = len(page.evaluate(f"() => {_TOASTS}"))
+        page.click("#fill")
+        try:
+            page.wait_for_function(
+                f"""() => document.querySelector('#status').textContent.includes('Filled:')
+                    || {_TOASTS}.length > {toasts}""", timeout=180_000)
+        except Exception as exc:
+            raise AssertionError(f"no fill after 180 s: status={page.locator('#status').inner_text()!r}, "
+                                 f"toasts={page.evaluate(f'() => {_TOASTS}')}") from exc
+        if "Filled:" in page.locator("#status").inner_text():
+            return
+        new = page.evaluate(f"() => {_TOASTS}")[toasts:]
+        if not any(NOTHING_PAINTED in t for t in new):
+            raise AssertionError(f"Fill failed: {new}")
+    raise AssertionError("the strokes never reached the server: Fill kept saying nothing is painted")
+
+
 def _build(page):
     page.click("#build")
     page.wait_for_function(
@@ -256,18 +291,7 @@ def test_the_whole_workflow_in_a_browser(browser, tmp_path):
         page.evaluate("document.querySelector('#viser-frame').style.display='none'")  # one live WebGL view at a time
         # paint on the capture, fill
         page.locator("#status").filter(has_text="Paint over").wait_for(timeout=60_000)
-        canvas = page.locator("#editor canvas").first
-        canvas.wait_for()
-        page.wait_for_timeout(1000)
-        box = canvas.bounding_box()
-        # the picture sits in the middle of the editor's canvas: stroke across its centre
-        page.mouse.move(box["x"] + box["width"] * 0.44, box["y"] + box["height"] * 0.5)
-        page.mouse.down()
-        for k in range(12):
-            page.mouse.move(box["x"] + box["width"] * (0.44 + 0.01 * k), box["y"] + box["height"] * 0.52, steps=2)
-        page.mouse.up()
-        page.click("#fill")
-        page.locator("#status").filter(has_text="Filled:").wait_for(timeout=180_000)
+        _paint_and_fill(page)
         # export and download
         page.click("#export")
         page.wait_for_selector("#download-ply:not([disabled])", timeout=60_000)
@@ -363,11 +387,12 @@ def test_a_bad_upload_shows_a_message_and_leaves_no_session(browser, tmp_path):
 def test_killing_the_server_mid_build_keeps_the_finished_stages(browser, tmp_path):
     a, b = write_pair(tmp_path, 320, 240, seed=131)
     sessions = tmp_path / "sessions"
-    # an expansion long enough to kill it in (polled every 0.2 s) and to open a second page
-    # during its resumed run (the whole-scene fit, not the crop-local one); the session keeps
-    # this config, so the resumed build runs it again: longer would only make the test slower
-    slow = BROWSER_SET + ["--set", "expand.fit_steps=100", "--set", "expand.local_fit=false"]
-    with running_app(sessions, slow) as app:
+    # the expansion waits at a gate that never opens: the server is killed while it waits;
+    # in the resumed build MCS waits at a gate the test opens once a second page is up
+    gated = lambda gates: {"module": "helpers.slow_stages_app",  # noqa: E731
+                           "env": {"GLADOS_TEST_STAGE_GATES": ",".join(f"{k}={v}" for k, v in gates.items())}}
+    release = tmp_path / "open-mcs"
+    with running_app(sessions, BROWSER_SET, **gated({"expand": tmp_path / "never"})) as app:
         ctx, page = _page(browser, app["url"])
         _upload(page, a, b)
         sid = _session_of(page)
@@ -385,7 +410,7 @@ def test_killing_the_server_mid_build_keeps_the_finished_stages(browser, tmp_pat
 
     m = json.loads(manifest.read_text())
     assert m["stages"]["coarse"]["status"] == "done" and m["stages"]["expand"]["status"] == "running"
-    with running_app(sessions, BROWSER_SET) as app:
+    with running_app(sessions, BROWSER_SET, **gated({"mcs": release})) as app:
         url = app["url"] + f"?session={sid}"
         ctx, page = _page(browser, url, viewer=False)
         page.locator("#status").filter(has_text=sid).wait_for(timeout=60_000)
@@ -402,6 +427,7 @@ def test_killing_the_server_mid_build_keeps_the_finished_stages(browser, tmp_pat
         ctx2, page2 = _page(browser, url, viewer=False)
         page2.locator("#status").filter(has_text=sid).wait_for(timeout=60_000)
         opened_mid_build = stages()["refine"]["status"] != "done"
+        release.touch()  # the build goes on
         print(f"second page up {time.time() - t_click:.1f} s after the click; stages "
               f"{ {k: st['status'] for k, st in stages().items()} }")
         done_at: dict[str, float] = {}

@@ -95,6 +95,16 @@ def test_importing_the_stages_does_not_import_the_pipeline():
     assert "glados.stages.coarse" not in loaded  # the stage modules load only when asked for
 
 
+def test_the_session_commands_and_bad_input_start_without_torch(tmp_path):
+    # listing sessions, or being told an input is bad, should not wait seconds for torch
+    code = ("import sys, glados.cli as c; codes = [c.main(['--sessions', sys.argv[1], 'session', 'list']), "
+            "c.main(['run', 'missing.jpg', 'missing.jpg'])]; "
+            "print(codes, [m for m in ('torch', 'scipy.spatial', 'glados.pipeline') if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, check=True,
+                         cwd=ROOT).stdout
+    assert out.strip().splitlines()[-1] == "[0, 3] []"
+
+
 def test_the_library_never_imports_the_front_ends():
     modules = _modules()
     for name, path in modules.items():

@@ -111,3 +111,22 @@ def test_ssim_map_is_kornias():
         assert got.shape == (h, w) and (got - want).abs().max() < 1e-5
         assert 0.1 < float(got.mean()) < 0.9
 
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_the_fits_adam_steps_as_torchs(fused, monkeypatch):
+    from glados.adam import Adam
+
+    if not fused:
+        monkeypatch.delattr(torch, "_fused_adam_")
+    gen = torch.Generator().manual_seed(4)
+    start = torch.randn(50, 3, generator=gen)
+    ours, theirs = start.clone(), torch.nn.Parameter(start.clone())
+    adam, reference = Adam(ours, lr=0.05, eps=1e-15), torch.optim.Adam([theirs], lr=0.05, eps=1e-15)
+    for _ in range(6):
+        grad = torch.randn(50, 3, generator=gen)
+        adam.step(grad)
+        theirs.grad = grad.clone()
+        reference.step()
+    assert not torch.equal(ours, start)
+    assert torch.allclose(ours, theirs.detach(), atol=1e-6)

@@ -79,3 +79,23 @@ def test_plain_sift_pointmaps_never_compute_affine_features(monkeypatch):
     assert plain[2]["features"] == "sift" and not calls
     pm.ClassicalPointmaps().matches(a, b)   # unrelated photos: plain SIFT fails, ASIFT is tried
     assert len(calls) == 2
+
+
+def test_the_bridge_and_the_coarse_stage_describe_each_photo_once(monkeypatch):
+    # the classical bridge matches A with B; the coarse stage's pointmaps match the same photos
+    from glados.priors.classical import pointmap as pm
+    from helpers.images import textured
+
+    calls = []
+    monkeypatch.setattr(pm, "sift", lambda img, *a, **k: calls.append(1) or pm.asift(img))
+    priors = build_priors(preset("test"))
+    a, b = textured(96, 72, seed=303), textured(96, 72, seed=304)
+    priors.anchor.pointmaps.matches(a, b)
+    first = len(calls)
+    priors.pointmap.matches(a, b)
+    assert first == 2 and len(calls) == first
+    assert priors.anchor.pointmaps is not priors.pointmap  # the matches and depths stay each one's own
+    # a pointmap backend of the caller's own lends the classical bridge nothing
+    own = pm.ClassicalPointmaps()
+    borrowed = build_priors(preset("test"), overrides={"pointmap": own}).anchor.pointmaps
+    assert borrowed is not own and borrowed._features is not own._features

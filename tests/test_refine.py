@@ -176,3 +176,13 @@ def test_refine_leaves_observed_content_alone_and_user_masks_stay_local(tmp_path
     assert replay.reports["refine"]["user_masks"][0]["mask"] == info["mask"]
     # with the same seed, so the replay is the scene the user saw after the fill
     assert torch.equal(replay.gaussians.means, after_state.gaussians.means)
+    # a mask painted on a capture four times the scene's size is filled at the scene's size:
+    # no denser than the scene's own splats, and every painted pixel filled
+    big = cam.resized(4 * cam.width, 4 * cam.height)
+    big_mask = np.zeros((big.height, big.width), bool)
+    big_mask[41:119, 81:175] = True  # not on the 4-px grid: partly painted scene pixels count
+    filled_big = pipe.fill_user_mask(big, big_mask).reports["refine"]["user_masks"][-1]
+    assert filled_big["size"] == [cam.width, cam.height]
+    scene_pixels = (29 - 10 + 1) * (43 - 20 + 1)  # rows 10..29, columns 20..43 at the scene's size
+    upscale = pipe.session.config.refine.upscale
+    assert 0 < filled_big["added"] <= upscale ** 2 * scene_pixels

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..adam import Adam
 from .two_view import pixel_rays
 
 __all__ = ["AlignView", "AlignPair", "AlignResult", "global_align", "umeyama"]
@@ -251,8 +252,7 @@ def global_align(
 
     params = [p for p in q + c + log_f + a + g + list(pq.values()) + list(pt.values()) + list(ps.values())
               if p.requires_grad]
-    opt = torch.optim.Adam(params, lr=lr)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda it: max(0.05, 1 - it / max(iters, 1)))
+    optimizers = [Adam(p.data, lr) for p in params]
     fixed_K = [torch.tensor(vw.K, dtype=torch.float64) for vw in views]
 
     def world_points(t):
@@ -278,14 +278,17 @@ def global_align(
 
     losses = []
     for it in range(iters if terms else 0):  # nothing to align without a single confident pair
-        opt.zero_grad()
+        for p, opt in zip(params, optimizers):
+            p.grad = None
+            opt.lr = lr * max(0.05, 1 - it / max(iters, 1))  # linear decay to a twentieth
         rs = residuals()
         num = sum((t["C"] * r).sum() for t, r in zip(terms, rs))
         den = sum(t["C"].sum() for t in terms)
         loss = num / den + 1e-3 * sum((gv**2).mean() for gv in g)
         loss.backward()
-        opt.step()
-        sched.step()
+        for p, opt in zip(params, optimizers):
+            if p.grad is not None:
+                opt.step(p.grad)
         losses.append(float(loss.detach()))
         if progress is not None:
             progress(it + 1, iters)

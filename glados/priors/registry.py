@@ -123,12 +123,12 @@ def _resolve(target: str) -> Callable[..., Any]:
 
 
 # --- small factories that need the config -----------------------------------------------------
-def _classical_anchor(location, options, cfg: Config, manager):
+def _classical_anchor(location, options, cfg: Config, manager, pointmaps=None):
     from .classical.anchor import PanoramicBridge
 
     return PanoramicBridge(gaps=cfg.prior_settings.anchor.gap_fractions, focal_guess=cfg.inputs.focal_guess,
                            min_matches=cfg.prior_settings.pointmap.pair_min_matches,
-                           affine_features=cfg.prior_settings.pointmap.affine_features)
+                           affine_features=cfg.prior_settings.pointmap.affine_features, pointmaps=pointmaps)
 
 
 def _classical_pointmaps(location, options, cfg: Config, manager):
@@ -233,4 +233,13 @@ def build_priors(cfg: Config, manager: ModelManager | None = None, overrides: di
             return factory() if info.plain else factory(location, options, cfg, manager)
 
         makers[role] = make
-    return Priors(makers, dict(cfg.priors))
+    priors = Priors(makers, dict(cfg.priors))
+    classical = [r for r in ("anchor", "pointmap")
+                 if not (overrides and r in overrides) and parse_spec(cfg.priors.get(r, "classical"))[0] == "classical"]
+    if len(classical) == 2:
+        # the bridge matches A with B through classical pointmaps of its own; the coarse stage
+        # then matches the same photos through the pointmap role: they share the features
+        makers["anchor"] = lambda: _classical_anchor(
+            None, {}, cfg, manager,
+            pointmaps=_classical_pointmaps(None, {}, cfg, manager).sharing_features_of(priors.get("pointmap")))
+    return priors

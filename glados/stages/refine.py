@@ -108,12 +108,12 @@ def apply_user_mask(state: SceneState, priors, cfg: Config, g: Gaussians, mask: 
     """One refinement cycle for the view the user painted on: what the mask covers is
     removed (generated content; observed too if asked) and filled anew; only the new
     Gaussians are fitted, so the rest of the scene stays exactly as it was."""
-    cam = mask.camera
     m = np.asarray(mask.mask, bool)
-    if m.shape != (cam.height, cam.width):
-        raise ValueError(f"the mask is {m.shape[1]}x{m.shape[0]}, the view {cam.width}x{cam.height}")
+    if m.shape != (mask.camera.height, mask.camera.width):
+        raise ValueError(f"the mask is {m.shape[1]}x{m.shape[0]}, the view {mask.camera.width}x{mask.camera.height}")
     if not m.any():
         return g, {"mask": mask.id, "removed": 0, "added": 0}
+    cam, m = at_scene_size(mask.camera, m, cfg.inputs.scene_long_side)
     # what shows inside the mask goes
     uv, z = cam.project(g.means.detach().numpy().astype(np.float64))
     u, v = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
@@ -134,7 +134,21 @@ def apply_user_mask(state: SceneState, priors, cfg: Config, g: Gaussians, mask: 
     trainable[len(g):] = True
     frame = Frame(filled[0].image, cam, mask=torch.from_numpy(m), name=f"user:{mask.id}")
     merged, _ = fit(merged, [frame], cfg.fit_config(cfg.refine.fit_steps, seed=seed), trainable=trainable)
-    return merged, {"mask": mask.id, "removed": int(drop.sum()), "added": len(new)}
+    return merged, {"mask": mask.id, "removed": int(drop.sum()), "added": len(new), "size": [cam.width, cam.height]}
+
+
+def at_scene_size(cam: Camera, mask: np.ndarray, long_side: int) -> tuple[Camera, np.ndarray]:
+    """The painted view brought down to the scene's size (never up): a fill made at the
+    size it was painted would add splats denser than the scene's and cost as much more.
+    A scene pixel is filled when any painted pixel falls in it, so no paint is lost."""
+    scale = long_side / max(cam.width, cam.height)
+    if scale >= 1:
+        return cam, mask
+    w, h = max(1, round(cam.width * scale)), max(1, round(cam.height * scale))
+    import cv2
+
+    covered = cv2.resize(mask.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0
+    return cam.resized(w, h), covered
 
 
 def user_mask_seed(refine_seed: int, index: int) -> int:

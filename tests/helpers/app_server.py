@@ -46,11 +46,11 @@ def _free(port: int) -> bool:
 
 @contextmanager
 def running_app(sessions: Path, extra: list[str] | None = None, port: int | None = None,
-                module: str = "app.main") -> Iterator[dict]:
+                module: str = "app.main", env: dict[str, str] | None = None) -> Iterator[dict]:
     port = port or free_port()
     lo, hi = free_range()
     path = os.pathsep.join([str(ROOT), str(ROOT / "tests")])  # tests/ for app variants in helpers
-    env = dict(os.environ, GRADIO_ANALYTICS_ENABLED="False", PYTHONPATH=path, HF_HUB_OFFLINE="1")
+    env = dict(os.environ, GRADIO_ANALYTICS_ENABLED="False", PYTHONPATH=path, HF_HUB_OFFLINE="1", **(env or {}))
     cmd = [sys.executable, "-m", module, "--port", str(port), "--viser-ports", f"{lo}-{hi}",
            "--sessions", str(sessions), *APP_ARGS, *(extra or [])]
     log = open(sessions.parent / f"app-{port}.log", "w")

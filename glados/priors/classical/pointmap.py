@@ -58,6 +58,14 @@ class ClassicalPointmaps(PointmapModel):
         self._pairs: OrderedDict = OrderedDict()
         self._depths: OrderedDict = OrderedDict()  # (image key, K) -> depth worked out for that view
 
+    def sharing_features_of(self, other: "ClassicalPointmaps") -> "ClassicalPointmaps":
+        """Take ``other``'s cache of image features: an image one of them has described is
+        not described again by the other. The matches stay each one's own: the ratio test
+        looks from the first image of a pair, so a pair matched the other way round by
+        someone else would not be the pair this one would have matched."""
+        self._features = other._features
+        return self
+
     # --- caches (six ordered pairs of three images share features and geometry) --------------
     def _feat(self, img: np.ndarray, key, kind: str) -> Features:
         if (key, kind) not in self._features:
