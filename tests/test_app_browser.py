@@ -266,6 +266,9 @@ def test_the_whole_workflow_in_a_browser(browser, tmp_path):
         ctx, page = _page(browser, app["url"])
         _upload(page, a, b)
         sid = _session_of(page)
+        # the 3D view draws with software WebGL, which takes the CPU the build needs: hidden
+        # until the scene is built
+        page.evaluate("document.querySelector('#viser-frame').style.display='none'")
         page.click("#generate")
         thumbs = page.locator("#gallery button.thumbnail-item")
         thumbs.first.wait_for(timeout=180_000)
@@ -278,6 +281,7 @@ def test_the_whole_workflow_in_a_browser(browser, tmp_path):
         page.locator("#status").filter(has_text=f"Anchor {pick} picked").wait_for(timeout=30_000)
         _build(page)
         # the viser viewer shows the splats
+        page.evaluate("document.querySelector('#viser-frame').style.display=''")
         frame = page.frame_locator("#viser-frame")
         frame.locator("canvas").first.wait_for(timeout=60_000)
         shot = None
