@@ -99,6 +99,8 @@ class RefineConfig:
     n_views: int = setting(8, "path views rendered per cycle")
     fit_steps: int = setting(300, "fit steps per cycle")
     upscale: int = setting(2, "filled views are super-resolved by this factor before lifting")
+    stop_ratio: float = setting(0.0, "no more cycles once the path's holes are at most this share "
+                                     "(0: only when none are left)")
 
 
 @dataclass
@@ -226,6 +228,7 @@ def _cpu() -> Config:
     cfg.mcs.start_step = 3         # three denoising steps of 24 fit steps (the fast preset: 4 of 32)
     cfg.mcs.fit_steps = 24
     cfg.refine.upscale = 1         # the views are already at the scene's size
+    cfg.refine.stop_ratio = 0.0005  # as expansion: 0.05 % of the path, pinholes no viewer shows
     return cfg
 
 

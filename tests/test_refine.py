@@ -186,3 +186,20 @@ def test_refine_leaves_observed_content_alone_and_user_masks_stay_local(tmp_path
     scene_pixels = (29 - 10 + 1) * (43 - 20 + 1)  # rows 10..29, columns 20..43 at the scene's size
     upscale = pipe.session.config.refine.upscale
     assert 0 < filled_big["added"] <= upscale ** 2 * scene_pixels
+    # a path whose holes are at most refine.stop_ratio is left as it is: no cycle runs
+    import copy
+    import dataclasses
+
+    from glados.events import Emitter
+    from glados.stages import refine
+
+    g = before_refine.gaussians
+    holed = dataclasses.replace(before_refine, user_masks=[], gaussians=g.select(Provenance.is_observed(g.provenance)))
+    cfg = copy.deepcopy(pipe.session.config)
+    cfg.refine.cycles, cfg.refine.stop_ratio = 1, 1.0
+    kept = refine.run(holed, pipe.priors, cfg, Emitter("refine"))
+    assert [c["stopped"] for c in kept.reports["refine"]["cycles"]] == [True]
+    assert torch.equal(kept.gaussians.means, holed.gaussians.means)
+    cfg.refine.stop_ratio = 0.0
+    ran = refine.run(holed, pipe.priors, cfg, Emitter("refine")).reports["refine"]["cycles"]
+    assert ran[0]["holes_before"] > 0 and not ran[0].get("stopped") and ran[0]["added"] > 0

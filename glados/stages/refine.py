@@ -170,8 +170,9 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         holes = _holes(g, path, rc.hole_alpha, cfg.render_backend)
         ratio = float(np.mean([h.mean() for h in holes]))
         emit.progress(c, len(schedule) + len(state.user_masks), f"cycle {c + 1}: {100 * ratio:.3f}% holes")
-        if ratio == 0.0:
-            cycles.append({"cycle": c + 1, "strength": strength, "holes_before": 0.0, "added": 0, "stopped": True})
+        if ratio <= rc.stop_ratio:  # nothing left that a viewer would show
+            cycles.append({"cycle": c + 1, "strength": strength, "holes_before": round(ratio, 6), "added": 0,
+                           "stopped": True})
             break
         with_holes = [i for i, h in enumerate(holes) if h.any()]
         filled: list[Filled] = []
