@@ -29,9 +29,9 @@ from ..optim import Frame, fit
 from ..render import render_many
 from ..splats import Gaussians
 from ..state import SceneState
-from .common import not_observed, path_cameras, photo_cameras, scene_size, seen_among, seen_by, supervision
+from .common import not_observed, path_cameras, photo_cameras, scene_size, seen_by, supervision
 from .contract import StageSpec
-from .photo_guard import MAX_ROUNDS
+from .photo_guard import until_unseen
 
 __all__ = ["run", "mcs_views", "rectified_noise", "restore", "restore_unseen", "SPEC"]
 
@@ -57,18 +57,17 @@ def restore(fitted: Gaussians, before: Gaussians, which: torch.Tensor) -> Gaussi
 
 
 def restore_unseen(g: Gaussians, base: Gaussians, free: torch.Tensor, photos: list[Camera], guard: float,
-                   backend=None, rounds: int = MAX_ROUNDS) -> tuple[Gaussians, int]:
+                   backend=None) -> tuple[Gaussians, int]:
     """``g`` with every free Gaussian that shows in a photo (blending weights over ``guard``
     pixels) back at its ``base`` values; a restored one may uncover another behind it, so
     weigh again until none shows. Returns the scene and how many went back."""
     back = torch.zeros(len(g), dtype=torch.bool)
-    for _ in range(rounds):
-        now = seen_among(g, free & ~back, photos, guard, backend)  # flags only the ones asked about
-        if not bool(now.any()):
-            break
-        back |= now
-        g = restore(g, base, now)
-    return g, int(back.sum())
+
+    def put_back(g: Gaussians, now: torch.Tensor) -> Gaussians:
+        back.logical_or_(now)  # each goes back once
+        return restore(g, base, now)
+
+    return until_unseen(g, lambda _: free & ~back, photos, guard, put_back, backend)
 
 
 def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:

@@ -10,13 +10,15 @@ paint over the photo).
 
 from __future__ import annotations
 
+from typing import Callable
+
 import torch
 
 from ..camera import Camera
 from ..splats import Gaussians, Provenance
 from .common import seen_among
 
-__all__ = ["guard_photos", "photo_intrusions"]
+__all__ = ["guard_photos", "photo_intrusions", "until_unseen"]
 
 MAX_ROUNDS = 6
 
@@ -27,6 +29,21 @@ def photo_intrusions(gaussians: Gaussians, cameras: list[Camera], bound: float, 
     return seen_among(gaussians, ~Provenance.is_observed(gaussians.provenance), cameras, bound, backend)
 
 
+def until_unseen(gaussians: Gaussians, asked: Callable[[Gaussians], torch.Tensor], cameras: list[Camera],
+                 bound: float, resolve: Callable[[Gaussians, torch.Tensor], Gaussians],
+                 backend=None) -> tuple[Gaussians, int]:
+    """Flag the ``asked`` splats that show in ``cameras`` with blending weights over
+    ``bound`` pixels and ``resolve`` them (remove, restore); what they hid may show now,
+    so weigh again, at most ``MAX_ROUNDS`` times. Returns the scene and how many were resolved."""
+    resolved = 0
+    for _ in range(MAX_ROUNDS):
+        flagged = seen_among(gaussians, asked(gaussians), cameras, bound, backend)
+        if not bool(flagged.any()):
+            break
+        gaussians, resolved = resolve(gaussians, flagged), resolved + int(flagged.sum())
+    return gaussians, resolved
+
+
 def guard_photos(gaussians: Gaussians, cameras: list[Camera], bound: float | None,
                  backend=None) -> tuple[Gaussians, int]:
     """``gaussians`` without the splats ``photo_intrusions`` flags, and how many went
@@ -34,10 +51,5 @@ def guard_photos(gaussians: Gaussians, cameras: list[Camera], bound: float | Non
     the guard weighs again after each removal, until none is over the bound."""
     if bound is None or len(gaussians) == 0:
         return gaussians, 0
-    removed = 0
-    for _ in range(MAX_ROUNDS):  # what the removed splats hid now shows: weigh again
-        drop = photo_intrusions(gaussians, cameras, bound, backend)
-        if not bool(drop.any()):
-            break
-        gaussians, removed = gaussians.select(~drop), removed + int(drop.sum())
-    return gaussians, removed
+    return until_unseen(gaussians, lambda g: ~Provenance.is_observed(g.provenance), cameras, bound,
+                        lambda g, drop: g.select(~drop), backend)
