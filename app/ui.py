@@ -79,6 +79,12 @@ def _status_of(workflow: Workflow, sid: str) -> str:
     return f"Session `{sid}` — {' + '.join(summary['inputs'])} — {stages}"
 
 
+def _building_status(sid: str, message: str) -> str:
+    """The status line while a build runs: which session (a page following someone else's
+    build must still say whose it is), then how far the build is."""
+    return f"Session `{sid}` — building: {message}"
+
+
 def _fail(exc: Exception) -> gr.Error:
     return gr.Error(str(exc), print_exception=False)
 
@@ -185,7 +191,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
             if p.preview is not None:
                 last = p.preview
             yield (_bars(p.fractions, p.message), last if last is not None else gr.skip(),
-                   _status_of(workflow, sid) if p.done or p.error else p.message)
+                   _status_of(workflow, sid) if p.done or p.error else _building_status(sid, p.message))
             if p.error:
                 raise gr.Error(f"The build stopped: {p.error}", print_exception=False)
         push(sid, request)

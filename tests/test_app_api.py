@@ -43,6 +43,9 @@ def test_the_whole_flow_through_the_api(app, tmp_path):
     job = c.submit(sid, api_name="/build_scene")
     outputs = job.outputs() if job.result(timeout=300) is not None else job.outputs()
     assert len(outputs) > 3  # progress streamed
+    # every status line of the build says whose session it is (a page that follows a build
+    # opened from a link would otherwise lose the session id from view until the build ends)
+    assert all(sid in out[2] for out in outputs), [out[2] for out in outputs if sid not in out[2]]
     assert "refine: done" in job.result()[2]
     editor, cam_json, _ = c.predict(sid, 0.5, api_name="/capture_view")
     cam = json.loads(cam_json)

@@ -430,6 +430,8 @@ def test_killing_the_server_mid_build_keeps_the_finished_stages(browser, tmp_pat
         # a second visitor opens the session while it builds: the page follows the build
         ctx2, page2 = _page(browser, url, viewer=False)
         page2.locator("#status").filter(has_text=sid).wait_for(timeout=60_000)
+        # held at the gate, the build cannot end: the page must be following it, session named
+        page2.locator("#status").filter(has_text=f"{sid} — building:").wait_for(timeout=30_000)
         opened_mid_build = stages()["refine"]["status"] != "done"
         release.touch()  # the build goes on
         print(f"second page up {time.time() - t_click:.1f} s after the click; stages "
