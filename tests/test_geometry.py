@@ -124,3 +124,28 @@ def test_rotation_warp_is_exact_for_shared_centres():
     assert seen.all() and np.array_equal(warped, img)
     turned, seen = warp_rotation(img, cam_a.K, np.eye(3), cam_a.K, yaw_matrix(20).T, (80, 60))
     assert 0.2 < seen.mean() < 0.9 and not seen[:, -1].any() and seen[:, 0].all()
+
+
+def test_brute_force_matching_finds_the_neighbours_opencv_finds():
+    """Our matrix-product nearest neighbours against OpenCV's brute-force matcher (an
+    independent implementation): the same nearest, second-nearest distance and way back,
+    and the ratio and mutual tests keep exactly the pairs OpenCV's matches would keep."""
+
+    from glados.geometry.matching import Features, match, nearest_two
+
+    rng = np.random.default_rng(7)
+    # SIFT-like: integer descriptors; a share of b are noisy copies of a, so matches exist
+    a = rng.integers(0, 120, (3000, 128)).astype(np.float32)
+    b = np.concatenate([a[:1500] + rng.integers(-6, 7, (1500, 128)), rng.integers(0, 120, (2100, 128))])
+    b = b.astype(np.float32)[rng.permutation(3600)]
+    nearest, d1, d2, back = nearest_two(a, b, chunk=700)  # chunked: the way back spans chunks
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(a, b, k=2)
+    assert np.array_equal(nearest, [m.trainIdx for m, _ in knn])
+    assert np.allclose(d1, [m.distance for m, _ in knn], rtol=1e-4, atol=1e-2)
+    assert np.allclose(d2, [n.distance for _, n in knn], rtol=1e-4, atol=1e-2)
+    assert np.array_equal(back, [m.trainIdx for m in cv2.BFMatcher(cv2.NORM_L2).match(b, a)])
+    fa = Features(rng.random((3000, 2)) * 100, a, (100, 100))
+    fb = Features(rng.random((3600, 2)) * 100, b, (100, 100))
+    pa, pb = match(fa, fb, ratio=0.8, mutual=True)
+    want = [(m.queryIdx, m.trainIdx) for m, n in knn if m.distance < 0.8 * n.distance and back[m.trainIdx] == m.queryIdx]
+    assert 1000 < len(pa) == len(want) and np.array_equal(pb, fb.points[[j for _, j in want]])
