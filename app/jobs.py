@@ -1,15 +1,17 @@
 """Builds that outlive the page that started them, and pages that follow them.
 
-A build runs in its own thread and writes what it has reached into its job: the stages'
-fractions, the last message, the newest preview image and scene. Any number of pages
-follow a job (the tab that pressed "Build scene", a reload, a second tab, the recent
-sessions list): each gets every change as it happens, from where the job is now, so a
-page that comes late starts at the current state instead of at zero.
+Builds wait in one queue and run one at a time on the registry's worker thread (the
+machine has one worker: the CPU, or one GPU). A job writes what it has reached: its place
+in the queue, the stages' fractions, the last message, the newest preview image and scene.
+Any number of pages follow a job (the tab that pressed "Build scene", a reload, a second
+tab, the recent sessions list): each gets every change as it happens, from where the job
+is now, so a page that comes late starts at the current state instead of at zero.
 """
 
 from __future__ import annotations
 
 import threading
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
 
@@ -17,7 +19,11 @@ import numpy as np
 
 from glados.events import Event
 
-__all__ = ["BuildProgress", "BuildJob", "JobRegistry"]
+__all__ = ["BuildProgress", "BuildJob", "JobRegistry", "QueueFull"]
+
+
+class QueueFull(RuntimeError):
+    """More builds wait than the queue takes."""
 
 
 @dataclass
@@ -32,13 +38,15 @@ class BuildProgress:
     done: bool = False
     error: str | None = None
     home: Any = None   # view A's camera, once the scene has one
+    ahead: int | None = None  # builds before this one in the queue; None once it runs
 
 
 @dataclass
 class BuildJob:
     session_id: str
     fractions: dict[str, float]
-    message: str = "starting"
+    message: str = "waiting in the queue"
+    ahead: int | None = 0
     preview: np.ndarray | None = None
     gaussians: Any = None
     home: Any = None
@@ -49,7 +57,20 @@ class BuildJob:
     gaussians_version: int = 0
     _cond: threading.Condition = field(default_factory=threading.Condition)
 
-    # --- written by the build's thread -----------------------------------------------------
+    # --- written by the registry and the build's thread --------------------------------------
+    def wait_behind(self, ahead: int) -> None:
+        with self._cond:
+            if self.ahead != ahead:
+                self.ahead, self.message = ahead, f"waiting in the queue ({ahead} ahead)"
+                self.version += 1
+                self._cond.notify_all()
+
+    def begin(self) -> None:
+        with self._cond:
+            self.ahead, self.message = None, "starting"
+            self.version += 1
+            self._cond.notify_all()
+
     def on_event(self, ev: Event) -> None:
         with self._cond:
             if ev.stage in self.fractions:
@@ -69,7 +90,7 @@ class BuildJob:
 
     def finish(self, error: str | None) -> None:
         with self._cond:
-            self.finished, self.error = True, error
+            self.finished, self.error, self.ahead = True, error, None
             self.message = error or "the scene is built"
             # the finished scene is in the session; a job kept for late pages holds no splats
             self.gaussians = self.preview = None
@@ -90,7 +111,7 @@ class BuildJob:
                     preview=self.preview if self.preview_version > seen_preview else None,
                     gaussians=self.gaussians if self.gaussians_version > seen_gaussians else None,
                     done=self.finished and self.error is None, error=self.error if self.finished else None,
-                    home=self.home)
+                    home=self.home, ahead=self.ahead)
                 seen_preview, seen_gaussians = self.preview_version, self.gaussians_version
                 finished = self.finished
             yield p
@@ -99,35 +120,67 @@ class BuildJob:
 
 
 class JobRegistry:
-    """The running build of each session (one at a time per session)."""
+    """Each session's build (one at a time per session), waiting in one queue for the one
+    worker. ``worker_lock`` is held while a build runs: other heavy work of the process
+    (the bridge, a fill, a video) takes it too, so it never runs beside a build."""
 
-    def __init__(self) -> None:
+    def __init__(self, max_waiting: int | None = None) -> None:
+        self.max_waiting = max_waiting
+        self.worker_lock = threading.Lock()
         self._jobs: dict[str, BuildJob] = {}
+        self._waiting: deque[tuple[BuildJob, Callable]] = deque()
+        self._busy = False
         self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
+        self._worker: threading.Thread | None = None
 
     def running(self, session_id: str) -> BuildJob | None:
+        """The session's job while it waits or runs."""
         with self._lock:
             job = self._jobs.get(session_id)
             return job if job is not None and not job.finished else None
 
     def start(self, session_id: str, fractions: dict[str, float],
               work: Callable[[Callable[[Event], None]], None]) -> BuildJob:
-        """The session's running job, or a new one running ``work(on_event)`` in a thread."""
+        """The session's job if it waits or runs; else a new one, queued to run
+        ``work(on_event)`` (raises QueueFull when ``max_waiting`` builds already wait)."""
         with self._lock:
             job = self._jobs.get(session_id)
             if job is not None and not job.finished:
                 return job
+            if self.max_waiting is not None and len(self._waiting) >= self.max_waiting:
+                raise QueueFull(f"the queue is full: {len(self._waiting)} builds are waiting; try again in a few minutes")
             job = BuildJob(session_id, dict(fractions))
             self._jobs[session_id] = job
+            self._waiting.append((job, work))
+            self._tell_places()
+            if self._worker is None:
+                self._worker = threading.Thread(target=self._work_forever, daemon=True, name="build-worker")
+                self._worker.start()
+            self._wake.notify()
+        return job
 
-        def run() -> None:
+    def _tell_places(self) -> None:  # (holds self._lock)
+        for k, (job, _) in enumerate(self._waiting):
+            job.wait_behind(k + int(self._busy))
+
+    def _work_forever(self) -> None:
+        while True:
+            with self._lock:
+                while not self._waiting:
+                    self._wake.wait()
+                job, work = self._waiting.popleft()
+                self._busy = True
+                self._tell_places()
             error = None
             try:
-                work(job.on_event)
+                with self.worker_lock:
+                    job.begin()
+                    work(job.on_event)
             except Exception as exc:  # reported to the pages, and kept in the manifest
                 error = str(exc) or type(exc).__name__
             finally:
                 job.finish(error)
-
-        threading.Thread(target=run, daemon=True, name=f"build-{session_id}").start()
-        return job
+                with self._lock:
+                    self._busy = False
+                    self._tell_places()

@@ -19,7 +19,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--preset", default="cpu")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--prior", action="append", default=[], metavar="ROLE=BACKEND[:PATH]")
-    p.add_argument("--queue-size", type=int, default=16, help="jobs that may wait for the one worker")
+    p.add_argument("--queue-size", type=int, default=16, help="builds (and other requests) that may wait for the one worker")
     p.add_argument("--share", action="store_true", help="open a public Gradio share link (off by default)")
     p.add_argument("--max-upload-mb", type=float, default=50.0,
                    help="largest file a visitor may upload, in MB (refused before it is decoded)")
@@ -39,10 +39,14 @@ def make_app(args: argparse.Namespace):
     pool = ViewerPool(host=args.host, ports=range(lo, hi + 1))
     root = Path(args.sessions).resolve()
     root.mkdir(parents=True, exist_ok=True)
-    workflow = Workflow(SessionStore(root), preset=args.preset, overrides=args.set, priors=args.prior)
+    workflow = Workflow(SessionStore(root), preset=args.preset, overrides=args.set, priors=args.prior,
+                        queue_size=args.queue_size)
     workflow.config  # fail now on a bad --set or --prior, not at the first click
     demo = build_ui(workflow, pool)
     demo.queue(max_size=args.queue_size, default_concurrency_limit=1)
+    resumed = workflow.resume_requested_builds()  # builds the last run had taken on, before it stopped
+    if resumed:
+        print(f"glados-app: queued again the builds of {len(resumed)} session(s): {', '.join(resumed)}", flush=True)
     return demo, pool, root
 
 

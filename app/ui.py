@@ -19,7 +19,7 @@ from glados.session import InvalidSessionId, SessionBusyError, SessionError, Sta
 
 from .layout_map import beside_map, layout_reading
 from .viewer import VIEWER_BACKGROUND, ViewerPool, long_side_size
-from .workflow import BUILD_STAGES, EXAMPLES, Workflow
+from .workflow import BUILD_STAGES, EXAMPLES, QueueFull, Workflow
 
 __all__ = ["build_ui"]
 
@@ -79,9 +79,13 @@ def _status_of(workflow: Workflow, sid: str) -> str:
     return f"Session `{sid}` — {' + '.join(summary['inputs'])} — {stages}"
 
 
-def _building_status(sid: str, message: str) -> str:
-    """The status line while a build runs: which session (a page following someone else's
-    build must still say whose it is), then how far the build is."""
+def _building_status(sid: str, message: str, ahead: int | None = None) -> str:
+    """The status line while a build waits or runs: which session (a page following a build
+    it opened from a link must still say whose it is), then its place or how far it is."""
+    if ahead == 0:
+        return f"Session `{sid}` — next in the queue"
+    if ahead is not None:
+        return f"Session `{sid}` — waiting in the queue: {ahead} build{'s' if ahead != 1 else ''} ahead"
     return f"Session `{sid}` — building: {message}"
 
 
@@ -191,7 +195,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
             if p.preview is not None:
                 last = p.preview
             yield (_bars(p.fractions, p.message), last if last is not None else gr.skip(),
-                   _status_of(workflow, sid) if p.done or p.error else _building_status(sid, p.message))
+                   _status_of(workflow, sid) if p.done or p.error else _building_status(sid, p.message, p.ahead))
             if p.error:
                 raise gr.Error(f"The build stopped: {p.error}", print_exception=False)
         push(sid, request)
@@ -201,7 +205,11 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         s = workflow.open(sid)
         if s.status("bridge") != StageStatus.DONE:
             raise gr.Error("Generate the anchors first (stage 1).", print_exception=False)
-        yield from _stream(sid, request, workflow.build(sid))
+        try:
+            job = workflow.enqueue(sid)
+        except QueueFull as exc:
+            raise _fail(exc) from None
+        yield from _stream(sid, request, job.follow())
 
     def follow_build(sid: str, request: gr.Request):
         """A page opened on a session whose build runs follows it to the end (a reload, a
@@ -364,7 +372,10 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         regen.click(regenerate, [session_id, prompt], [gallery, scores, prompt, status], api_name="regenerate", **gpu)
         gallery.select(select_anchor, [session_id], [scores, status], api_visibility="private")
         gr.api(choose_anchor, api_name="choose_anchor")
-        build.click(build_scene, [session_id], [progress, preview, status], api_name="build_scene", **gpu)
+        # the click only queues the build (the registry runs builds one at a time, beside
+        # nothing else heavy) and follows it: it holds no slot of the page's own queue
+        build.click(build_scene, [session_id], [progress, preview, status], api_name="build_scene",
+                    concurrency_limit=None)
         prov.change(toggle_provenance, [session_id, prov], [legend], api_visibility="private")
         capture.click(capture_view, [session_id, path_position], [editor, camera_json, status], api_name="capture_view")
         fill.click(fill_mask, [session_id, editor, camera_json], [status, preview], api_name="fill", **gpu)

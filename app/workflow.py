@@ -5,9 +5,9 @@ The UI module turns these calls into panels and events; tests can drive them dir
 
 from __future__ import annotations
 
+import datetime as _dt
 import threading
 from collections import OrderedDict
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -16,7 +16,6 @@ import torch
 
 from glados.camera import Camera, interpolate
 from glados.config_files import load_config
-from glados.events import Event
 from glados.export import export_scene, latest_gaussians_path, zip_session
 from glados.io.pixels import to_uint8
 from glados.io.ply import read_ply
@@ -25,13 +24,18 @@ from glados.render import render
 from glados.session import InputSpec, Session, SessionStore, StageStatus
 from glados.stages import STAGES
 
-from .jobs import BuildProgress, JobRegistry
+from glados.io.atomic import atomic_write_text
 
-__all__ = ["Workflow", "BuildProgress", "EXAMPLES"]  # BuildProgress: from .jobs
+from .jobs import BuildJob, BuildProgress, JobRegistry, QueueFull
+
+__all__ = ["Workflow", "BuildProgress", "QueueFull", "EXAMPLES"]  # BuildProgress, QueueFull: from .jobs
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "static" / "examples"
 BUILD_STAGES = STAGES[1:]  # what "Build scene" runs: every stage after the bridge
 SCENE_CACHE_SIZE = 8  # scenes of the most recently viewed sessions kept in memory
+# in a session's folder while its build waits or runs: a server that restarts finds the
+# builds it had taken on and queues them again, in the order they were asked for
+BUILD_REQUEST = "build-requested"
 
 
 def _layouts(layouts, n: int) -> list[dict | None] | None:
@@ -43,7 +47,7 @@ def _layouts(layouts, n: int) -> list[dict | None] | None:
 
 class Workflow:
     def __init__(self, store: SessionStore, preset: str = "cpu", overrides: list[str] | None = None,
-                 priors: list[str] | None = None):
+                 priors: list[str] | None = None, queue_size: int | None = None):
         self.store = store
         self.preset = preset
         self.overrides = overrides or []
@@ -52,7 +56,7 @@ class Workflow:
         self._priors_lock = threading.Lock()
         self._scenes: OrderedDict[str, tuple] = OrderedDict()  # session id -> (file key, gaussians, cameras)
         self._scenes_lock = threading.Lock()
-        self.jobs = JobRegistry()  # builds run here, not in the page that asked for them
+        self.jobs = JobRegistry(max_waiting=queue_size)  # builds run here, not in the page that asked for them
 
     # --- priors are shared by every session of the process (models load once) --------------
     @property
@@ -102,7 +106,8 @@ class Workflow:
                 s.set_choice("prompt", prompt.strip())
             if new_seed:
                 s.set_choice("bridge_seed", int(s.choices.get("bridge_seed", 0)) + 1)
-        state = pipe.run_stage("bridge")
+        with self.jobs.worker_lock:  # never beside a build
+            state = pipe.run_stage("bridge")
         return self.candidates(session_id) if state else None
 
     def candidates(self, session_id: str) -> dict[str, Any] | None:
@@ -134,17 +139,52 @@ class Workflow:
         s = self.open(session_id)
         return {n: (1.0 if s.status(n) == StageStatus.DONE else 0.0) for n in BUILD_STAGES}
 
-    def build(self, session_id: str) -> Iterator[BuildProgress]:
-        """Run every stage after the bridge that is not done; progress as it happens. The
-        build runs on if the caller stops listening; a build of this session that is already
-        running is followed, not started twice."""
+    def enqueue(self, session_id: str) -> BuildJob:
+        """The session's build of every stage after the bridge that is not done, queued (or
+        the one that already waits or runs); pages follow it with ``job.follow()``, and it
+        runs on when they stop listening. Its request
+        stays in the session's folder until it ends, so a restart takes it on again
+        (raises QueueFull when the queue is full)."""
         s = self.open(session_id)
+        request = s.path / BUILD_REQUEST
+        if not request.exists():
+            atomic_write_text(request, _dt.datetime.now(_dt.timezone.utc).isoformat() + "\n")
 
         def work(on_event) -> None:  # only a build that starts makes a pipeline
-            self.pipeline(s, on_event=on_event).run_all()
+            try:
+                self.pipeline(s, on_event=on_event).run_all()
+            except Exception:  # a failed build ended too: it is not retried at every restart
+                request.unlink(missing_ok=True)
+                raise
+            request.unlink(missing_ok=True)  # (a process that dies mid-build leaves it)
 
-        job = self.jobs.start(session_id, self.stage_fractions(session_id), work)
-        yield from job.follow()
+        try:
+            return self.jobs.start(session_id, self.stage_fractions(session_id), work)
+        except QueueFull:
+            if self.jobs.running(session_id) is None:
+                request.unlink(missing_ok=True)
+            raise
+
+    def resume_requested_builds(self) -> list[str]:
+        """Queue again the builds this sessions folder says were waiting or running when the
+        server stopped, oldest request first; the ids queued."""
+        requests = []
+        for path in self.store.root.glob(f"*/{BUILD_REQUEST}"):
+            try:
+                requests.append((path.read_text().strip(), path.parent.name))
+            except OSError:
+                continue
+        queued = []
+        for _, sid in sorted(requests):
+            if not self.store.exists(sid) or self.open(sid).status("bridge") != StageStatus.DONE:
+                (self.store.root / sid / BUILD_REQUEST).unlink(missing_ok=True)
+                continue
+            try:
+                self.enqueue(sid)
+            except QueueFull:
+                break  # the rest keep their requests for the next start
+            queued.append(sid)
+        return queued
 
     def follow(self, session_id: str) -> Iterator[BuildProgress]:
         """The running build of the session from where it is now (nothing when none runs)."""
@@ -192,13 +232,18 @@ class Workflow:
 
     def fill(self, session_id: str, camera: Camera, mask: np.ndarray):
         s = self.open(session_id)
-        state = self.pipeline(s).fill_user_mask(camera, mask)
+        with self.jobs.worker_lock:  # never beside a build
+            state = self.pipeline(s).fill_user_mask(camera, mask)
         return state.gaussians, state.reports.get("refine", {}).get("user_masks", [])[-1:]
 
     def export(self, session_id: str, video: bool = False) -> dict[str, Path]:
         s = self.open(session_id)
         out = s.path / "exports"
-        paths = export_scene(s, out, video=video)
+        if video:  # rendering 200 poses is heavy work: never beside a build
+            with self.jobs.worker_lock:
+                paths = export_scene(s, out, video=True)
+        else:
+            paths = export_scene(s, out, video=False)
         paths.pop("stage", None)
         if not video:
             paths["zip"] = zip_session(s, out / f"glados-session-{s.id}.zip")

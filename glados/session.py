@@ -8,6 +8,7 @@ Layout of ``<root>/<id>/``::
     stages/<stage>/<run>/    each finished run of a stage, as plain files
     choices/                 user-painted masks
     .lock                    flock'ed by the process running the session
+    build-requested          (written by the app) a build waits or runs: a restart takes it on
 
 A stage's files go into a fresh ``<run>`` folder; only when they are all on disk does
 the manifest point at it, so a process killed at any moment leaves the session at its

@@ -47,3 +47,89 @@ def test_scene_cache_keeps_only_the_recent_sessions(tmp_path):
         wf.scene(s.id)
         ids.append(s.id)
     assert list(wf._scenes) == ids[-SCENE_CACHE_SIZE:]
+
+
+class _ServerDied(BaseException):
+    """Ends a build's thread the way a killed process ends it: no ``except Exception`` sees it."""
+
+
+def _bridged_session(store: SessionStore, tmp_path, seed: int):
+    cfg = preset("test")
+    cfg.inputs.working_long_side = 64
+    folder = tmp_path / f"photos{seed}"
+    folder.mkdir()
+    s = store.create(*write_pair(folder, 96, 64, seed=seed), cfg, seed=seed)
+    Pipeline(s, stages=fake_stages(), priors=object()).run_stage("bridge")
+    return s
+
+
+class _FakeBuildWorkflow(Workflow):
+    """The real workflow and job queue; a build runs the fake stages through ``run_build(
+    session id, run_all)``, which may hold it, count it or end it."""
+
+    def __init__(self, store, run_build, **kw):
+        super().__init__(store, preset="test", **kw)
+        self.run_build = run_build
+
+    def pipeline(self, session, on_event=None):
+        pipe = Pipeline(session, stages=fake_stages(), priors=object(), on_event=on_event)
+        run_all = pipe.run_all
+        pipe.run_all = lambda: self.run_build(session.id, run_all)
+        return pipe
+
+
+def test_builds_taken_on_before_a_restart_run_after_it_in_the_order_asked(tmp_path, monkeypatch):
+    import threading
+
+    from app.workflow import BUILD_REQUEST, QueueFull
+    from glados.session import StageStatus
+
+    store = SessionStore(tmp_path / "sessions")
+    sids = [_bridged_session(store, tmp_path, seed=40 + k).id for k in range(4)]
+    # the first server: one build running (held), two waiting, a fourth refused (queue of 2)
+    hold, started = threading.Event(), threading.Event()
+
+    def then_die(sid, run_all):
+        started.set()
+        hold.wait(30)
+        raise _ServerDied
+
+    monkeypatch.setattr(threading, "excepthook", lambda args: None)  # the dying build's thread
+    first = _FakeBuildWorkflow(store, then_die, queue_size=2)
+    jobs = [first.enqueue(sid) for sid in sids[:3]]
+    assert started.wait(30)
+    assert [job.ahead for job in jobs] == [None, 1, 2]  # the one running, then the places in the queue
+    assert first.jobs.worker_lock.locked()  # the bridge, a fill or a video would wait for it
+    assert first.enqueue(sids[1]) is jobs[1]  # asked again: the same job, not a second one
+    try:
+        first.enqueue(sids[3])
+        raise AssertionError("a full queue took a build")
+    except QueueFull as exc:
+        assert "full" in str(exc)
+    requested = sorted(p.parent.name for p in store.root.glob(f"*/{BUILD_REQUEST}"))
+    assert requested == sorted(sids[:3])  # the refused one left no request
+    hold.set()  # the server dies mid-build: its queue is gone, the requests are not
+    # the next server takes them on, oldest first, one at a time
+    ran, at_once, running = [], [], [0]
+
+    def counted(sid, run_all):
+        running[0] += 1
+        at_once.append(running[0])
+        ran.append(sid)
+        try:
+            return run_all()
+        finally:
+            running[0] -= 1
+
+    second = _FakeBuildWorkflow(store, counted)
+    assert second.resume_requested_builds() == sids[:3]
+    for sid in sids[:3]:
+        job = second.jobs.running(sid)
+        if job is not None:
+            assert list(job.follow())[-1].done
+    assert ran == sids[:3] and max(at_once) == 1
+    for sid in sids[:3]:
+        s = store.open(sid)
+        assert all(s.status(n) == StageStatus.DONE for n in ("coarse", "expand", "mcs", "refine"))
+    assert not list(store.root.glob(f"*/{BUILD_REQUEST}"))  # built: nothing left to take on
+    assert second.resume_requested_builds() == []
