@@ -11,13 +11,14 @@ from PIL import Image
 
 from glados.io.ply import read_ply
 
-from helpers.app_server import AFFINE_FEATURES, running_app
+from helpers.app_server import AFFINE_FEATURES, running_app, showing_log
 from helpers.images import textured, write, write_pair
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-BROWSER_SET = ["--set", "inputs.scene_long_side=64"]  # small scenes: software WebGL is slow
+SCENE_SIDE = 64  # small scenes: software WebGL is slow
+BROWSER_SET = ["--set", f"inputs.scene_long_side={SCENE_SIDE}"]
 EXAMPLE = Path(__file__).resolve().parents[1] / "static" / "examples" / "tum_office_desk"
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -44,6 +45,15 @@ NOTICES_JS = """(() => { if (!location.search.includes('hideViserLogo')) return;
     const m = text.match(/loading [0-9,]+ splats/);
     if (m && !window.__gladosSeen.includes(m[0])) window.__gladosSeen.push(m[0]);
   }).observe(document, {subtree: true, childList: true, characterData: true}); })();"""
+
+
+@pytest.fixture(scope="module")
+def shared_app(tmp_path_factory):
+    """One app for the tests that need nothing special of it, as a booth runs one for
+    every visitor (each of its own starts costs seconds of imports)."""
+    root = tmp_path_factory.mktemp("shared-app")
+    with running_app(root / "sessions", BROWSER_SET + AFFINE_FEATURES) as app:
+        yield app
 
 
 @pytest.fixture(autouse=True)
@@ -236,6 +246,39 @@ def _check_layout_gallery(page, thumbs, session) -> int:
     return next((i for i in placed if i != judge), placed[0])
 
 
+def _check_fill_is_where_painted(session, before, scene_long_side: int, camera_json: str) -> None:
+    """The mask the server recorded is the stroke, on the captured camera; a render from that
+    camera after "Fill" changed only there (one scene pixel of splat footprint around it), and
+    left no hole in it."""
+    import json
+
+    import cv2
+    import torch
+
+    from glados.camera import Camera
+    from glados.export import latest_gaussians_path
+    from glados.render import render
+
+    session.reload()
+    _, cam, mask = session.user_masks()[-1]
+    assert cam.to_dict() == Camera.from_dict(json.loads(camera_json)).to_dict()  # the capture's camera
+    ys, xs = np.nonzero(mask)
+    # the stroke ran across the middle of the picture (x 44-55 %, y 50-52 %)
+    assert abs(xs.mean() / cam.width - 0.495) < 0.08 and abs(ys.mean() / cam.height - 0.51) < 0.08, \
+        (xs.mean() / cam.width, ys.mean() / cam.height)
+    after = read_ply(latest_gaussians_path(session)[0])
+    with torch.no_grad():
+        r0, r1 = render(before, cam), render(after, cam)
+    changed = ((r1.rgb - r0.rgb).abs().amax(-1) > 0.05).numpy()
+    reach = int(np.ceil(1.5 * max(cam.width, cam.height) / scene_long_side))  # capture pixels per scene pixel
+    near = cv2.dilate(mask.astype(np.uint8), np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)) > 0
+    print(f"fill: {int(changed.sum())} pixels changed, {int((changed & ~near).sum())} of them away from the paint; "
+          f"alpha in the paint {float(r1.alpha.numpy()[mask].min()):.2f} at least")
+    assert changed[mask].mean() > 0.3, changed[mask].mean()       # the painted region was filled anew
+    assert not (changed & ~near).any()                             # and nothing else changed
+    assert (r1.alpha.numpy()[mask] >= 0.5).all()                   # no hole left in it
+
+
 def _check_export_places_b(app, sid, layouts, pick) -> None:
     """The scene built from the picked candidate puts B where its layout says (cameras.json)."""
     from app.layout_map import layout_reading, normalise_layout
@@ -255,14 +298,14 @@ def _check_export_places_b(app, sid, layouts, pick) -> None:
     assert err < 15.0, (err, others, R_rel.round(3).tolist(), np.round(want, 3).tolist())
 
 
-def test_the_whole_workflow_in_a_browser(browser, tmp_path):
+def test_the_whole_workflow_in_a_browser(browser, shared_app, tmp_path):
     # Upload, candidates with their layouts ("where is view B?"), pick a layout, build, view,
     # capture, paint, fill, export (B placed as the picked layout says), download, reload.
     # The bundled example's photos: a built place, so the layouts are vanishing-point turns.
     from glados.session import SessionStore
 
     a, b = EXAMPLE / "view_a.jpg", EXAMPLE / "view_b.jpg"
-    with running_app(tmp_path / "sessions", BROWSER_SET + AFFINE_FEATURES) as app:
+    with showing_log(shared_app) as app:
         ctx, page = _page(browser, app["url"])
         _upload(page, a, b)
         sid = _session_of(page)
@@ -295,7 +338,12 @@ def test_the_whole_workflow_in_a_browser(browser, tmp_path):
         page.evaluate("document.querySelector('#viser-frame').style.display='none'")  # one live WebGL view at a time
         # paint on the capture, fill
         page.locator("#status").filter(has_text="Paint over").wait_for(timeout=60_000)
+        from glados.export import latest_gaussians_path
+
+        session = SessionStore(app["sessions"]).open(sid)
+        before_fill = read_ply(latest_gaussians_path(session)[0])
         _paint_and_fill(page)
+        _check_fill_is_where_painted(session, before_fill, SCENE_SIDE, page.locator("#camera-json textarea").input_value())
         # export and download
         page.click("#export")
         page.wait_for_selector("#download-ply:not([disabled])", timeout=60_000)
@@ -314,8 +362,6 @@ def test_the_whole_workflow_in_a_browser(browser, tmp_path):
         assert page.locator("#gallery button.thumbnail-item").count() == 3
         assert all(v >= 0.999 for v in _bars(page).values()), _bars(page)  # finished stages at 100 %
         # the reopened viewer says it is loading the scene until its splats arrive
-        from glados.export import latest_gaussians_path
-
         n = len(read_ply(latest_gaussians_path(SessionStore(app["sessions"]).open(sid))[0]))
         viser = page.locator("#viser-frame").element_handle(timeout=60_000).content_frame()
         viser.wait_for_function("() => (window.__gladosSeen || []).length > 0", timeout=60_000)
@@ -324,12 +370,12 @@ def test_the_whole_workflow_in_a_browser(browser, tmp_path):
         ctx.close()
 
 
-def test_two_visitors_never_share_a_session(browser, tmp_path):
+def test_two_visitors_never_share_a_session(browser, shared_app, tmp_path):
     pairs = []
     for k in (0, 1):
         pairs.append((write(tmp_path / f"a{k}.png", textured(320, 240, seed=110 + 2 * k), format="PNG"),
                       write(tmp_path / f"b{k}.png", textured(320, 240, seed=111 + 2 * k), format="PNG")))
-    with running_app(tmp_path / "sessions", BROWSER_SET) as app:
+    with showing_log(shared_app) as app:
         (c1, p1), (c2, p2) = _page(browser, app["url"]), _page(browser, app["url"])
         _upload(p1, *pairs[0])
         _upload(p2, *pairs[1])
@@ -367,12 +413,13 @@ def test_photos_uploaded_while_the_page_still_loads_are_kept(browser, tmp_path):
         ctx.close()
 
 
-def test_a_bad_upload_shows_a_message_and_leaves_no_session(browser, tmp_path):
+def test_a_bad_upload_shows_a_message_and_leaves_no_session(browser, shared_app, tmp_path):
     good = write(tmp_path / "good.png", textured(200, 150, seed=120), format="PNG")
     bad = tmp_path / "broken.png"
     raw = good.read_bytes()
     bad.write_bytes(raw[: len(raw) // 4])
-    with running_app(tmp_path / "sessions", BROWSER_SET) as app:
+    with showing_log(shared_app) as app:
+        before = set(app["sessions"].iterdir())
         ctx, page = _page(browser, app["url"])
         page.set_input_files("#view-a input[type=file]", str(good))
         page.locator("#view-a img").first.wait_for(timeout=30_000)
@@ -384,11 +431,11 @@ def test_a_bad_upload_shows_a_message_and_leaves_no_session(browser, tmp_path):
         toast.first.wait_for(timeout=30_000)
         assert "Traceback" not in toast.first.inner_text()
         assert "session=" not in page.url
-        assert list((app["sessions"]).iterdir()) == []
+        assert set(app["sessions"].iterdir()) == before
         ctx.close()
 
 
-def test_killing_the_server_mid_build_keeps_the_finished_stages(browser, tmp_path):
+def test_killing_the_server_mid_build_keeps_the_finished_stages_and_a_restart_ends_the_build(browser, tmp_path):
     a, b = write_pair(tmp_path, 320, 240, seed=131)
     sessions = tmp_path / "sessions"
     # the expansion waits at a gate that never opens: the server is killed while it waits;
@@ -414,27 +461,23 @@ def test_killing_the_server_mid_build_keeps_the_finished_stages(browser, tmp_pat
 
     m = json.loads(manifest.read_text())
     assert m["stages"]["coarse"]["status"] == "done" and m["stages"]["expand"]["status"] == "running"
+    assert (sessions / sid / "build-requested").is_file()  # the build the server had taken on
     with running_app(sessions, BROWSER_SET, **gated({"mcs": release})) as app:
+        t_up = time.time()
         url = app["url"] + f"?session={sid}"
         ctx, page = _page(browser, url, viewer=False)
-        page.locator("#status").filter(has_text=sid).wait_for(timeout=60_000)
-        assert "coarse: done" in page.locator("#status").inner_text()
+        # the restarted server took the build on again by itself (held at the MCS gate, it
+        # cannot end): a page opened on the session follows it, the session named
+        page.locator("#status").filter(has_text=f"{sid} — building:").wait_for(timeout=60_000)
         bars = _bars(page)
         assert bars["coarse"] >= 0.999 and bars["refine"] == 0, bars  # what is done shows as done
-        page.click("#build")
-        t_click = time.time()
         stages = lambda: json.loads(manifest.read_text())["stages"]  # noqa: E731
-        deadline = time.time() + 120
-        while time.time() < deadline and not any(st["status"] == "running" for st in stages().values()):
-            time.sleep(0.2)
-        # a second visitor opens the session while it builds: the page follows the build
+        # a second visitor opens the session while it builds: that page follows the build too
         ctx2, page2 = _page(browser, url, viewer=False)
-        page2.locator("#status").filter(has_text=sid).wait_for(timeout=60_000)
-        # held at the gate, the build cannot end: the page must be following it, session named
-        page2.locator("#status").filter(has_text=f"{sid} — building:").wait_for(timeout=30_000)
+        page2.locator("#status").filter(has_text=f"{sid} — building:").wait_for(timeout=60_000)
         opened_mid_build = stages()["refine"]["status"] != "done"
         release.touch()  # the build goes on
-        print(f"second page up {time.time() - t_click:.1f} s after the click; stages "
+        print(f"second page up {time.time() - t_up:.1f} s after the restart; stages "
               f"{ {k: st['status'] for k, st in stages().items()} }")
         done_at: dict[str, float] = {}
         deadline = time.time() + 300
@@ -448,6 +491,7 @@ def test_killing_the_server_mid_build_keeps_the_finished_stages(browser, tmp_pat
         assert set(done_at) == {"first", "second"}, (done_at, _bars(page2), page2.locator("#status").inner_text())
         assert abs(done_at["second"] - done_at["first"]) < 5.0, done_at
         assert all(st["status"] == "done" for st in stages().values())
+        assert not (sessions / sid / "build-requested").exists()  # built: nothing to take on at the next start
         ctx2.close()
         ctx.close()
 

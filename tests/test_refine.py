@@ -162,6 +162,14 @@ def test_refine_leaves_observed_content_alone_and_user_masks_stay_local(tmp_path
     assert int(removed.sum()) == info["removed"]
     changed = [after_state.gaussians.select(new), state.gaussians.select(removed)]
     with torch.no_grad():
+        # the painted view changes where it was painted, within a pixel of splat footprint,
+        # and the painted region has no hole left
+        r0, r1 = render(state.gaussians, cam), render(after_state.gaussians, cam)
+        redrawn = ((r1.rgb - r0.rgb).abs().amax(-1) > 0.05).numpy()
+        near = np.zeros_like(mask)
+        near[9:31, 19:45] = True
+        assert not (redrawn & ~near).any() and redrawn[mask].mean() > 0.5
+        assert (r1.alpha.numpy()[mask] >= 0.5).all()
         for i, c in enumerate(path):
             if i == 6:
                 continue

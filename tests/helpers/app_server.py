@@ -45,6 +45,19 @@ def _free(port: int) -> bool:
 
 
 @contextmanager
+def showing_log(app: dict) -> Iterator[dict]:
+    """``app``, and on a failure inside, its own log printed (pytest shows a failing test's
+    stdout: it says what the server saw). For tests that share one app from a fixture."""
+    try:
+        yield app
+    except BaseException:
+        app["log"].flush()
+        path = app["sessions"].parent / f"app-{app['port']}.log"
+        print(f"--- app log (port {app['port']}) ---\n{path.read_text()[-4000:]}")
+        raise
+
+
+@contextmanager
 def running_app(sessions: Path, extra: list[str] | None = None, port: int | None = None,
                 module: str = "app.main", env: dict[str, str] | None = None) -> Iterator[dict]:
     port = port or free_port()
@@ -68,13 +81,12 @@ def running_app(sessions: Path, extra: list[str] | None = None, port: int | None
             except OSError:
                 time.sleep(0.25)
         else:
-            raise RuntimeError("the app did not answer in 90 s")
-        yield {"url": url, "proc": proc, "port": port, "startup_s": time.perf_counter() - t0, "sessions": sessions}
-    except BaseException:
-        # pytest shows a failing test's stdout: the app's own log says what the server saw
-        log.flush()
-        print(f"--- app log (port {port}) ---\n{(sessions.parent / f'app-{port}.log').read_text()[-4000:]}")
-        raise
+            log.flush()
+            raise RuntimeError(f"the app did not answer in 90 s: {(sessions.parent / f'app-{port}.log').read_text()[-2000:]}")
+        info = {"url": url, "proc": proc, "port": port, "startup_s": time.perf_counter() - t0,
+                "sessions": sessions, "log": log}
+        with showing_log(info):
+            yield info
     finally:
         if proc.poll() is None:
             proc.terminate()
