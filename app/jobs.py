@@ -61,7 +61,9 @@ class BuildJob:
     def wait_behind(self, ahead: int) -> None:
         with self._cond:
             if self.ahead != ahead:
-                self.ahead, self.message = ahead, f"waiting in the queue ({ahead} ahead)"
+                self.ahead = ahead
+                self.message = (f"waiting in the queue: {ahead} build{'s' if ahead != 1 else ''} ahead" if ahead
+                                else "next in the queue")
                 self.version += 1
                 self._cond.notify_all()
 
@@ -149,7 +151,8 @@ class JobRegistry:
             if job is not None and not job.finished:
                 return job
             if self.max_waiting is not None and len(self._waiting) >= self.max_waiting:
-                raise QueueFull(f"the queue is full: {len(self._waiting)} builds are waiting; try again in a few minutes")
+                raise QueueFull(f"the queue is full: {len(self._waiting)} builds are waiting; "
+                                "try again in a few minutes")
             job = BuildJob(session_id, dict(fractions))
             self._jobs[session_id] = job
             self._waiting.append((job, work))

@@ -19,7 +19,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--preset", default="cpu")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--prior", action="append", default=[], metavar="ROLE=BACKEND[:PATH]")
-    p.add_argument("--queue-size", type=int, default=16, help="builds (and other requests) that may wait for the one worker")
+    p.add_argument("--queue-size", type=int, default=16,
+                   help="builds (and other requests) that may wait for the one worker")
     p.add_argument("--share", action="store_true", help="open a public Gradio share link (off by default)")
     p.add_argument("--max-upload-mb", type=float, default=50.0,
                    help="largest file a visitor may upload, in MB (refused before it is decoded)")

@@ -81,12 +81,9 @@ def _status_of(workflow: Workflow, sid: str) -> str:
 
 def _building_status(sid: str, message: str, ahead: int | None = None) -> str:
     """The status line while a build waits or runs: which session (a page following a build
-    it opened from a link must still say whose it is), then its place or how far it is."""
-    if ahead == 0:
-        return f"Session `{sid}` — next in the queue"
-    if ahead is not None:
-        return f"Session `{sid}` — waiting in the queue: {ahead} build{'s' if ahead != 1 else ''} ahead"
-    return f"Session `{sid}` — building: {message}"
+    it opened from a link must still say whose it is), then its place (the job's message
+    while ``ahead`` is set) or how far it is."""
+    return f"Session `{sid}` — {message}" if ahead is not None else f"Session `{sid}` — building: {message}"
 
 
 def _fail(exc: Exception) -> gr.Error:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import datetime as _dt
 import threading
 from collections import OrderedDict
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -17,14 +18,13 @@ import torch
 from glados.camera import Camera, interpolate
 from glados.config_files import load_config
 from glados.export import export_scene, latest_gaussians_path, zip_session
+from glados.io.atomic import atomic_write_text
 from glados.io.pixels import to_uint8
 from glados.io.ply import read_ply
 from glados.pipeline import Pipeline
 from glados.render import render
 from glados.session import InputSpec, Session, SessionStore, StageStatus
 from glados.stages import STAGES
-
-from glados.io.atomic import atomic_write_text
 
 from .jobs import BuildJob, BuildProgress, JobRegistry, QueueFull
 
@@ -142,9 +142,8 @@ class Workflow:
     def enqueue(self, session_id: str) -> BuildJob:
         """The session's build of every stage after the bridge that is not done, queued (or
         the one that already waits or runs); pages follow it with ``job.follow()``, and it
-        runs on when they stop listening. Its request
-        stays in the session's folder until it ends, so a restart takes it on again
-        (raises QueueFull when the queue is full)."""
+        runs on when they stop listening. Its request stays in the session's folder until it
+        ends, so a restart takes it on again (raises QueueFull when the queue is full)."""
         s = self.open(session_id)
         request = s.path / BUILD_REQUEST
         if not request.exists():
@@ -239,11 +238,8 @@ class Workflow:
     def export(self, session_id: str, video: bool = False) -> dict[str, Path]:
         s = self.open(session_id)
         out = s.path / "exports"
-        if video:  # rendering 200 poses is heavy work: never beside a build
-            with self.jobs.worker_lock:
-                paths = export_scene(s, out, video=True)
-        else:
-            paths = export_scene(s, out, video=False)
+        with self.jobs.worker_lock if video else nullcontext():  # 200 poses to render: never beside a build
+            paths = export_scene(s, out, video=video)
         paths.pop("stage", None)
         if not video:
             paths["zip"] = zip_session(s, out / f"glados-session-{s.id}.zip")

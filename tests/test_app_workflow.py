@@ -10,14 +10,19 @@ from helpers.fake_stages import fake_stages
 from helpers.images import write_pair
 
 
-def _built_session(store: SessionStore, tmp_path, seed: int):
+def _session(store: SessionStore, tmp_path, seed: int):
+    """A new session of two made-up photos, and its pipeline of the fake stages."""
     cfg = preset("test")
     cfg.prior_settings.pointmap.affine_features = False  # made-up photos: plain SIFT matches them
     cfg.inputs.working_long_side = 64
     folder = tmp_path / f"photos{seed}"
     folder.mkdir()
     s = store.create(*write_pair(folder, 96, 64, seed=seed), cfg, seed=seed)
-    pipe = Pipeline(s, stages=fake_stages(), priors=object())
+    return s, Pipeline(s, stages=fake_stages(), priors=object())
+
+
+def _built_session(store: SessionStore, tmp_path, seed: int):
+    s, pipe = _session(store, tmp_path, seed)
     pipe.run_all()
     return s, pipe
 
@@ -53,16 +58,6 @@ class _ServerDied(BaseException):
     """Ends a build's thread the way a killed process ends it: no ``except Exception`` sees it."""
 
 
-def _bridged_session(store: SessionStore, tmp_path, seed: int):
-    cfg = preset("test")
-    cfg.inputs.working_long_side = 64
-    folder = tmp_path / f"photos{seed}"
-    folder.mkdir()
-    s = store.create(*write_pair(folder, 96, 64, seed=seed), cfg, seed=seed)
-    Pipeline(s, stages=fake_stages(), priors=object()).run_stage("bridge")
-    return s
-
-
 class _FakeBuildWorkflow(Workflow):
     """The real workflow and job queue; a build runs the fake stages through ``run_build(
     session id, run_all)``, which may hold it, count it or end it."""
@@ -85,7 +80,11 @@ def test_builds_taken_on_before_a_restart_run_after_it_in_the_order_asked(tmp_pa
     from glados.session import StageStatus
 
     store = SessionStore(tmp_path / "sessions")
-    sids = [_bridged_session(store, tmp_path, seed=40 + k).id for k in range(4)]
+    sids = []
+    for k in range(4):
+        s, pipe = _session(store, tmp_path, seed=40 + k)
+        pipe.run_stage("bridge")
+        sids.append(s.id)
     # the first server: one build running (held), two waiting, a fourth refused (queue of 2)
     hold, started = threading.Event(), threading.Event()
 
@@ -99,6 +98,8 @@ def test_builds_taken_on_before_a_restart_run_after_it_in_the_order_asked(tmp_pa
     jobs = [first.enqueue(sid) for sid in sids[:3]]
     assert started.wait(30)
     assert [job.ahead for job in jobs] == [None, 1, 2]  # the one running, then the places in the queue
+    assert [job.message for job in jobs[1:]] == ["waiting in the queue: 1 build ahead",
+                                                 "waiting in the queue: 2 builds ahead"]  # what the pages show
     assert first.jobs.worker_lock.locked()  # the bridge, a fill or a video would wait for it
     assert first.enqueue(sids[1]) is jobs[1]  # asked again: the same job, not a second one
     try:

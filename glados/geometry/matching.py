@@ -67,7 +67,8 @@ def nearest_two(desc_a: np.ndarray, desc_b: np.ndarray, chunk: int = 2048
     nearest's index, and for each row of ``desc_b`` the index of its nearest in ``desc_a``
     (the way back, for a mutual check) from the same distances. About 3x OpenCV's
     BFMatcher on two cores, with the same neighbours."""
-    A, B = torch.from_numpy(np.ascontiguousarray(desc_a, np.float32)), torch.from_numpy(np.ascontiguousarray(desc_b, np.float32))
+    A = torch.from_numpy(np.ascontiguousarray(desc_a, np.float32))
+    B = torch.from_numpy(np.ascontiguousarray(desc_b, np.float32))
     bb, BT = (B * B).sum(1), B.T.contiguous()
     nearest = np.empty(len(A), np.int64)
     d1, d2 = np.empty(len(A), np.float32), np.empty(len(A), np.float32)

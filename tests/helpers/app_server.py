@@ -52,8 +52,7 @@ def showing_log(app: dict) -> Iterator[dict]:
         yield app
     except BaseException:
         app["log"].flush()
-        path = app["sessions"].parent / f"app-{app['port']}.log"
-        print(f"--- app log (port {app['port']}) ---\n{path.read_text()[-4000:]}")
+        print(f"--- app log (port {app['port']}) ---\n{app['log_path'].read_text()[-4000:]}")
         raise
 
 
@@ -66,7 +65,8 @@ def running_app(sessions: Path, extra: list[str] | None = None, port: int | None
     env = dict(os.environ, GRADIO_ANALYTICS_ENABLED="False", PYTHONPATH=path, HF_HUB_OFFLINE="1", **(env or {}))
     cmd = [sys.executable, "-m", module, "--port", str(port), "--viser-ports", f"{lo}-{hi}",
            "--sessions", str(sessions), *APP_ARGS, *(extra or [])]
-    log = open(sessions.parent / f"app-{port}.log", "w")
+    log_path = sessions.parent / f"app-{port}.log"
+    log = open(log_path, "w")
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}/"
@@ -74,7 +74,7 @@ def running_app(sessions: Path, extra: list[str] | None = None, port: int | None
         deadline = time.time() + 90
         while time.time() < deadline:
             if proc.poll() is not None:
-                raise RuntimeError(f"the app exited: {(sessions.parent / f'app-{port}.log').read_text()[-2000:]}")
+                raise RuntimeError(f"the app exited: {log_path.read_text()[-2000:]}")
             try:
                 if urllib.request.urlopen(url, timeout=2).status == 200:
                     break
@@ -82,9 +82,9 @@ def running_app(sessions: Path, extra: list[str] | None = None, port: int | None
                 time.sleep(0.25)
         else:
             log.flush()
-            raise RuntimeError(f"the app did not answer in 90 s: {(sessions.parent / f'app-{port}.log').read_text()[-2000:]}")
+            raise RuntimeError(f"the app did not answer in 90 s: {log_path.read_text()[-2000:]}")
         info = {"url": url, "proc": proc, "port": port, "startup_s": time.perf_counter() - t0,
-                "sessions": sessions, "log": log}
+                "sessions": sessions, "log": log, "log_path": log_path}
         with showing_log(info):
             yield info
     finally:

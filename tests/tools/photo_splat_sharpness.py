@@ -38,8 +38,9 @@ def main(scene: str = "tnt_family", steps: int = 60) -> None:
     views = json.loads((folder / "scene.json").read_text())["views"]
     cfg = load_config("cpu")
     cfg.coarse.fit_steps = 0  # the scaffold as built
-    spec = lambda k: InputSpec(next(folder.glob(f"{k}.*")), np.array(views[k]["K"]) if "K" in views[k] else None)  # noqa: E731
-    session = SessionStore(Path(tempfile.mkdtemp()) / "s").create(spec("view_a"), spec("view_b"), cfg, seed=0)
+    specs = [InputSpec(next(folder.glob(f"{k}.*")), np.array(views[k]["K"]) if "K" in views[k] else None)
+             for k in ("view_a", "view_b")]
+    session = SessionStore(Path(tempfile.mkdtemp()) / "s").create(*specs, cfg, seed=0)
     pipe = Pipeline(session)
     pipe.run_stage("bridge")
     state = pipe.run_stage("coarse")
