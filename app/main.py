@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import threading
 from pathlib import Path
 
 STATIC = Path(__file__).resolve().parents[1] / "static"
@@ -24,7 +25,41 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--share", action="store_true", help="open a public Gradio share link (off by default)")
     p.add_argument("--max-upload-mb", type=float, default=50.0,
                    help="largest file a visitor may upload, in MB (refused before it is decoded)")
+    p.add_argument("--keep-days", type=float, default=7.0,
+                   help="sessions nobody has written for this many days are removed (0: keep forever)")
+    p.add_argument("--max-sessions-gb", type=float, default=20.0,
+                   help="then the oldest sessions go until the sessions folder is within this size (0: no limit)")
+    p.add_argument("--prune-every-min", type=float, default=60.0,
+                   help="how often the sessions folder is pruned (also once at start)")
     return p.parse_args(argv)
+
+
+def _retention_policy(args: argparse.Namespace):
+    from glados.retention import RetentionPolicy
+
+    return RetentionPolicy(args.keep_days * 86400 if args.keep_days > 0 else None,
+                           int(args.max_sessions_gb * 1e9) if args.max_sessions_gb > 0 else None)
+
+
+def start_pruning(root: Path, policy, every_s: float) -> threading.Event:
+    """Prune now and every ``every_s`` seconds on a daemon thread; set the event to stop.
+    Running and queued sessions are never touched (glados.retention)."""
+    from glados.retention import prune_sessions
+
+    stop = threading.Event()
+
+    def loop() -> None:
+        while not stop.is_set():
+            try:
+                result = prune_sessions(root, policy)
+                if result.removed or result.over_limit:
+                    print(f"glados-app: pruned the sessions folder: {result.describe()}", flush=True)
+            except Exception as exc:  # a full or read-only disk must not stop the app
+                print(f"glados-app: pruning the sessions folder failed: {exc}", file=sys.stderr, flush=True)
+            stop.wait(every_s)
+
+    threading.Thread(target=loop, name="glados-prune", daemon=True).start()
+    return stop
 
 
 def make_app(args: argparse.Namespace):
@@ -45,6 +80,9 @@ def make_app(args: argparse.Namespace):
     workflow.config  # fail now on a bad --set or --prior, not at the first click
     demo = build_ui(workflow, pool)
     demo.queue(max_size=args.queue_size, default_concurrency_limit=1)
+    policy = _retention_policy(args)
+    if policy.max_age_s is not None or policy.max_total_bytes is not None:
+        start_pruning(root, policy, max(1.0, args.prune_every_min * 60))
     resumed = workflow.resume_requested_builds()  # builds the last run had taken on, before it stopped
     if resumed:
         print(f"glados-app: queued again the builds of {len(resumed)} session(s): {', '.join(resumed)}", flush=True)

@@ -23,7 +23,7 @@ from glados.io.pixels import to_uint8
 from glados.io.ply import read_ply
 from glados.pipeline import Pipeline
 from glados.render import render
-from glados.session import InputSpec, Session, SessionStore, StageStatus
+from glados.session import BUILD_REQUEST, InputSpec, Session, SessionStore, StageStatus
 from glados.stages import STAGES
 
 from .jobs import BuildJob, BuildProgress, JobRegistry, QueueFull
@@ -33,9 +33,6 @@ __all__ = ["Workflow", "BuildProgress", "QueueFull", "EXAMPLES"]  # BuildProgres
 EXAMPLES = Path(__file__).resolve().parents[1] / "static" / "examples"
 BUILD_STAGES = STAGES[1:]  # what "Build scene" runs: every stage after the bridge
 SCENE_CACHE_SIZE = 8  # scenes of the most recently viewed sessions kept in memory
-# in a session's folder while its build waits or runs: a server that restarts finds the
-# builds it had taken on and queues them again, in the order they were asked for
-BUILD_REQUEST = "build-requested"
 
 
 def _layouts(layouts, n: int) -> list[dict | None] | None:

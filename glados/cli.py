@@ -127,10 +127,31 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _prune(root: Path, args: argparse.Namespace) -> int:
+    from .retention import RetentionPolicy, parse_age, parse_size, prune_sessions
+
+    if args.older_than is None and args.max_total is None:
+        print("glados session prune: say what to remove: --older-than AGE and/or --max-total SIZE", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        policy = RetentionPolicy(None if args.older_than is None else parse_age(args.older_than),
+                                 None if args.max_total is None else parse_size(args.max_total))
+    except ValueError as exc:
+        print(f"glados session prune: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    result = prune_sessions(root, policy, dry_run=args.dry_run)
+    for sid in result.removed:
+        print(f"{'would remove' if args.dry_run else 'removed'} {sid}")
+    print(("dry run: " if args.dry_run else "") + result.describe())
+    return EXIT_OK
+
+
 def _cmd_session(args: argparse.Namespace) -> int:
     from .session import SessionStore
 
     store = SessionStore(_sessions_root(args))
+    if args.action == "prune":
+        return _prune(store.root, args)
     if args.action == "list":
         rows = store.list()
         if not rows:
@@ -277,10 +298,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(r)
     r.set_defaults(func=_cmd_run)
 
-    s = sub.add_parser("session", help="list, show, resume or delete sessions")
-    s.add_argument("action", choices=["list", "show", "resume", "delete"])
+    s = sub.add_parser("session", help="list, show, resume, delete or prune sessions")
+    s.add_argument("action", choices=["list", "show", "resume", "delete", "prune"])
     s.add_argument("id", nargs="?")
     s.add_argument("-o", "--output", help="resume: export here afterwards")
+    s.add_argument("--older-than", metavar="AGE", help="prune: remove sessions not written for this long (7d, 12h)")
+    s.add_argument("--max-total", metavar="SIZE", help="prune: then remove the oldest until the folder is "
+                                                         "within this size (20GB, 500MB)")
+    s.add_argument("--dry-run", action="store_true", help="prune: only say what would go")
     s.add_argument("-q", "--quiet", action="store_true")
     s.set_defaults(func=_cmd_session)
 

@@ -45,6 +45,8 @@ __all__ = [
 
 MANIFEST_VERSION = 1
 _ID_RE = re.compile(r"^[A-Za-z0-9_-]{22}$")
+# in a session's folder while the app has a build of it waiting or running (see the layout above)
+BUILD_REQUEST = "build-requested"
 
 
 class StageStatus:
