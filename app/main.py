@@ -15,7 +15,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="glados-app", description="GLADOS in the browser.")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default: this machine only)")
     p.add_argument("--port", type=int, default=7860, help="Gradio port")
-    p.add_argument("--viser-ports", default="8100-8163", help="port range for the per-tab 3D viewers")
+    p.add_argument("--viser-ports", default="8100-8163",
+                   help="port range on 127.0.0.1 for the per-tab 3D viewers (reached through the app's own port)")
     p.add_argument("--sessions", default=os.environ.get("GLADOS_SESSIONS", "sessions"), help="sessions folder")
     p.add_argument("--preset", default="cpu")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
@@ -72,7 +73,7 @@ def make_app(args: argparse.Namespace):
     from .workflow import Workflow
 
     lo, hi = (int(x) for x in args.viser_ports.split("-"))
-    pool = ViewerPool(host=args.host, ports=range(lo, hi + 1))
+    pool = ViewerPool(host="127.0.0.1", ports=range(lo, hi + 1))  # never exposed: see viewer_proxy
     root = Path(args.sessions).resolve()
     root.mkdir(parents=True, exist_ok=True)
     workflow = Workflow(SessionStore(root), preset=args.preset, overrides=args.set, priors=args.prior,
@@ -96,10 +97,15 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # one clear line for a bad setting
         print(f"glados-app: error: {exc}", file=sys.stderr)
         return 3
+    from .viewer_proxy import add_viewer_routes
+
     try:
         demo.launch(server_name=args.host, server_port=args.port, share=args.share, allowed_paths=[str(root)],
                     css_paths=[str(STATIC / "app.css")], favicon_path=str(STATIC / "icon.svg"), ssr_mode=False,
-                    show_error=True, footer_links=["api"], max_file_size=int(args.max_upload_mb * 1024 * 1024))
+                    show_error=True, footer_links=["api"], max_file_size=int(args.max_upload_mb * 1024 * 1024),
+                    prevent_thread_lock=True)
+        add_viewer_routes(demo.server_app, pool.port_of)
+        demo.block_thread()
     finally:
         pool.release_all()
     return 0

@@ -19,6 +19,7 @@ from glados.session import InvalidSessionId, SessionBusyError, SessionError, Sta
 
 from .layout_map import beside_map, layout_reading
 from .viewer import VIEWER_BACKGROUND, ViewerPool, long_side_size
+from .viewer_proxy import VIEWER_PREFIX
 from .workflow import BUILD_STAGES, EXAMPLES, QueueFull, Workflow
 
 __all__ = ["build_ui"]
@@ -95,10 +96,8 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         if request is None:
             return ""
         viewer = pool.get(request.session_hash)
-        host = (request.headers.get("host") or "127.0.0.1").split(":")[0]
-        if host.startswith("["):  # IPv6 literal
-            host = request.headers.get("host").rsplit(":", 1)[0]
-        return (f'<iframe id="viser-frame" src="http://{host}:{viewer.port}/?hideViserLogo" '
+        # through the app's own origin (app/viewer_proxy.py): the viser port is not reachable
+        return (f'<iframe id="viser-frame" src="{VIEWER_PREFIX}/{viewer.token}/?hideViserLogo" '
                 f'style="width:100%;height:480px;border:0" allow="fullscreen"></iframe>')
 
     def push(sid: str, request: gr.Request | None, gaussians=None, home=None) -> None:

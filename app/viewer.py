@@ -9,6 +9,7 @@ camera poses read from the browser are in the scene's own coordinates.
 from __future__ import annotations
 
 import importlib
+import secrets
 import threading
 from dataclasses import dataclass, field
 
@@ -98,6 +99,7 @@ class Viewer:
 
     server: object
     port: int
+    token: str = ""  # the page reaches this viewer at /viewer/<token>/ on the app's origin
     home: Camera | None = None
     handles: dict = field(default_factory=dict)   # client id -> that browser's splats node
     last: Gaussians | None = None
@@ -181,7 +183,8 @@ class Viewer:
 
 
 class ViewerPool:
-    """Viser servers by key (a browser tab), on ports from a range."""
+    """Viser servers by key (a browser tab), on ports from a range of 127.0.0.1: browsers
+    reach them only through the app (app/viewer_proxy.py), each under its own token."""
 
     def __init__(self, host: str = "127.0.0.1", ports: range = range(8100, 8164)):
         # viser takes seconds to import on a cold start: begin now, beside the launch, so that
@@ -204,13 +207,22 @@ class ViewerPool:
             server.scene.set_up_direction("-y")
             server.gui.configure_theme(control_layout="collapsible", control_width="small", show_logo=False,
                                        show_share_button=False)
-            viewer = Viewer(server=server, port=server.get_port())
+            viewer = Viewer(server=server, port=server.get_port(), token=secrets.token_urlsafe(24))
             server.on_client_connect(viewer.connected)
             server.on_client_disconnect(viewer.disconnected)
             home = server.gui.add_button("View A", hint="Back to where photo A was taken")
             home.on_click(lambda event: viewer.go_home(event.client))
             self._viewers[key] = viewer
             return viewer
+
+    def port_of(self, token: str) -> int | None:
+        """The local port of the viewer that ``token`` opens (None: nobody's)."""
+        with self._lock:
+            viewers = list(self._viewers.values())
+        for v in viewers:
+            if v.token and secrets.compare_digest(v.token, token):
+                return v.port
+        return None
 
     def existing(self, key: str) -> Viewer | None:
         return self._viewers.get(key)

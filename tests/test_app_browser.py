@@ -502,3 +502,83 @@ def test_killing_the_server_mid_build_keeps_the_finished_stages_and_a_restart_en
 def _angle_deg(R1: np.ndarray, R2: np.ndarray) -> float:
     c = (np.trace(np.asarray(R1) @ np.asarray(R2).T) - 1) / 2
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def _non_loopback_ipv4() -> str | None:
+    import socket
+    import subprocess
+
+    try:
+        words = subprocess.run(["hostname", "-I"], capture_output=True, text=True, timeout=5).stdout.split()
+    except (OSError, subprocess.SubprocessError):
+        words = []
+    for word in words:
+        try:
+            socket.inet_aton(word)
+        except OSError:
+            continue  # IPv6
+        if not word.startswith("127."):
+            return word
+    return None
+
+
+WS_PROBE_JS = """url => new Promise(done => { const ws = new WebSocket(url, ['viser-v1']);
+  ws.onopen = () => { done('open'); ws.close(); }; ws.onerror = () => done('refused');
+  ws.onclose = () => done('refused'); setTimeout(() => done('timeout'), 10000); })"""
+
+
+def test_a_viewer_opens_only_through_the_app_and_only_with_its_own_token(browser, tmp_path):
+    """The booth case: the app bound to a non-loopback address of this machine. Each page's
+    viewer comes through the app's one port under the page's token; another visitor (a second
+    browser context, on the same page and session) gets its own, cannot open the first's with a
+    token it guesses, and cannot reach a viser port directly from the network."""
+    import socket
+    import urllib.error
+    import urllib.request
+
+    ip = _non_loopback_ipv4()
+    if ip is None:
+        pytest.skip("this machine has no non-loopback IPv4 address to bind the app to")
+    with running_app(tmp_path / "sessions", BROWSER_SET, host=ip) as app:
+        c1, p1 = _page(browser, app["url"])
+        src1 = p1.locator("#viser-frame").get_attribute("src")
+        assert src1.startswith("/viewer/"), src1  # the app's own origin, not a viser port
+        frame = p1.frame_locator("#viser-frame")
+        frame.get_by_text("View A").first.wait_for(timeout=90_000)  # viser's GUI, over the relayed websocket
+        token1 = src1.split("/")[2]
+        assert len(token1) >= 32
+
+        c2, p2 = _page(browser, app["url"])
+        src2 = p2.locator("#viser-frame").get_attribute("src")
+        token2 = src2.split("/")[2]
+        assert token2 != token1
+        guessed = token1[:-1] + ("A" if token1[-1] != "A" else "B")
+        for bad in (guessed, "", "x" * 32):
+            with pytest.raises(urllib.error.HTTPError) as err:
+                urllib.request.urlopen(f"{app['url']}viewer/{bad}/", timeout=10)
+            assert err.value.code == 404
+        ws_base = app["url"].replace("http://", "ws://")
+        assert p2.evaluate(WS_PROBE_JS, f"{ws_base}viewer/{guessed}") == "refused"
+        assert p2.evaluate(WS_PROBE_JS, f"{ws_base}viewer/{token2}") == "open"  # its own opens
+
+        # the viser servers listen on loopback only: from the network address, nothing answers
+        ports = [int(p) for p in re.findall(r"HTTP\s+\S\s+http://127\.0\.0\.1:(\d+)", app["log_path"].read_text())]
+        assert len(ports) >= 2, app["log_path"].read_text()[-1500:]
+        for port in ports:
+            with pytest.raises(OSError):
+                socket.create_connection((ip, port), timeout=5).close()
+            socket.create_connection(("127.0.0.1", port), timeout=5).close()  # they are there
+
+        # a closed tab's token dies with its viewer
+        c1.close()
+        deadline = time.time() + 30
+        while time.time() < deadline:
+            try:
+                urllib.request.urlopen(f"{app['url']}viewer/{token1}/", timeout=10)
+            except urllib.error.HTTPError as exc:
+                assert exc.code == 404
+                break
+            time.sleep(0.5)
+        else:
+            raise AssertionError("the closed tab's viewer still answers")
+        c2.close()

@@ -58,18 +58,19 @@ def showing_log(app: dict) -> Iterator[dict]:
 
 @contextmanager
 def running_app(sessions: Path, extra: list[str] | None = None, port: int | None = None,
-                module: str = "app.main", env: dict[str, str] | None = None) -> Iterator[dict]:
+                module: str = "app.main", env: dict[str, str] | None = None,
+                host: str = "127.0.0.1") -> Iterator[dict]:
     port = port or free_port()
     lo, hi = free_range()
     path = os.pathsep.join([str(ROOT), str(ROOT / "tests")])  # tests/ for app variants in helpers
     env = dict(os.environ, GRADIO_ANALYTICS_ENABLED="False", PYTHONPATH=path, HF_HUB_OFFLINE="1", **(env or {}))
     cmd = [sys.executable, "-m", module, "--port", str(port), "--viser-ports", f"{lo}-{hi}",
-           "--sessions", str(sessions), *APP_ARGS, *(extra or [])]
+           "--sessions", str(sessions), "--host", host, *APP_ARGS, *(extra or [])]
     log_path = sessions.parent / f"app-{port}.log"
     log = open(log_path, "w")
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}/"
+    url = f"http://{host}:{port}/"
     try:
         deadline = time.time() + 90
         while time.time() < deadline:
