@@ -17,9 +17,10 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
     root = tmp_path_factory.mktemp("app")
+    uploads = root / "gradio-tmp"  # where Gradio keeps uploads: the tests look inside
     with running_app(root / "sessions", ["--set", "inputs.scene_long_side=64",  # small scenes
-                                         "--max-upload-mb", "2"]) as info:
-        yield info
+                                         "--max-upload-mb", "2"], env={"GRADIO_TEMP_DIR": str(uploads)}) as info:
+        yield {**info, "uploads": uploads}
 
 
 def _client(app):
@@ -104,6 +105,11 @@ def test_an_upload_over_the_size_limit_is_refused_and_leaves_no_session(app, tmp
         _client(app).predict(handle_file(str(good)), handle_file(str(big)), [], api_name="/create_session")
     assert "size" in str(err.value).lower() or "large" in str(err.value).lower(), str(err.value)
     assert set(p.name for p in app["sessions"].iterdir()) == before
+    # nor a temporary file: the upload was refused before it was kept
+    files = [p for p in app["uploads"].rglob("*") if p.is_file()]
+    assert files, "Gradio kept no upload at all under GRADIO_TEMP_DIR: the check below would see nothing"
+    kept = [p for p in files if p.stat().st_size > 2 * 1024 * 1024]
+    assert not kept, kept
 
 
 def test_two_clients_get_their_own_sessions(app, tmp_path):
