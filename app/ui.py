@@ -111,6 +111,9 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
             viewer.show(gaussians, cams["view_a"])
         else:
             viewer.show(gaussians, home)
+        rig = workflow.camera_rig(sid)  # None until the coarse stage has placed the cameras
+        if rig is not None:
+            viewer.show_cameras(rig)
 
     # --- handlers ------------------------------------------------------------------------------
     def on_load(recent: list, request: gr.Request):

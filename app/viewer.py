@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 import secrets
 import threading
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,6 +25,9 @@ __all__ = ["ViewerPool", "Viewer", "provenance_colours", "splat_arrays", "camera
 VIEWER_BACKGROUND = (1.0, 1.0, 1.0)  # viser's canvas: what "Capture view" renders behind the scene
 NOTICE_MIN_S = 1.5  # the "loading N splats…" notice shows at least this long
 DATA_SCALE = 100.0  # splats are sent this much larger, under a node scaled by its inverse
+FRUSTUM_RGB = {"view_a": (40, 110, 240), "view_b": (20, 160, 90), "anchor": (245, 170, 30),
+               "expansion": (150, 150, 150), "path": (220, 60, 120)}
+THUMBNAIL_SIDE = 160  # the images on the frusta (sent once per build)
 CATEGORY_RGB = {"observed": (0.20, 0.55, 0.95), "anchor": (0.98, 0.70, 0.15), "generated": (0.90, 0.25, 0.45)}
 
 
@@ -49,6 +53,24 @@ def splat_arrays(g: Gaussians, by_provenance: bool = False, max_splats: int = 40
             "rgbs": rgb,
             "opacities": g.opacities().numpy().astype(np.float32)[:, None],
         }
+
+
+def _thumbnail(image: np.ndarray | None) -> np.ndarray | None:
+    if image is None:
+        return None
+    import cv2
+
+    h, w = image.shape[:2]
+    f = THUMBNAIL_SIDE / max(h, w)
+    return cv2.resize(image, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA) if f < 1 else image
+
+
+def median_depth(g: Gaussians, cam: Camera) -> float:
+    """The median depth of the splats in front of ``cam`` (1 when none is)."""
+    with torch.no_grad():
+        z = (g.means.double().numpy() @ cam.R.T + cam.t)[:, 2] if len(g) else np.ones(1)
+    z = z[z > 0]
+    return float(np.median(z)) if len(z) else 1.0
 
 
 def _quat_wxyz_to_R(q) -> np.ndarray:
@@ -106,12 +128,22 @@ class Viewer:
     arrays: dict | None = None
     by_provenance: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock)
+    rig: object = None            # app.workflow.CameraRig: what the frusta show
+    rig_handles: list = field(default_factory=list)
+    cameras_shown: bool = True
+    frusta: dict = field(default_factory=dict)  # name -> (its camera, its frustum)
+    frustum_size: float = 0.0
+    _inside: set | None = None
+    target_distance: float = 1.0  # how far in front of a camera the viewer orbits
+    _rig_key: tuple | None = None
 
     def show(self, g: Gaussians, home: Camera | None = None) -> None:
         with self.lock:
             self.last = g
             if home is not None:
                 self.home = home
+                if self.rig is None:  # orbit around the scene in front of view A from the first splats
+                    self.target_distance = median_depth(g, home)
             self.arrays = splat_arrays(g, self.by_provenance)
             for client in list(self.server.get_clients().values()):
                 self._send(client)
@@ -119,6 +151,7 @@ class Viewer:
 
     def connected(self, client) -> None:
         """A browser opened the viewer: the scene so far, from view A."""
+        client.camera.on_update(lambda cam: self._camera_moved(cam))
         with self.lock:
             if self.arrays is not None:
                 self._send(client)
@@ -149,18 +182,113 @@ class Viewer:
     def _home_client(self, client) -> None:
         if self.home is None or getattr(client, "_glados_homed", False):
             return
-        cam = client.camera
-        with client.atomic():
-            cam.fov = float(self.home.fov_y)  # view A's field of view, not viser's default
-            cam.wxyz = _R_to_wxyz(self.home.cam_to_world[:3, :3])
-            cam.position = tuple(float(v) for v in self.home.center)
+        self.fly(client, self.home)
         client._glados_homed = True
+
+    def fly(self, client, cam: Camera) -> None:
+        """Put ``client``'s camera at ``cam``: its pose and vertical field of view, orbiting
+        around the point the scene's depth puts in front of it (not the world origin)."""
+        view = client.camera
+        target = cam.center + cam.forward * self.target_distance
+        with client.atomic():
+            view.fov = float(cam.fov_y)
+            view.look_at = tuple(float(v) for v in target)
+            view.wxyz = _R_to_wxyz(cam.cam_to_world[:3, :3])
+            view.position = tuple(float(v) for v in cam.center)
 
     def go_home(self, client) -> None:
         """Put this client's camera back at view A (the "View A" button)."""
         if client is not None:
             client._glados_homed = False
             self._home_client(client)
+
+    def fly_to(self, name: str, client) -> None:
+        """The "View B" / "Anchor" buttons and a click on a frustum."""
+        if client is not None and self.rig is not None and name in self.rig.main:
+            self.fly(client, self.rig.main[name][0])
+
+    def walk_path(self, t: float, clients=None) -> None:
+        """The path slider: the camera ``t`` of the way from view A to view B."""
+        if self.rig is None or not self.rig.path:
+            return
+        cam = self.rig.path[int(round(float(np.clip(t, 0, 1)) * (len(self.rig.path) - 1)))]
+        for client in clients if clients is not None else list(self.server.get_clients().values()):
+            self.fly(client, cam)
+
+    def show_cameras(self, rig) -> None:
+        """Frusta for the photos and the anchor (with their images), small ones for the
+        expansion views, the A -> B path as a line; once per change of the rig."""
+        key = (tuple((k, tuple(np.round(c.center, 6))) for k, (c, _) in rig.main.items()), len(rig.views))
+        with self.lock:
+            self.rig = rig
+            self.target_distance = rig.target_distance
+            if key == self._rig_key:
+                return
+            self._rig_key = key
+            for handle in self.rig_handles:
+                handle.remove()
+            self.rig_handles, self.frusta, self._inside = [], {}, None
+            scene = self.server.scene
+            size = self.frustum_size = 0.15 * rig.target_distance  # a seventh of the scene's depth
+            for name, (cam, image) in rig.main.items():
+                frustum = scene.add_camera_frustum(
+                    f"/cameras/{name}", fov=float(cam.fov_y), aspect=cam.width / cam.height, scale=size,
+                    color=FRUSTUM_RGB[name], image=_thumbnail(image), wxyz=_R_to_wxyz(cam.cam_to_world[:3, :3]),
+                    position=tuple(cam.center), visible=self.cameras_shown, thickness=2.0, thickness_units="screen")
+                frustum.on_click(lambda event, name=name: self.fly_to(name, event.client))
+                self.rig_handles.append(frustum)
+                self.frusta[name] = (cam, frustum)
+            for i, cam in enumerate(rig.views):
+                self.frusta[f"expansion_{i}"] = (cam, scene.add_camera_frustum(
+                    f"/cameras/expansion_{i}", fov=float(cam.fov_y), aspect=cam.width / cam.height, scale=0.5 * size,
+                    color=FRUSTUM_RGB["expansion"], wxyz=_R_to_wxyz(cam.cam_to_world[:3, :3]),
+                    position=tuple(cam.center), visible=self.cameras_shown, thickness=1.5, thickness_units="screen"))
+                self.rig_handles.append(self.frusta[f"expansion_{i}"][1])
+            centres = np.array([c.center for c in rig.path], np.float32)
+            if len(centres) >= 2:
+                segments = np.stack([centres[:-1], centres[1:]], axis=1)
+                self.rig_handles.append(scene.add_line_segments(
+                    "/cameras/path", segments, FRUSTUM_RGB["path"], thickness=2.0, thickness_units="screen",
+                    visible=self.cameras_shown))
+        self._camera_moved(None)
+
+    def play_path(self, client, slider=None, seconds: float = 8.0) -> None:
+        """Walk the path in ``seconds`` on a thread (the slider follows)."""
+        def walk() -> None:
+            steps = 80
+            for i in range(steps + 1):
+                t = i / steps
+                self.walk_path(t, [client] if client is not None else None)
+                time.sleep(seconds / steps)
+            if slider is not None:
+                slider.value = 1.0
+
+        threading.Thread(target=walk, daemon=True).start()
+
+    def show_camera_frusta(self, on: bool) -> None:
+        """The toggle: the cameras and the path, or a clean look."""
+        self.cameras_shown = bool(on)
+        self._inside = None
+        for handle in self.rig_handles:
+            handle.visible = self.cameras_shown
+        self._camera_moved(None)
+
+    def _camera_moved(self, cam) -> None:
+        """A frustum the camera is at would cover the view with its own small image: it
+        hides while the camera is there (at home, after "View B") and shows again after."""
+        if cam is None:
+            clients = list(self.server.get_clients().values())
+            if not clients:
+                return
+            cam = clients[0].camera
+        position = np.asarray(cam.position, float)
+        inside = {name for name, (c, _) in self.frusta.items()
+                  if np.linalg.norm(position - c.center) < 0.5 * self.frustum_size}
+        if inside == self._inside:
+            return
+        self._inside = inside
+        for name, (_, handle) in self.frusta.items():
+            handle.visible = self.cameras_shown and name not in inside
 
     def camera(self, long_side: int) -> Camera | None:
         """What the browser that moved its camera last shows: its pose, vertical field of view
@@ -212,6 +340,17 @@ class ViewerPool:
             server.on_client_disconnect(viewer.disconnected)
             home = server.gui.add_button("View A", hint="Back to where photo A was taken")
             home.on_click(lambda event: viewer.go_home(event.client))
+            to_b = server.gui.add_button("View B", hint="Where photo B was taken")
+            to_b.on_click(lambda event: viewer.fly_to("view_b", event.client))
+            to_anchor = server.gui.add_button("Anchor", hint="Where the chosen anchor image looks from")
+            to_anchor.on_click(lambda event: viewer.fly_to("anchor", event.client))
+            shown = server.gui.add_checkbox("Cameras", True, hint="The photos' and anchor's frusta and the path")
+            shown.on_update(lambda _: viewer.show_camera_frusta(shown.value))
+            path = server.gui.add_slider("Path A → B", 0.0, 1.0, 0.01, 0.0,
+                                         hint="Walk the path the evaluation renders, from view A to view B")
+            path.on_update(lambda event: viewer.walk_path(path.value, [event.client] if event.client else None))
+            play = server.gui.add_button("Play path", hint="Walk from view A to view B")
+            play.on_click(lambda event: viewer.play_path(event.client, path))
             self._viewers[key] = viewer
             return viewer
 

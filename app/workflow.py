@@ -9,13 +9,14 @@ import datetime as _dt
 import threading
 from collections import OrderedDict
 from contextlib import nullcontext
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
 import torch
 
-from glados.camera import Camera, interpolate
+from glados.camera import Camera, interpolate, trajectory
 from glados.config_files import load_config
 from glados.export import export_scene, latest_gaussians_path, zip_session
 from glados.io.atomic import atomic_write_text
@@ -27,10 +28,12 @@ from glados.session import BUILD_REQUEST, InputSpec, Session, SessionStore, Stag
 from glados.stages import STAGES
 
 from .jobs import BuildJob, BuildProgress, JobRegistry, QueueFull
+from .viewer import median_depth
 
-__all__ = ["Workflow", "BuildProgress", "QueueFull", "EXAMPLES"]  # BuildProgress, QueueFull: from .jobs
+__all__ = ["Workflow", "CameraRig", "BuildProgress", "QueueFull", "EXAMPLES"]  # BuildProgress, QueueFull: from .jobs
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "static" / "examples"
+PATH_POSES = 200  # the evaluation's path between the photos, drawn in the viewer
 BUILD_STAGES = STAGES[1:]  # what "Build scene" runs: every stage after the bridge
 SCENE_CACHE_SIZE = 8  # scenes of the most recently viewed sessions kept in memory
 
@@ -40,6 +43,18 @@ def _layouts(layouts, n: int) -> list[dict | None] | None:
     if not isinstance(layouts, list):
         return None
     return [lay if isinstance(lay, dict) else None for lay in (layouts + [None] * n)[:n]]
+
+
+@dataclass
+class CameraRig:
+    """The cameras the viewer draws: the photos' and the anchor's (with their images), the
+    expansion views, the path between the photos, and how far in front of view A the scene
+    is (the point the viewer orbits around)."""
+
+    main: dict[str, tuple[Camera, np.ndarray | None]]
+    views: list[Camera]
+    path: list[Camera]
+    target_distance: float
 
 
 class Workflow:
@@ -215,6 +230,27 @@ class Workflow:
             while len(self._scenes) > SCENE_CACHE_SIZE:
                 self._scenes.popitem(last=False)
         return g, cams
+
+    def camera_rig(self, session_id: str) -> CameraRig | None:
+        """Where the photos, the anchor and the expansion views were taken, and the A -> B
+        path, for the viewer (None before the coarse stage has cameras)."""
+        g, cams = self.scene(session_id)
+        if cams is None or "view_a" not in cams or "view_b" not in cams:
+            return None
+        s = self.open(session_id)
+        a, b = self.working_images(session_id)
+        images = {"view_a": a, "view_b": b}
+        chosen = self.candidates(session_id)
+        if chosen is not None and "anchor" in cams:
+            images["anchor"] = chosen["images"][chosen["anchor"]]
+        main = {k: (cams[k], images.get(k)) for k in ("view_a", "view_b", "anchor") if k in cams}
+        views = []
+        if s.status("expand") == StageStatus.DONE:
+            report = (s.read_output("expand", "reports") or {}).get("expand", {})
+            views = [Camera.from_dict(f["camera"]) for f in report.get("generated_frames", [])]
+        target = median_depth(g, cams["view_a"]) if g is not None else 1.0
+        return CameraRig(main=main, views=views, path=trajectory(cams["view_a"], cams["view_b"], PATH_POSES),
+                         target_distance=target)
 
     def path_camera(self, session_id: str, t: float) -> Camera:
         """The camera a fraction ``t`` of the way from view A to view B."""

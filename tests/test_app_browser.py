@@ -582,3 +582,127 @@ def test_a_viewer_opens_only_through_the_app_and_only_with_its_own_token(browser
         else:
             raise AssertionError("the closed tab's viewer still answers")
         c2.close()
+
+
+def _capture_camera(page):
+    """The viewer's camera as the app reads it back from viser (the "Capture view" button)."""
+    import json
+
+    from glados.camera import Camera
+
+    previous = page.locator("#camera-json textarea").input_value()
+    page.click("#capture")
+    page.wait_for_function(f"() => document.querySelector('#camera-json textarea').value !== {previous!r}",
+                           timeout=60_000)
+    return Camera.from_dict(json.loads(page.locator("#camera-json textarea").input_value()))
+
+
+def _canvas_shot(canvas) -> np.ndarray:
+    return np.asarray(Image.open(__import__("io").BytesIO(canvas.screenshot())))[..., :3]
+
+
+def test_the_viewer_shows_where_the_photos_were_taken_and_walks_the_path(browser, shared_app, tmp_path):
+    """Issue 15: first splats within 20 s of "Build scene", the camera at view A (pose of the
+    export's cameras.json), the frusta and the path, View B, the path slider, the toggle."""
+    import os
+    import torch
+
+    from app.workflow import Workflow
+    from glados.camera import trajectory
+    from glados.io.cameras import read_cameras_json
+    from glados.render import render
+    from glados.session import SessionStore
+
+    from helpers.app_server import APP_ARGS
+
+    sets = [v for k, v in zip(APP_ARGS + BROWSER_SET, (APP_ARGS + BROWSER_SET)[1:]) if k == "--set"]
+    a, b = EXAMPLE / "view_a.jpg", EXAMPLE / "view_b.jpg"  # the bundled pair: the README's picture
+    with showing_log(shared_app) as app:
+        wf = Workflow(SessionStore(app["sessions"]), preset="test", overrides=sets)
+        sid = wf.create(a, b).id
+        ctx, page = _page(browser, f"{app['url']}?session={sid}")
+        page.locator("#status").filter(has_text=sid).wait_for(timeout=60_000)
+        page.click("#generate")  # in the app, as a visitor does (its priors are loaded by then)
+        page.locator("#gallery button.thumbnail-item").first.wait_for(timeout=180_000)
+        frame = page.frame_locator("#viser-frame")
+        canvas = frame.locator("canvas").first
+        canvas.wait_for(timeout=60_000)
+        page.locator("#viser-frame").element_handle().content_frame().add_style_tag(
+            content=".mantine-Notifications-root{display:none!important}")
+        page.wait_for_timeout(3000)  # the empty viewer, drawn
+        blank = _canvas_shot(canvas)
+        viser = page.locator("#viser-frame").element_handle().content_frame()
+        t0 = time.perf_counter()
+        page.click("#build")
+        first = None
+        while time.perf_counter() - t0 < 60:
+            drawn = float((np.abs(_canvas_shot(canvas).astype(int) - blank).max(-1) > 40).mean())
+            if drawn > 0.01 and viser.evaluate("() => (window.__gladosSeen || []).length > 0"):
+                first = time.perf_counter() - t0  # splats came (the notice) and cover 1 % of the canvas
+                break
+            page.wait_for_timeout(250)
+        print(f"first splats in the viewer {first:.1f} s after Build scene" if first else "no splats in 60 s")
+        assert first is not None and first <= 20.0, first
+        t_first = time.perf_counter()
+        page.wait_for_function(
+            "() => [...document.querySelectorAll('#progress progress')].every(p => p.value >= 0.999)", timeout=240_000)
+        page.locator("#status").filter(has_text="refine: done").wait_for(timeout=60_000)
+        print(f"built {time.perf_counter() - t_first:.1f} s after the first splats")
+        t_checks = time.perf_counter()
+        page.click("#export")
+        page.wait_for_selector("#download-ply:not([disabled])", timeout=60_000)
+        by_name = dict(read_cameras_json(app["sessions"] / sid / "exports" / "cameras.json"))
+        inputs = SessionStore(app["sessions"]).open(sid).manifest["inputs"]  # cameras.json names the photos' files
+        exported = {k: by_name[inputs[k]["original_name"]] for k in ("view_a", "view_b")}
+        page.wait_for_timeout(2000)
+
+        # at home: view A's pose (as another program reads cameras.json) and its picture
+        home = _capture_camera(page)
+        want = exported["view_a"]
+        assert np.linalg.norm(home.center - want.center) < 1e-3 and _angle_deg(home.R, want.R) < 0.5, \
+            (home.center, want.center, _angle_deg(home.R, want.R))
+        scene, _ = wf.scene(sid)
+        with torch.no_grad():
+            ours = (render(scene, home, torch.ones(3)).rgb.clamp(0, 1).numpy() * 255).astype(np.uint8)
+        seen = _canvas_shot(canvas)
+        ncc = _ncc(ours, seen)
+        print(f"viewer at home vs our render of view A: NCC {ncc:.3f}")
+        assert ncc >= 0.8, ncc  # the issue asks 0.6; 0.99 measured (frusta at the camera hide)
+
+        # View B, then the path's middle pose from the slider
+        frame.get_by_role("button", name="View B").click()
+        page.wait_for_timeout(1500)
+        at_b = _capture_camera(page)
+        assert np.linalg.norm(at_b.center - exported["view_b"].center) < 1e-3 and \
+            _angle_deg(at_b.R, exported["view_b"].R) < 0.5
+        track = frame.locator(".mantine-Slider-root").first.bounding_box()
+        page.mouse.click(track["x"] + track["width"] / 2, track["y"] + track["height"] / 2)  # the middle
+        page.wait_for_timeout(1500)
+        t = float(frame.get_by_role("slider").first.get_attribute("aria-valuenow"))
+        assert abs(t - 0.5) <= 0.02, t
+        middle = _capture_camera(page)
+        cams = SessionStore(app["sessions"]).open(sid).read_output("coarse", "cameras")
+        pose = trajectory(cams["view_a"], cams["view_b"], 200)[int(round(t * 199))]
+        assert np.linalg.norm(middle.center - pose.center) < 1e-3 and _angle_deg(middle.R, pose.R) < 0.5, \
+            (middle.center, pose.center)
+
+        # the cameras and the path, seen from further back, and the clean look without them
+        frame.get_by_role("button", name="View A").click()
+        page.wait_for_timeout(1000)
+        box = canvas.bounding_box()
+        page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        for _ in range(6):
+            page.mouse.wheel(0, 400)  # dolly out: the rig comes into view
+            page.wait_for_timeout(200)
+        page.wait_for_timeout(1500)
+        with_rig = _canvas_shot(canvas)
+        frame.get_by_role("checkbox", name="Cameras").uncheck()
+        page.wait_for_timeout(1500)
+        clean = _canvas_shot(canvas)
+        changed = float((np.abs(with_rig.astype(int) - clean).max(-1) > 60).mean())
+        print(f"pixels the frusta and the path take: {100 * changed:.2f} %")
+        assert changed > 0.001, changed
+        print(f"viewer checks after the build: {time.perf_counter() - t_checks:.1f} s")
+        if os.environ.get("GLADOS_UPDATE_SCREENSHOTS"):  # the README's picture of the viewer
+            Image.fromarray(with_rig).save(Path(__file__).resolve().parents[1] / "docs" / "images" / "viewer.png")
+        ctx.close()

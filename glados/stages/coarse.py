@@ -84,6 +84,27 @@ def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, nam
     return out, K, size
 
 
+def _first_look(state: SceneState, priors, cfg: Config, emit: Emitter) -> None:
+    """View A's pixels at the depth prior's depth, in A's frame (the world's: alignment keeps
+    view A at the origin), before any pair is matched: from view A it looks as the scene will
+    (only the depth's scale is the prior's), seconds after the build starts."""
+    h0, w0 = state.view_a.shape[:2]
+    w, h = scene_size((w0, h0), cfg.inputs.scene_long_side)
+    layout = chosen_layout(state)
+    if state.K_a is not None:
+        K = state.K_a
+    elif layout is not None and "K_a" in layout:
+        K = np.array(layout["K_a"], float)
+    else:
+        K = default_K(w0, h0, cfg.inputs.focal_guess)
+    cam = Camera(_scale_K(K, (w0, h0), (w, h)), np.eye(4), w, h)
+    image = resize_image(state.view_a, (w, h))
+    depth = priors.depth.depth(image, cam.K).float().clamp_min(1e-6)
+    g = Gaussians.from_pixels(image, depth, cam, Provenance.observed(0), size=cfg.coarse.photo_splat_size,
+                              opacity=cfg.coarse.photo_splat_opacity)
+    emit.preview_gaussians(g, f"first look: view A's {len(g):,} pixels at their depth", camera=cam)
+
+
 def _support(pp) -> int:
     """Correspondences behind a pair: verified matches, or for dense models the pixels
     both of whose maps are confident."""
@@ -201,6 +222,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
         raise RuntimeError("the coarse stage needs an anchor: run the bridge stage first")
     names = VIEWS if use_anchor else ("view_a", "view_b")
     t0 = time.perf_counter()
+    _first_look(state, priors, cfg, emit)
     pairs, K_work, size_work = _pointmaps(state, priors, emit, cfg.inputs.focal_guess, names)
     t_pairs = time.perf_counter() - t0
 
