@@ -20,13 +20,18 @@ import torch
 from glados.camera import Camera
 from glados.splats import Gaussians, Provenance
 
-__all__ = ["ViewerPool", "Viewer", "provenance_colours", "splat_arrays", "camera_from_viser", "long_side_size"]
+__all__ = ["ViewerPool", "Viewer", "provenance_colours", "splat_arrays", "chunk_slices", "camera_from_viser", "long_side_size"]
 
 VIEWER_BACKGROUND = (1.0, 1.0, 1.0)  # viser's canvas: what "Capture view" renders behind the scene
 NOTICE_MIN_S = 1.5  # the "loading N splats…" notice shows at least this long
 DATA_SCALE = 100.0  # splats are sent this much larger, under a node scaled by its inverse
 FRUSTUM_RGB = {"view_a": (40, 110, 240), "view_b": (20, 160, 90), "anchor": (245, 170, 30),
                "expansion": (150, 150, 150), "path": (220, 60, 120)}
+# a scene goes to the browser in chunks of this many splats (one viser node each, about 7 MB
+# on the wire), so the first shows at once; past MAX_VIEWER_SPLATS only the most opaque go
+# (the quality preset makes about 1 M; software WebGL sorts 1.5 M at a few frames a second)
+CHUNK_SPLATS = 250_000
+MAX_VIEWER_SPLATS = 1_500_000
 THUMBNAIL_SIDE = 160  # the images on the frusta (sent once per build)
 CATEGORY_RGB = {"observed": (0.20, 0.55, 0.95), "anchor": (0.98, 0.70, 0.15), "generated": (0.90, 0.25, 0.45)}
 
@@ -39,11 +44,13 @@ def provenance_colours(codes: torch.Tensor) -> np.ndarray:
     return out
 
 
-def splat_arrays(g: Gaussians, by_provenance: bool = False, max_splats: int = 400_000) -> dict[str, np.ndarray]:
-    """What viser's ``add_gaussian_splats`` takes (activated values), scaled by DATA_SCALE."""
-    if len(g) > max_splats:  # keep the most opaque: the browser sorts every splat each frame
-        keep = torch.argsort(g.opacities(), descending=True)[:max_splats]
-        g = g.select(keep)
+def splat_arrays(g: Gaussians, by_provenance: bool = False, max_splats: int | None = None) -> dict[str, np.ndarray]:
+    """What viser's ``add_gaussian_splats`` takes (activated values), scaled by DATA_SCALE,
+    the most opaque first (the first chunk a browser gets shows the most), at most
+    ``max_splats`` (default MAX_VIEWER_SPLATS) of them."""
+    max_splats = MAX_VIEWER_SPLATS if max_splats is None else max_splats
+    order = torch.argsort(g.opacities().detach(), descending=True, stable=True)[:max_splats]
+    g = g.select(order)
     with torch.no_grad():
         cov = g.covariances().numpy().astype(np.float32) * DATA_SCALE**2
         rgb = provenance_colours(g.provenance) if by_provenance else g.rgb().numpy().astype(np.float32)
@@ -53,6 +60,11 @@ def splat_arrays(g: Gaussians, by_provenance: bool = False, max_splats: int = 40
             "rgbs": rgb,
             "opacities": g.opacities().numpy().astype(np.float32)[:, None],
         }
+
+
+def chunk_slices(n: int, chunk: int = CHUNK_SPLATS) -> list[slice]:
+    """The chunks a scene of ``n`` splats is sent in (none for an empty scene)."""
+    return [slice(i, min(i + chunk, n)) for i in range(0, n, max(1, chunk))]
 
 
 def _thumbnail(image: np.ndarray | None) -> np.ndarray | None:
@@ -123,7 +135,9 @@ class Viewer:
     port: int
     token: str = ""  # the page reaches this viewer at /viewer/<token>/ on the app's origin
     home: Camera | None = None
-    handles: dict = field(default_factory=dict)   # client id -> that browser's splats node
+    handles: dict = field(default_factory=dict)   # client id -> that browser's splat chunks (nodes)
+    n_scene: int = 0              # splats in the scene (more than sent past MAX_VIEWER_SPLATS)
+    chunk_splats: int = CHUNK_SPLATS
     last: Gaussians | None = None
     arrays: dict | None = None
     by_provenance: bool = False
@@ -145,6 +159,7 @@ class Viewer:
                 if self.rig is None:  # orbit around the scene in front of view A from the first splats
                     self.target_distance = median_depth(g, home)
             self.arrays = splat_arrays(g, self.by_provenance)
+            self.n_scene = len(g)
             for client in list(self.server.get_clients().values()):
                 self._send(client)
                 self._home_client(client)
@@ -163,13 +178,21 @@ class Viewer:
 
     def _send(self, client) -> None:
         n = len(self.arrays["centers"])
-        notice = client.add_notification(f"loading {n:,} splats…", "", loading=True, with_close_button=False)
-        handle = self.handles.get(client.client_id)
-        if handle is None:
-            self.handles[client.client_id] = client.scene.add_gaussian_splats(
-                "/scene/splats", scale=1.0 / DATA_SCALE, **self.arrays)
-        else:
-            handle.set_gaussians(**self.arrays)
+        text = f"loading {n:,} splats…" if n == self.n_scene else \
+            f"loading {n:,} splats… (the most opaque of {self.n_scene:,})"
+        notice = client.add_notification(text, "", loading=True, with_close_button=False)
+        handles = self.handles.setdefault(client.client_id, [])
+        for i, part in enumerate(chunk_slices(n, self.chunk_splats)):
+            arrays = {k: v[part] for k, v in self.arrays.items()}
+            if i < len(handles):
+                handles[i].set_gaussians(**arrays)
+            else:
+                handles.append(client.scene.add_gaussian_splats(f"/scene/splats/{i}", scale=1.0 / DATA_SCALE,
+                                                                **arrays))
+        keep = len(chunk_slices(n, self.chunk_splats))
+        for handle in handles[keep:]:  # a smaller scene than before: its last chunks go
+            handle.remove()
+        del handles[keep:]
         # taken down behind the splats on the same stream, and not before it has been seen:
         # a notice added and removed in one batch of messages is never drawn
         threading.Timer(NOTICE_MIN_S, notice.remove).start()

@@ -107,8 +107,9 @@ def test_an_upload_over_the_size_limit_is_refused_and_leaves_no_session(app, tmp
     assert set(p.name for p in app["sessions"].iterdir()) == before
     # nor a temporary file: the upload was refused before it was kept
     files = [p for p in app["uploads"].rglob("*") if p.is_file()]
-    assert files, "Gradio kept no upload at all under GRADIO_TEMP_DIR: the check below would see nothing"
-    kept = [p for p in files if p.stat().st_size > 2 * 1024 * 1024]
+    assert any(p.name == "good.png" for p in files), "GRADIO_TEMP_DIR is not where the uploads go: nothing to check"
+    size = big.stat().st_size  # (the folder also caches what the app returned: exports, galleries)
+    kept = [p for p in files if p.name == "big.png" or p.stat().st_size == size]
     assert not kept, kept
 
 
