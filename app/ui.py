@@ -25,6 +25,9 @@ from .workflow import BUILD_STAGES, EXAMPLES, QueueFull, Workflow
 __all__ = ["build_ui"]
 
 EXAMPLE = EXAMPLES / "tum_office_desk"
+# "Build scene" brings the scene section (bars, 3D view) to the top of the window: at 1280 x 800
+# the view is then on screen, not below the anchors
+SCENE_INTO_VIEW = "(sid) => { document.querySelector('#panel-build')?.scrollIntoView({block: 'start'}); return sid; }"
 CAPTURE_LONG_SIDE = 512  # painting needs room; the viewer's canvas sets the aspect
 
 UPLOAD_FIRST = "Upload two photos of one place (they need not overlap), or use the example."
@@ -335,8 +338,9 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
                     viewer = gr.HTML(elem_id="viewer")
                 with gr.Column(scale=1, min_width=220):
                     preview = gr.Image(label="Latest preview", interactive=False, elem_id="preview", height=240)
-            prov = gr.Checkbox(label="Colour the Gaussians by provenance", elem_id="provenance")
-            legend = gr.Markdown(elem_id="legend")
+            with gr.Row(equal_height=True):  # the legend says what the toggle's colours mean, beside it
+                prov = gr.Checkbox(label="Colour the Gaussians by provenance", elem_id="provenance", scale=1)
+                legend = gr.Markdown(elem_id="legend")
 
         with gr.Group(elem_id="panel-masks"):
             gr.Markdown("### 4 · Holes: paint where the scene should be filled")
@@ -374,7 +378,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         # the click only queues the build (the registry runs builds one at a time, beside
         # nothing else heavy) and follows it: it holds no slot of the page's own queue
         build.click(build_scene, [session_id], [progress, preview, status], api_name="build_scene",
-                    concurrency_limit=None)
+                    concurrency_limit=None, js=SCENE_INTO_VIEW)
         prov.change(toggle_provenance, [session_id, prov], [legend], api_visibility="private")
         capture.click(capture_view, [session_id, path_position], [editor, camera_json, status], api_name="capture_view")
         fill.click(fill_mask, [session_id, editor, camera_json], [status, preview], api_name="fill", **gpu)

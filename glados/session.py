@@ -70,7 +70,12 @@ class SessionBusyError(SessionError):
 
 
 def new_session_id() -> str:
-    return secrets.token_urlsafe(16)  # 22 URL-safe characters, 128 bits
+    """22 URL-safe characters, 128 bits, never starting with "-" (a command line would read
+    ``glados session show -7MB…`` as an option)."""
+    while True:
+        token = secrets.token_urlsafe(16)
+        if not token.startswith("-"):
+            return token
 
 
 def validate_session_id(session_id: Any) -> str:

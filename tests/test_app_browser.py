@@ -69,10 +69,10 @@ NO_VIEWER_JS = """document.addEventListener('DOMContentLoaded', () => { const s 
   s.textContent = '#viser-frame { display: none !important; }'; document.head.appendChild(s); });"""
 
 
-def _page(browser, url, viewer: bool = True):
+def _page(browser, url, viewer: bool = True, size: tuple[int, int] = (1400, 2600)):
     """A new visitor's page; ``viewer=False`` keeps its 3D view hidden (software WebGL takes
     the CPU that a build under test needs)."""
-    ctx = browser.new_context(viewport={"width": 1400, "height": 2600}, accept_downloads=True)
+    ctx = browser.new_context(viewport={"width": size[0], "height": size[1]}, accept_downloads=True)
     ctx.add_init_script(NOTICES_JS)
     if not viewer:
         ctx.add_init_script(NO_VIEWER_JS)
@@ -621,7 +621,7 @@ def test_the_viewer_shows_where_the_photos_were_taken_and_walks_the_path(browser
     with showing_log(shared_app) as app:
         wf = Workflow(SessionStore(app["sessions"]), preset="test", overrides=sets)
         sid = wf.create(a, b).id
-        ctx, page = _page(browser, f"{app['url']}?session={sid}")
+        ctx, page = _page(browser, f"{app['url']}?session={sid}", size=(1280, 800))  # a laptop's window
         page.locator("#status").filter(has_text=sid).wait_for(timeout=60_000)
         page.click("#generate")  # in the app, as a visitor does (its priors are loaded by then)
         page.locator("#gallery button.thumbnail-item").first.wait_for(timeout=180_000)
@@ -635,6 +635,9 @@ def test_the_viewer_shows_where_the_photos_were_taken_and_walks_the_path(browser
         viser = page.locator("#viser-frame").element_handle().content_frame()
         t0 = time.perf_counter()
         page.click("#build")
+        page.wait_for_timeout(500)
+        view = page.locator("#viser-frame").bounding_box()  # the whole 3D view on screen, no scrolling
+        assert view["y"] >= 0 and view["y"] + view["height"] <= 800, view
         first = None
         while time.perf_counter() - t0 < 60:
             drawn = float((np.abs(_canvas_shot(canvas).astype(int) - blank).max(-1) > 40).mean())

@@ -273,3 +273,12 @@ def test_the_session_zip_holds_everything_but_its_own_exports(tmp_path, photos):
     assert f"{session.id}/manifest.json" in names
     assert any(n.startswith(f"{session.id}/inputs/original_a") for n in names)
     assert not any("/exports/" in n for n in names)
+
+
+def test_new_ids_never_start_with_a_dash_so_a_command_line_takes_them(monkeypatch):
+    """A CLI run failed once on "unrecognized arguments: -7MBdaOMYZ4BC5LkpbHW4g"."""
+    import glados.session as session_module
+
+    tokens = iter(["-7MBdaOMYZ4BC5LkpbHW4g", "-abcdefghijklmnopqrstu", "A7MBdaOMYZ4BC5LkpbHW4g"])
+    monkeypatch.setattr(session_module.secrets, "token_urlsafe", lambda n: next(tokens))
+    assert session_module.new_session_id() == "A7MBdaOMYZ4BC5LkpbHW4g"
