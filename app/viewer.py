@@ -182,17 +182,17 @@ class Viewer:
             f"loading {n:,} splats… (the most opaque of {self.n_scene:,})"
         notice = client.add_notification(text, "", loading=True, with_close_button=False)
         handles = self.handles.setdefault(client.client_id, [])
-        for i, part in enumerate(chunk_slices(n, self.chunk_splats)):
+        parts = chunk_slices(n, self.chunk_splats)
+        for i, part in enumerate(parts):
             arrays = {k: v[part] for k, v in self.arrays.items()}
             if i < len(handles):
                 handles[i].set_gaussians(**arrays)
             else:
                 handles.append(client.scene.add_gaussian_splats(f"/scene/splats/{i}", scale=1.0 / DATA_SCALE,
                                                                 **arrays))
-        keep = len(chunk_slices(n, self.chunk_splats))
-        for handle in handles[keep:]:  # a smaller scene than before: its last chunks go
+        for handle in handles[len(parts):]:  # a smaller scene than before: its last chunks go
             handle.remove()
-        del handles[keep:]
+        del handles[len(parts):]
         # taken down behind the splats on the same stream, and not before it has been seen:
         # a notice added and removed in one batch of messages is never drawn
         threading.Timer(NOTICE_MIN_S, notice.remove).start()

@@ -53,6 +53,17 @@ def chosen_layout(state: SceneState) -> dict | None:
     return state.layouts[state.anchor_index]
 
 
+def _unmeasured_K(view: str, given: np.ndarray | None, layout: dict | None, size: tuple[int, int],
+                  focal_guess: float) -> np.ndarray:
+    """A photo's intrinsics when no pair measured them: given by the user > what the bridge's
+    layout worked with > a guess."""
+    if given is not None:
+        return given
+    if layout is not None and f"K_{view[-1]}" in layout:
+        return np.array(layout[f"K_{view[-1]}"], float)
+    return default_K(*size, focal_guess)
+
+
 def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, names=VIEWS):
     """The ordered pairs (six with the anchor) at the working resolution, and the intrinsics used."""
     imgs = {"view_a": state.view_a, "anchor": state.anchor, "view_b": state.view_b}
@@ -67,12 +78,8 @@ def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, nam
         # (a pair that could not measure one reports the guess: the layout's focal is better)
         if key in ab.info and ab.info.get("intrinsics") != "guess":
             K[view] = np.array(ab.info[key])
-        elif given is not None:
-            K[view] = given
-        elif layout is not None and f"K_{view[-1]}" in layout:
-            K[view] = np.array(layout[f"K_{view[-1]}"], float)
         else:
-            K[view] = default_K(*size[view], focal_guess)
+            K[view] = _unmeasured_K(view, given, layout, size[view], focal_guess)
     if "anchor" in names:  # the anchor's own camera where its layout says, else view A's (same size)
         K["anchor"] = np.array(layout["K_anchor"], float) if layout is not None and "K_anchor" in layout else \
             _scale_K(K["view_a"], size["view_a"], size["anchor"])
@@ -90,13 +97,7 @@ def _first_look(state: SceneState, priors, cfg: Config, emit: Emitter) -> None:
     (only the depth's scale is the prior's), seconds after the build starts."""
     h0, w0 = state.view_a.shape[:2]
     w, h = scene_size((w0, h0), cfg.inputs.scene_long_side)
-    layout = chosen_layout(state)
-    if state.K_a is not None:
-        K = state.K_a
-    elif layout is not None and "K_a" in layout:
-        K = np.array(layout["K_a"], float)
-    else:
-        K = default_K(w0, h0, cfg.inputs.focal_guess)
+    K = _unmeasured_K("view_a", state.K_a, chosen_layout(state), (w0, h0), cfg.inputs.focal_guess)
     cam = Camera(_scale_K(K, (w0, h0), (w, h)), np.eye(4), w, h)
     image = resize_image(state.view_a, (w, h))
     depth = priors.depth.depth(image, cam.K).float().clamp_min(1e-6)
