@@ -75,23 +75,42 @@ def view_colors(gaussians: Gaussians, camera: Camera, sh_degree: int | None = No
     return torch.clamp_min(eval_sh(gaussians.sh, dirs, degree) + 0.5, 0.0)
 
 
+def _opacities(gaussians: Gaussians, camera: Camera, mode: str) -> torch.Tensor:
+    """Each splat's opacity as the rasteriser takes it in ``mode`` (see :mod:`.conventions`)."""
+    opacities = gaussians.opacities()
+    if mode == "classic":
+        return opacities
+    if mode != "antialiased":
+        raise ValueError(f"unknown render mode {mode!r}; choose from {conventions.MODES}")
+    from .projection import project
+
+    viewmat, K = camera_tensors(camera, gaussians.device)
+    proj = project(gaussians.means, gaussians.quats, gaussians.scales(), opacities, viewmat, K,
+                   camera.width, camera.height)
+    return opacities * proj.compensation
+
+
 def _rasterize(gaussians: Gaussians, camera: Camera, colours: torch.Tensor, background: torch.Tensor,
-               backend: str, fixed: Gaussians | None = None, sh_degree: int | None = None) -> RasterResult:
+               backend: str, fixed: Gaussians | None = None, sh_degree: int | None = None,
+               mode: str = "classic") -> RasterResult:
     """The backend's rasteriser on ``gaussians`` with the given per-Gaussian colours, and the
     ``fixed`` splats (no gradient) drawn with them."""
     viewmat, K = camera_tensors(camera, gaussians.device)
+    opacities = _opacities(gaussians, camera, mode)
     if fixed is not None and len(fixed):
         with torch.no_grad():
             fixed_colours = view_colors(fixed, camera, sh_degree)
+            fixed_opacities = _opacities(fixed, camera, mode)
         if backend == "cpu":  # projects the fixed splats without autograd
             from .cpu import rasterize
 
-            return rasterize(gaussians.means, gaussians.quats, gaussians.scales(), gaussians.opacities(), colours,
+            return rasterize(gaussians.means, gaussians.quats, gaussians.scales(), opacities, colours,
                              viewmat, K, camera.width, camera.height, background,
-                             fixed=(fixed.means, fixed.quats, fixed.scales(), fixed.opacities(), fixed_colours))
+                             fixed=(fixed.means, fixed.quats, fixed.scales(), fixed_opacities, fixed_colours))
         gaussians = Gaussians.concat([fixed.detach(), gaussians])
         colours = torch.cat([fixed_colours, colours])
-    return _backend(backend)(gaussians.means, gaussians.quats, gaussians.scales(), gaussians.opacities(), colours,
+        opacities = torch.cat([fixed_opacities, opacities])
+    return _backend(backend)(gaussians.means, gaussians.quats, gaussians.scales(), opacities, colours,
                              viewmat, K, camera.width, camera.height, background)
 
 
@@ -141,6 +160,7 @@ def render(
     backend: str | None = None,
     sh_degree: int | None = None,
     fixed: Gaussians | None = None,
+    mode: str = "classic",
 ) -> RenderOutput:
     """Render ``gaussians`` from ``camera``: RGB [H,W,3], alpha [H,W], expected depth [H,W].
 
@@ -149,6 +169,8 @@ def render(
     cpu backend projects them without autograd). ``meta`` holds ``means2d`` (whose
     ``.grad`` densification reads), ``radii``, ``width``, ``height`` and ``n_cameras`` in
     the layout gsplat's strategies expect; with ``fixed``, they list the fixed ones first.
+    ``mode``: "classic" (the conventions the scenes are fitted in) or "antialiased" (Spark's
+    default and gsplat's other mode; see :mod:`.conventions`).
     """
     device = gaussians.device
     name = backend or default_backend()
@@ -163,7 +185,7 @@ def render(
         rgb = bg.expand(H, W, 3).clone()
         zero = torch.zeros(H, W, device=device)
         return RenderOutput(rgb, zero, zero.clone(), {"width": W, "height": H, "n_cameras": 1})
-    res = _rasterize(gaussians, camera, view_colors(gaussians, camera, sh_degree), bg, name, fixed, sh_degree)
+    res = _rasterize(gaussians, camera, view_colors(gaussians, camera, sh_degree), bg, name, fixed, sh_degree, mode)
     alpha = res.alpha
     depth = torch.where(alpha > 1e-6, res.depth_acc / alpha.clamp_min(1e-6), torch.zeros_like(alpha))
     meta = {
@@ -179,9 +201,10 @@ def render(
 
 
 @torch.no_grad()
-def render_many(gaussians: Gaussians, cameras: list[Camera], background=None, backend: str | None = None) -> list[RenderOutput]:
+def render_many(gaussians: Gaussians, cameras: list[Camera], background=None, backend: str | None = None,
+                mode: str = "classic") -> list[RenderOutput]:
     """Forward-only renders of several cameras (the viewer / evaluation path)."""
-    return [render(gaussians, cam, background, backend=backend) for cam in cameras]
+    return [render(gaussians, cam, background, backend=backend, mode=mode) for cam in cameras]
 
 
 def blend_weights(gaussians: Gaussians, camera: Camera, *, backend: str | None = None,

@@ -1,5 +1,10 @@
 """Rasterisation conventions shared by every backend (gsplat's "classic" mode).
 
+``render(..., mode="antialiased")`` draws the same splats in the other convention viewers use
+(gsplat's ``rasterize_mode="antialiased"``, Mip-Splatting, Spark's default): the same EPS2D
+added to the 2D covariance, and each splat's opacity scaled by
+sqrt(det(cov2d) / det(cov2d + EPS2D I)), which dims splats smaller than a pixel.
+
 One place, so the CPU kernels, the pure-PyTorch reference and the CUDA path agree.
 """
 
@@ -10,4 +15,5 @@ EXTENT = 3.0         # binning extent in standard deviations (per axis)
 ALPHA_MIN = 1.0 / 255.0   # contributions below this alpha are skipped
 ALPHA_MAX = 0.99     # alpha clamp (INRIA)
 T_MIN = 1e-4         # a pixel stops when its transmittance would fall to this
+MODES = ("classic", "antialiased")
 PIXEL_OFFSET = 0.5   # pixel (i, j) is sampled at (j + 0.5, i + 0.5); OpenCV K is shifted by it

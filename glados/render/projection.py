@@ -20,6 +20,9 @@ class Projected:
     depths: torch.Tensor    # [N] camera z
     radii: torch.Tensor     # [N,2] int32 binning half-extent in px; 0 = culled
     opacities: torch.Tensor  # [N] activated opacity
+    # [N] sqrt(det(cov2d) / det(cov2d + EPS2D I)): the opacity factor of the "antialiased"
+    # convention (gsplat's rasterize_mode="antialiased", Mip-Splatting, Spark's default)
+    compensation: torch.Tensor | None = None
 
 
 def quat_to_rotmat_elements(q: torch.Tensor) -> list[torch.Tensor]:
@@ -86,9 +89,11 @@ def project(
     b = t0[0] * t1[0] + t0[1] * t1[1] + t0[2] * t1[2]
     c = t1[0] * t1[0] + t1[1] * t1[1] + t1[2] * t1[2] + cv.EPS2D
     det = a * c - b * b
+    det_unblurred = (a - cv.EPS2D) * (c - cv.EPS2D) - b * b
     ok = in_front & (det > 0) & (opacities >= cv.ALPHA_MIN)
     inv_det = 1.0 / torch.where(ok, det, torch.ones_like(det))
     conics = torch.stack([c * inv_det, -b * inv_det, a * inv_det], dim=-1)
+    compensation = torch.sqrt((det_unblurred * inv_det).clamp_min(0.0))
 
     means2d = torch.stack([fx * x * rz + cx, fy * y * rz + cy], dim=-1)
 
@@ -101,4 +106,5 @@ def project(
         radii = torch.stack([rx, ry], dim=-1).nan_to_num(0.0)
         radii = torch.where(keep[:, None], radii, torch.zeros_like(radii)).to(torch.int32)
 
-    return Projected(means2d=means2d, conics=conics, depths=z, radii=radii, opacities=opacities)
+    return Projected(means2d=means2d, conics=conics, depths=z, radii=radii, opacities=opacities,
+                     compensation=compensation)
