@@ -15,112 +15,15 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from glados.camera import Camera
-from glados.splats import Gaussians, Provenance
+from glados.splats import Gaussians
+
+from .viewer_data import (CHUNK_SPLATS, DATA_SCALE, FRUSTUM_RGB, MAX_VIEWER_SPLATS, NOTICE_MIN_S,  # noqa: F401
+                          VIEWER_BACKGROUND, _R_to_wxyz, _thumbnail, camera_from_viser, chunk_slices, long_side_size,
+                          WARMUP_SPLAT, median_depth, provenance_colours, splat_arrays)
 
 __all__ = ["ViewerPool", "Viewer", "provenance_colours", "splat_arrays", "chunk_slices", "camera_from_viser", "long_side_size"]
-
-VIEWER_BACKGROUND = (1.0, 1.0, 1.0)  # viser's canvas: what "Capture view" renders behind the scene
-NOTICE_MIN_S = 1.5  # the "loading N splats…" notice shows at least this long
-DATA_SCALE = 100.0  # splats are sent this much larger, under a node scaled by its inverse
-FRUSTUM_RGB = {"view_a": (40, 110, 240), "view_b": (20, 160, 90), "anchor": (245, 170, 30),
-               "expansion": (150, 150, 150), "path": (220, 60, 120)}
-# a scene goes to the browser in chunks of this many splats (one viser node each, about 7 MB
-# on the wire), so the first shows at once; past MAX_VIEWER_SPLATS only the most opaque go
-# (the quality preset makes about 1 M; software WebGL sorts 1.5 M at a few frames a second)
-CHUNK_SPLATS = 250_000
-MAX_VIEWER_SPLATS = 1_500_000
-THUMBNAIL_SIDE = 160  # the images on the frusta (sent once per build)
-CATEGORY_RGB = {"observed": (0.20, 0.55, 0.95), "anchor": (0.98, 0.70, 0.15), "generated": (0.90, 0.25, 0.45)}
-
-
-def provenance_colours(codes: torch.Tensor) -> np.ndarray:
-    out = np.empty((len(codes), 3), np.float32)
-    out[Provenance.is_observed(codes).numpy()] = CATEGORY_RGB["observed"]
-    out[Provenance.is_anchor(codes).numpy()] = CATEGORY_RGB["anchor"]
-    out[Provenance.is_generated(codes).numpy()] = CATEGORY_RGB["generated"]
-    return out
-
-
-def splat_arrays(g: Gaussians, by_provenance: bool = False, max_splats: int | None = None) -> dict[str, np.ndarray]:
-    """What viser's ``add_gaussian_splats`` takes (activated values), scaled by DATA_SCALE,
-    the most opaque first (the first chunk a browser gets shows the most), at most
-    ``max_splats`` (default MAX_VIEWER_SPLATS) of them."""
-    max_splats = MAX_VIEWER_SPLATS if max_splats is None else max_splats
-    order = torch.argsort(g.opacities().detach(), descending=True, stable=True)[:max_splats]
-    g = g.select(order)
-    with torch.no_grad():
-        cov = g.covariances().numpy().astype(np.float32) * DATA_SCALE**2
-        rgb = provenance_colours(g.provenance) if by_provenance else g.rgb().numpy().astype(np.float32)
-        return {
-            "centers": g.means.numpy().astype(np.float32) * DATA_SCALE,
-            "covariances": cov,
-            "rgbs": rgb,
-            "opacities": g.opacities().numpy().astype(np.float32)[:, None],
-        }
-
-
-def chunk_slices(n: int, chunk: int = CHUNK_SPLATS) -> list[slice]:
-    """The chunks a scene of ``n`` splats is sent in (none for an empty scene)."""
-    return [slice(i, min(i + chunk, n)) for i in range(0, n, max(1, chunk))]
-
-
-def _thumbnail(image: np.ndarray | None) -> np.ndarray | None:
-    if image is None:
-        return None
-    import cv2
-
-    h, w = image.shape[:2]
-    f = THUMBNAIL_SIDE / max(h, w)
-    return cv2.resize(image, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA) if f < 1 else image
-
-
-def median_depth(g: Gaussians, cam: Camera) -> float:
-    """The median depth of the splats in front of ``cam`` (1 when none is)."""
-    with torch.no_grad():
-        z = (g.means.double().numpy() @ cam.R.T + cam.t)[:, 2] if len(g) else np.ones(1)
-    z = z[z > 0]
-    return float(np.median(z)) if len(z) else 1.0
-
-
-def _quat_wxyz_to_R(q) -> np.ndarray:
-    w, x, y, z = (float(v) for v in q)
-    n = np.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def _R_to_wxyz(R: np.ndarray) -> tuple[float, float, float, float]:
-    from scipy.spatial.transform import Rotation
-
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
-    return float(w), float(x), float(y), float(z)
-
-
-def long_side_size(aspect: float, long_side: int) -> tuple[int, int]:
-    """(width, height) of an image of ``aspect`` (width / height) with ``long_side`` pixels
-    on its long side."""
-    if aspect >= 1:
-        return long_side, max(1, round(long_side / aspect))
-    return max(1, round(long_side * aspect)), long_side
-
-
-def camera_from_viser(wxyz, position, fov_y: float, width: int, height: int) -> Camera:
-    """viser's camera (OpenCV axes, camera-to-world pose, vertical fov) as our Camera."""
-    R_c2w = _quat_wxyz_to_R(wxyz)
-    c2w = np.eye(4)
-    c2w[:3, :3] = R_c2w
-    c2w[:3, 3] = np.asarray(position, dtype=np.float64)
-    f = 0.5 * height / np.tan(0.5 * fov_y)
-    K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
-    return Camera(K, np.linalg.inv(c2w), width, height)
-
 
 @dataclass
 class Viewer:
@@ -136,6 +39,7 @@ class Viewer:
     token: str = ""  # the page reaches this viewer at /viewer/<token>/ on the app's origin
     home: Camera | None = None
     handles: dict = field(default_factory=dict)   # client id -> that browser's splat chunks (nodes)
+    warmups: dict = field(default_factory=dict)   # client id -> its invisible splat until the first scene
     n_scene: int = 0              # splats in the scene (more than sent past MAX_VIEWER_SPLATS)
     chunk_splats: int = CHUNK_SPLATS
     last: Gaussians | None = None
@@ -165,16 +69,22 @@ class Viewer:
                 self._home_client(client)
 
     def connected(self, client) -> None:
-        """A browser opened the viewer: the scene so far, from view A."""
+        """A browser opened the viewer: the scene so far, from view A; before any scene, one
+        invisible splat, so the browser has its splat shaders and sorter ready when the first
+        splats come (under software WebGL on a busy machine, that took seconds of the wait)."""
         client.camera.on_update(lambda cam: self._camera_moved(cam))
         with self.lock:
             if self.arrays is not None:
                 self._send(client)
+            else:
+                self.warmups[client.client_id] = client.scene.add_gaussian_splats(
+                    "/scene/warmup", scale=1.0 / DATA_SCALE, **WARMUP_SPLAT)
             self._home_client(client)
 
     def disconnected(self, client) -> None:
         with self.lock:
             self.handles.pop(client.client_id, None)
+            self.warmups.pop(client.client_id, None)
 
     def _send(self, client) -> None:
         n = len(self.arrays["centers"])
@@ -193,6 +103,9 @@ class Viewer:
         for handle in handles[len(parts):]:  # a smaller scene than before: its last chunks go
             handle.remove()
         del handles[len(parts):]
+        warmup = self.warmups.pop(client.client_id, None)
+        if warmup is not None:  # after the scene is there: the browser keeps its splat renderer
+            warmup.remove()
         # taken down behind the splats on the same stream, and not before it has been seen:
         # a notice added and removed in one batch of messages is never drawn
         threading.Timer(NOTICE_MIN_S, notice.remove).start()

@@ -18,7 +18,7 @@ import torch
 
 from glados.camera import Camera, interpolate, trajectory
 from glados.config_files import load_config
-from glados.export import export_scene, latest_gaussians_path, zip_session
+from glados.export import export_scene, latest_gaussians_path, zip_folder, zip_session
 from glados.io.atomic import atomic_write_text
 from glados.io.pixels import to_uint8
 from glados.io.ply import read_ply
@@ -28,7 +28,7 @@ from glados.session import BUILD_REQUEST, InputSpec, Session, SessionStore, Stag
 from glados.stages import STAGES
 
 from .jobs import BuildJob, BuildProgress, JobRegistry, QueueFull
-from .viewer import median_depth
+from .viewer_data import median_depth
 
 __all__ = ["Workflow", "CameraRig", "BuildProgress", "QueueFull", "EXAMPLES"]  # BuildProgress, QueueFull: from .jobs
 
@@ -277,3 +277,14 @@ class Workflow:
         if not video:
             paths["zip"] = zip_session(s, out / f"glados-session-{s.id}.zip")
         return paths
+
+    def web_page(self, session_id: str) -> tuple[Path, str]:
+        """The tour page of the scene as a zip to publish, and what to say of it (the page
+        loads a .ply, larger, where splat-transform is not installed)."""
+        s = self.open(session_id)
+        out = s.path / "exports"
+        with self.jobs.worker_lock:  # compressing the scene takes a CPU for a while on a large one
+            folder = export_scene(s, out, web=out / "web")["web"]
+        archive = zip_folder(folder, out / f"glados-tour-{s.id}.zip", f"glados-tour-{s.id}")
+        scene = "scene.sog" if (folder / "scene.sog").is_file() else "scene.ply (splat-transform is not installed)"
+        return archive, scene

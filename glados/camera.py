@@ -265,3 +265,11 @@ def rotation_angle_deg(R1: np.ndarray, R2: np.ndarray) -> float:
     """Angle of the relative rotation ``R1^T R2`` in degrees."""
     cos = (np.trace(R1.T @ R2) - 1) / 2
     return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def median_depth(points: np.ndarray, cam: Camera) -> float:
+    """The median depth in ``cam`` of the ``points`` [N,3] in front of it (1 when none is):
+    where an orbit around what the camera sees should turn."""
+    z = (np.asarray(points, dtype=np.float64) @ cam.R.T + cam.t)[:, 2] if len(points) else np.ones(1)
+    z = z[z > 0]
+    return float(np.median(z)) if len(z) else 1.0

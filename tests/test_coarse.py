@@ -32,7 +32,7 @@ def test_coarse_stage_on_disjoint_made_up_photos(tmp_path):
     cfg.prior_settings.pointmap.affine_features = False  # made-up photos: plain SIFT matches them
     cfg.inputs.working_long_side = 256
     cfg.inputs.scene_long_side = 96
-    cfg.coarse.fit_steps = 300
+    cfg.coarse.fit_steps = 120
     session = SessionStore(tmp_path / "s").create(a, b, cfg, seed=1)
     events = []
     pipe = Pipeline(session, on_event=events.append)

@@ -26,6 +26,11 @@ class _Node:
 class _Client:
     client_id = 1
 
+    class camera:  # what Viewer.connected and _home_client touch
+        @staticmethod
+        def on_update(callback):
+            pass
+
     def __init__(self):
         self.log, self.notices = [], []
         client = self
@@ -89,7 +94,7 @@ def test_past_the_cap_only_the_most_opaque_go_and_the_notice_says_so():
     assert np.allclose(kept, np.sort(g.opacities().numpy())[-1000:])
     client = _Client()
     viewer = Viewer(server=_Server(client), port=0, chunk_splats=400)
-    import app.viewer as viewer_module
+    import app.viewer_data as viewer_module
 
     cap, viewer_module.MAX_VIEWER_SPLATS = viewer_module.MAX_VIEWER_SPLATS, 1000
     try:
@@ -110,3 +115,17 @@ def test_a_million_splats_fit_the_cap_and_each_chunk_fits_a_websocket_message():
     # what one chunk weighs as float32 arrays (viser sends less: fp16 covariances, uint8 colours)
     bytes_per_splat = sum(v[:1].nbytes for v in arrays.values())
     assert bytes_per_splat * (parts[0].stop - parts[0].start) < 50 * 1024 * 1024  # viser's message limit
+
+
+def test_a_browser_that_connects_before_any_scene_gets_an_invisible_splat_until_the_first():
+    client = _Client()
+    viewer = Viewer(server=_Server(client), port=0, chunk_splats=400)
+    viewer.connected(client)
+    assert client.log == [("add", "/scene/warmup", 1)]
+    assert float(client.nodes[0].opacities.max()) == 0.0  # drawn as nothing
+    viewer.show(_scene(500))
+    # the scene's chunks are added first, then the warm-up goes: the browser never has no splats
+    assert client.log[1:] == [("add", "/scene/splats/0", 400), ("add", "/scene/splats/1", 100),
+                              ("remove", "/scene/warmup", 1)]
+    viewer.show(_scene(300, seed=1))
+    assert ("remove", "/scene/warmup", 1) == client.log[3] and client.log.count(("remove", "/scene/warmup", 1)) == 1
