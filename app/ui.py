@@ -292,6 +292,15 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         paths = workflow.export(sid, video=True)
         return str(paths["video"]), "Rendered the 200-pose path from view A to view B."
 
+    def web_page(sid: str):
+        sid = _need(sid)
+        try:
+            archive, scene = workflow.web_page(sid)
+        except SessionError as exc:
+            raise _fail(exc) from None
+        return [str(archive)], (f"Tour page: {archive.name}, a folder to put on any web server (index.html, "
+                                f"{scene}, the cameras, the path and the Spark viewer). It starts at view A.")
+
     def release(request: gr.Request):
         pool.release(request.session_hash)
 
@@ -357,6 +366,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
                 export_btn = gr.Button("Export", elem_id="export")
                 dl_ply = gr.DownloadButton("Download scene.ply", interactive=False, elem_id="download-ply")
                 video_btn = gr.Button("Render the path video (mp4)", elem_id="video-button")
+                web_btn = gr.Button("Tour page to publish (zip)", elem_id="web-page")
             files = gr.File(label="Downloads", file_count="multiple", elem_id="downloads")
             video = gr.Video(label="Path from view A to view B", elem_id="path-video")
 
@@ -384,5 +394,6 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         fill.click(fill_mask, [session_id, editor, camera_json], [status, preview], api_name="fill", **gpu)
         export_btn.click(export, [session_id], [files, dl_ply, status], api_name="export")
         video_btn.click(path_video, [session_id], [video, status], api_name="path_video", **gpu)
+        web_btn.click(web_page, [session_id], [files, status], api_name="web_page", **gpu)
         demo.unload(release)
     return demo

@@ -85,10 +85,10 @@ def _pipeline(session, quiet: bool = False):
     return Pipeline(session, on_event=None if quiet else ProgressPrinter())
 
 
-def _export(session, out: Path, video: bool) -> None:
+def _export(session, out: Path, video: bool, formats: tuple[str, ...] = (), web: str | None = None) -> None:
     from .export import export_scene
 
-    paths = export_scene(session, out, video=video)
+    paths = export_scene(session, out, video=video, formats=formats, web=web)
     stage = paths.pop("stage")
     for kind, p in paths.items():
         print(f"wrote {p}  ({kind}, scene after the {stage} stage)")
@@ -207,7 +207,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
     session = SessionStore(_sessions_root(args)).open(args.id)
     out = Path(args.output or f"out/{session.id}")
-    _export(session, out, args.video)
+    _export(session, out, args.video, tuple(args.format), args.web)
     if args.zip:
         print(f"wrote {zip_session(session, out / f'session-{session.id}.zip')}  (zip of the session)")
     return EXIT_OK
@@ -224,6 +224,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from .eval import bench_app
 
         table = bench_app.run_app_startup(reps=min(args.reps, 3))
+    elif args.what == "web":
+        from .eval import bench_web
+
+        pair = (Path(args.pair[0]), Path(args.pair[1])) if args.pair else (None, None)
+        table = bench_web.run_web(*pair, preset=args.preset)
     else:
         from .eval import bench_pipeline
 
@@ -323,6 +328,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("-o", "--output")
     e.add_argument("--video", action="store_true")
     e.add_argument("--zip", action="store_true", help="also a zip of the whole session")
+    e.add_argument("--format", action="append", default=[], choices=["spz", "sog", "compressed-ply"],
+                   help="also a web-sized scene (repeatable), written by splat-transform (npm)")
+    e.add_argument("--web", metavar="DIR", help="also a tour page to publish: a static folder that opens from any "
+                                                "web server, starts at view A and plays the path to view B")
     e.set_defaults(func=_cmd_export)
 
     ev = sub.add_parser("eval", help="the benchmark protocol on folders of photos with known cameras")
@@ -342,7 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(func=_cmd_eval)
 
     b = sub.add_parser("bench", help="speed and memory benchmarks")
-    b.add_argument("what", choices=["render", "fit", "stages", "e2e", "app"])
+    b.add_argument("what", choices=["render", "fit", "stages", "e2e", "app", "web"])
     b.add_argument("--reps", type=int, default=5)
     b.add_argument("--preset", default="cpu")
     b.add_argument("--pair", nargs=2, metavar=("VIEW_A", "VIEW_B"), help="photos to use (default: the bundled example)")

@@ -101,6 +101,8 @@ class RefineConfig:
     upscale: int = setting(2, "filled views are super-resolved by this factor before lifting")
     stop_ratio: float = setting(0.0, "no more cycles once the path's holes are at most this share "
                                      "(0: only when none are left)")
+    both_conventions_steps: int = setting(0, "last fit of the photos in the classic and the antialiased "
+                                             "convention at once, so viewers of either draw them alike (0: none)")
 
 
 @dataclass
@@ -241,6 +243,7 @@ def _quality() -> Config:
     cfg.fit.crop = 512
     cfg.expand.probe_scale = 0.25
     cfg.mcs.resolution = 512
+    cfg.refine.both_conventions_steps = 100  # one look in Spark's default too; no time target here
     return cfg
 
 

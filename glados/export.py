@@ -1,4 +1,5 @@
-"""Export a session's scene: .ply, .splat, cameras.json, a zip of the session, a video."""
+"""Export a session's scene: .ply, .splat, cameras.json, a zip of the session, a video, web
+formats (.spz, .sog, .compressed.ply) and a tour page to publish."""
 
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ from .stages import STAGES
 from .stages.photo_guard import guard_photos
 from .splats import Gaussians
 
-__all__ = ["latest_gaussians", "latest_gaussians_path", "export_scene", "zip_session", "scene_cameras"]
+__all__ = ["latest_gaussians", "latest_gaussians_path", "export_scene", "zip_session", "scene_cameras",
+           "write_web_page", "zip_folder"]
 
 
 def latest_gaussians_path(session: Session) -> tuple[Path, str]:
@@ -59,7 +61,11 @@ def guarded(session: Session, gaussians: Gaussians) -> Gaussians:
     return out
 
 
-def export_scene(session: Session, out_dir: str | os.PathLike, *, video: bool = False, video_frames: int = 200) -> dict[str, Path]:
+def export_scene(session: Session, out_dir: str | os.PathLike, *, video: bool = False, video_frames: int = 200,
+                 formats: tuple[str, ...] = (), web: str | os.PathLike | None = None) -> dict[str, Path]:
+    """The scene as files in ``out_dir``: scene.ply, scene.splat, cameras.json; ``video``: the
+    A -> B path as path.mp4; ``formats``: web formats (keys of ``glados.web.formats.FORMATS``,
+    through splat-transform); ``web``: a tour page folder (see :func:`write_web_page`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     gaussians, stage = latest_gaussians(session)
@@ -80,8 +86,30 @@ def export_scene(session: Session, out_dir: str | os.PathLike, *, video: bool = 
         paths["video"] = render_path_video(
             gaussians, trajectory(cam_map["view_a"], cam_map["view_b"], video_frames), out / "path.mp4"
         )
+    if formats:
+        from .web.formats import FORMATS, convert
+
+        for fmt in formats:
+            paths[fmt] = convert(paths["ply"], out / f"scene{FORMATS[fmt]}", fmt)
+    if web is not None:
+        paths["web"] = write_web_page(session, web, paths["ply"], gaussians).folder
     paths["stage"] = Path(stage)
     return paths
+
+
+def write_web_page(session: Session, folder: str | os.PathLike, ply: Path, gaussians: Gaussians):
+    """The tour page of ``session``'s scene (the exported ``ply``) in ``folder``: it starts at
+    view A, plays the A -> B path and orbits around what view A sees."""
+    from .camera import median_depth
+    from .web.tour import write_tour_page
+
+    cams = dict(session.read_output("coarse", "cameras") or {})
+    if "view_a" not in cams or "view_b" not in cams:
+        raise SessionError("a tour page needs the coarse stage's cameras")
+    inputs = session.manifest["inputs"]
+    photos = [(inputs[k]["original_name"], cams[k]) for k in ("view_a", "view_b")]  # as cameras.json names them
+    look_at = median_depth(gaussians.means.detach().double().numpy(), cams["view_a"])
+    return write_tour_page(folder, ply, photos, trajectory(cams["view_a"], cams["view_b"], 200), look_at=look_at)
 
 
 def zip_session(session: Session, out_path: str | os.PathLike) -> Path:
@@ -92,4 +120,14 @@ def zip_session(session: Session, out_path: str | os.PathLike) -> Path:
             rel = p.relative_to(session.path)  # only the session's own exports/ is left out
             if p.is_file() and p.name != ".lock" and not p.name.endswith(".tmp") and "exports" not in rel.parts:
                 zf.write(p, f"{session.id}/{rel}")
+    return out_path
+
+
+def zip_folder(folder: Path, out_path: str | os.PathLike, root: str) -> Path:
+    """A zip of ``folder``'s files under the name ``root`` (a tour page to upload as it is)."""
+    out_path = Path(out_path)
+    with zipfile.ZipFile(out_path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for p in sorted(folder.rglob("*")):
+            if p.is_file():
+                zf.write(p, f"{root}/{p.relative_to(folder)}")
     return out_path

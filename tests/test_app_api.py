@@ -71,6 +71,18 @@ def test_the_whole_flow_through_the_api(app, tmp_path):
     session = app["sessions"] / sid
     manifest = json.loads((session / "manifest.json").read_text())
     assert manifest["choices"]["anchor"] == 1 and len(manifest["choices"]["masks"]) == 1
+    # the tour page to publish: one zip of a static folder
+    import zipfile
+
+    from glados.web.formats import find_splat_transform
+
+    files, status = c.predict(sid, api_name="/web_page")
+    names = set(zipfile.ZipFile(files[0]).namelist())
+    root = f"glados-tour-{sid}/"
+    scene = "scene.sog" if find_splat_transform() else "scene.ply"
+    assert {root + n for n in ("index.html", "tour.js", "tour.json", "cameras.json", "path.json", scene,
+                               "vendor/spark/LICENSE", "vendor/spark/spark.module.min.js")} <= names, names
+    assert scene in status and "view A" in status
 
 
 @pytest.mark.parametrize("kind", ["text", "truncated", "huge"])

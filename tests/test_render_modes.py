@@ -55,3 +55,39 @@ def test_both_backends_agree_in_the_antialiased_mode_and_it_has_gradients():
 def test_an_unknown_mode_is_refused():
     with pytest.raises(ValueError, match="antialiased"):
         render(_one(1.0), _camera(), mode="mip")
+
+
+def test_a_fit_in_both_conventions_makes_them_agree_and_keeps_the_photo():
+    """A picture made of splats smaller than a pixel (as our scenes are): dimmed in the
+    antialiased convention until the fit in both grows what it must."""
+    from glados.optim import Frame
+    from glados.stages.both_conventions import fit_both_conventions
+    from glados.stages.common import psnr
+
+    cam = _camera(48, 32, 40.0)
+    gen = torch.Generator().manual_seed(3)
+    ys, xs = torch.meshgrid(torch.arange(32.0), torch.arange(48.0), indexing="ij")
+    depth = 2.0
+    pix = torch.stack([(xs.flatten() - 23.5) / 40 * depth, (ys.flatten() - 15.5) / 40 * depth,
+                       torch.full((48 * 32,), depth)], -1)
+    colours = (0.5 + 0.4 * torch.sin(xs.flatten()[:, None] / 3 + torch.tensor([0.0, 1.0, 2.0]))).clamp(0, 1)
+    g = Gaussians.from_params(pix, torch.full((len(pix), 3), 0.6 * depth / 40), colours,
+                              torch.full((len(pix),), 0.95))
+    with torch.no_grad():
+        photo = render(g, cam).rgb + 0.01 * torch.randn(32, 48, 3, generator=gen)
+    frames = [Frame(photo.clamp(0, 1), cam, name="view_a")]
+    out, report = fit_both_conventions(g, frames, 120)
+    before, after = report["before"]["view_a"], report["after"]["view_a"]
+    print(before, after)
+    # splats of 0.6 px: dimmed to 0.55 in the antialiased convention, as our scenes' median one
+    assert before["classic_vs_antialiased"] < 30.0
+    assert after["classic_vs_antialiased"] >= max(35.0, before["classic_vs_antialiased"] + 6.0)
+    # both look like the photo: the worse of the two conventions is far closer to it (on this
+    # made-up picture the classic one gives up some to get there: 40.0 -> 33.4, with the
+    # antialiased one 26.8 -> 36.5; on the bundled pair's scene it gained 1.5 dB instead)
+    worst = lambda r: min(r["classic"], r["antialiased"])  # noqa: E731
+    assert worst(after) >= worst(before) + 6.0 and worst(after) >= 32.0, (before, after)
+    with torch.no_grad():  # the report says what a render shows
+        assert abs(psnr(render(out, cam, mode="antialiased").rgb, render(out, cam).rgb)
+                   - after["classic_vs_antialiased"]) < 0.05
+    assert fit_both_conventions(g, frames, 0)[0] is g

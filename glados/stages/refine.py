@@ -28,6 +28,7 @@ from ..splats import Gaussians, Provenance
 from ..state import SceneState, UserMask
 from .common import (drop_hiding_photos, made_by, path_cameras, photo_cameras, photo_depths, prune_visible_in,
                      resize_image, seen_by, supervision)
+from .both_conventions import fit_both_conventions
 from .contract import StageSpec
 
 __all__ = ["run", "noise_schedule", "grid_pairs", "fill_two_views", "apply_user_mask", "user_mask_seed", "SPEC"]
@@ -197,9 +198,15 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         g, info = apply_user_mask(state, priors, cfg, g, mask, user_mask_seed(state.seed, k))
         user.append(info)
         emit.preview_gaussians(g, f"user mask {mask.id}")
+    both = {"steps": 0}
+    if rc.both_conventions_steps > 0:
+        emit.message(f"fitting the photos in both antialiasing conventions ({rc.both_conventions_steps} steps)")
+        photos = [f for f in gt if f.name in ("view_a", "view_b")]
+        g, both = fit_both_conventions(g, photos, rc.both_conventions_steps, backend=cfg.render_backend)
+        emit.preview_gaussians(g, "both conventions")
     final_holes = float(np.mean([h.mean() for h in _holes(g, path, rc.hole_alpha, cfg.render_backend)]))
     report = {"cycles": cycles, "schedule": schedule, "user_masks": user, "final_hole_ratio": round(final_holes, 6),
-              "gaussians": len(g), "seconds": round(time.perf_counter() - t0, 2)}
+              "both_conventions": both, "gaussians": len(g), "seconds": round(time.perf_counter() - t0, 2)}
     return dataclasses.replace(state, gaussians=g, reports={**state.reports, "refine": report})
 
 

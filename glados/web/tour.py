@@ -1,0 +1,77 @@
+"""A static tour page of a scene: ``index.html``, the scene, its cameras and the A -> B path,
+and a third-party web renderer (Spark on three.js, vendored from npm with its licence).
+
+The folder opens from any static file host or ``python -m http.server``: the page starts at
+the first photo's camera, plays the path to the last one, and lets the visitor orbit.
+Cameras are in ``cameras.json``'s layout (INRIA's, with ``cx, cy`` in the pixel-centre
++0.5 convention WebGL uses; see :mod:`glados.io.cameras`); ``path.json`` has the same
+entries for every pose of the path. Spark is set to the classic 3DGS conventions the scene
+is fitted in (see ``page/tour.js``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..camera import Camera
+from ..io.atomic import atomic_write_text
+from ..io.cameras import cameras_to_json
+from .formats import SplatTransformMissing, convert
+
+__all__ = ["TourPage", "write_tour_page", "PAGE_DIR", "VENDOR_DIR"]
+
+HERE = Path(__file__).resolve().parent
+PAGE_DIR = HERE / "page"      # our page: index.html, tour.js
+VENDOR_DIR = HERE / "vendor"  # spark/ and three/ as npm ships them, with their LICENSE files
+TOUR_VERSION = 1
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TourPage:
+    folder: Path
+    scene: Path          # the scene file the page loads (.sog, or the .ply without splat-transform)
+    compressed: bool     # False: splat-transform was missing and the page loads the .ply
+    note: str = ""
+
+
+def write_tour_page(out_dir: str | os.PathLike, ply: str | os.PathLike, cameras: list[tuple[str, Camera]],
+                    path: list[Camera], *, look_at: float = 1.0, background: str = "#000000",
+                    compress: bool = True) -> TourPage:
+    """Write the page into ``out_dir`` (made if missing; files of an earlier page replaced).
+
+    ``cameras``: (image name, camera) of the photos, in tour order; the page starts at the
+    first. ``path``: the poses the "Play path" button walks. ``look_at``: how far in front of
+    a camera the orbit's centre is (the scene's median depth in view A is a good one).
+    """
+    if not cameras:
+        raise ValueError("a tour page needs at least one camera")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("index.html", "tour.js"):
+        shutil.copyfile(PAGE_DIR / name, out / name)
+    shutil.copytree(VENDOR_DIR, out / "vendor", dirs_exist_ok=True)
+    note = ""
+    scene = out / "scene.sog"
+    compressed = compress
+    if compress:
+        try:
+            convert(ply, scene, "sog")
+        except SplatTransformMissing as exc:
+            compressed, note = False, f"the page loads the uncompressed .ply: {exc}"
+            log.warning("tour page: %s", note)
+    if not compressed:
+        scene.unlink(missing_ok=True)
+        scene = out / "scene.ply"
+        shutil.copyfile(ply, scene)
+    atomic_write_text(out / "cameras.json", json.dumps(cameras_to_json(cameras), indent=2))
+    atomic_write_text(out / "path.json", json.dumps(cameras_to_json([(f"path_{i:03d}", c) for i, c in enumerate(path)])))
+    tour = {"glados_tour": TOUR_VERSION, "scene": scene.name, "cameras": "cameras.json", "path": "path.json",
+            "look_at": float(look_at), "background": background}
+    atomic_write_text(out / "tour.json", json.dumps(tour, indent=2))
+    return TourPage(folder=out, scene=scene, compressed=compressed, note=note)
