@@ -224,6 +224,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from .eval import bench_app
 
         table = bench_app.run_app_startup(reps=min(args.reps, 3))
+    elif args.what == "load":
+        from .eval import bench_load
+
+        table = bench_load.run_load(visitors=args.visitors, soak=args.soak, queue_size=args.queue_size)
     elif args.what == "web":
         from .eval import bench_web
 
@@ -351,7 +355,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(func=_cmd_eval)
 
     b = sub.add_parser("bench", help="speed and memory benchmarks")
-    b.add_argument("what", choices=["render", "fit", "stages", "e2e", "app", "web"])
+    b.add_argument("what", choices=["render", "fit", "stages", "e2e", "app", "web", "load"])
+    b.add_argument("--visitors", type=int, default=12, help="load: visitors at once")
+    b.add_argument("--soak", type=int, default=40, help="load: sessions in a row afterwards")
+    b.add_argument("--queue-size", type=int, default=8, help="load: the app's build queue")
     b.add_argument("--reps", type=int, default=5)
     b.add_argument("--preset", default="cpu")
     b.add_argument("--pair", nargs=2, metavar=("VIEW_A", "VIEW_B"), help="photos to use (default: the bundled example)")

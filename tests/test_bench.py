@@ -47,3 +47,20 @@ def test_app_startup_is_timed_to_a_page_that_answers(tmp_path):
     seconds = time_to_first_page(tmp_path / "sessions")
     assert 0 < seconds < 120
     assert (tmp_path / "sessions").is_dir()  # the app really started on that folder
+
+
+def test_the_load_bench_reads_queue_waits_and_listening_ports():
+    import socket
+
+    from glados.eval.bench_load import _listening, queue_wait
+
+    updates = [(10.0, "s — waiting in the queue: 2 ahead"), (12.5, "s — 1 ahead"), (14.0, "s — building: coarse"),
+               (20.0, "s — refine: done")]
+    assert queue_wait(updates) == 4.0
+    assert queue_wait([(1.0, "waiting in the queue")]) is None and queue_wait([]) is None
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        assert _listening(range(port, port + 1)) == 0
+        s.listen()
+        assert _listening(range(port, port + 1)) == 1

@@ -222,10 +222,10 @@ def test_glados_export_writes_the_web_formats_and_the_tour_page(exported, tmp_pa
     _, session = exported
     out, web = tmp_path / "out", tmp_path / "site"
     code = main(["--sessions", str(session.path.parent), "export", session.id, "-o", str(out),
-                 "--format", "sog", "--format", "spz", "--web", str(web)])
+                 "--format", "spz", "--format", "compressed-ply", "--web", str(web)])
     assert code == 0, capsys.readouterr().err
     said = capsys.readouterr().out
-    assert (out / "scene.sog").stat().st_size > 0 and (out / "scene.spz").stat().st_size > 0
+    assert (out / "scene.spz").stat().st_size > 0 and (out / "scene.compressed.ply").stat().st_size > 0
     tour = json.loads((web / "tour.json").read_text())
     assert tour["scene"] == "scene.sog" and (web / tour["scene"]).is_file()
     assert [n for n, _ in read_cameras_json(web / "cameras.json")] == \
