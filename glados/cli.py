@@ -218,21 +218,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     if args.what == "render":
         from .eval import bench_render
-
         table = bench_render.run(reps=args.reps)
     elif args.what == "app":
         from .eval import bench_app
-
         table = bench_app.run_app_startup(reps=min(args.reps, 3))
     elif args.what == "load":
-        from .eval import bench_load
-
-        table = bench_load.run_load(visitors=args.visitors, soak=args.soak, queue_size=args.queue_size)
+        from .eval.bench_load import run_load
+        table = run_load(visitors=args.visitors, soak=args.soak, queue_size=args.queue_size)
     elif args.what == "web":
-        from .eval import bench_web
-
-        pair = (Path(args.pair[0]), Path(args.pair[1])) if args.pair else (None, None)
-        table = bench_web.run_web(*pair, preset=args.preset)
+        from .eval.bench_web import run_web
+        table = run_web(*((Path(args.pair[0]), Path(args.pair[1])) if args.pair else (None, None)), preset=args.preset)
     else:
         from .eval import bench_pipeline
 
@@ -356,9 +351,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="speed and memory benchmarks")
     b.add_argument("what", choices=["render", "fit", "stages", "e2e", "app", "web", "load"])
-    b.add_argument("--visitors", type=int, default=12, help="load: visitors at once")
-    b.add_argument("--soak", type=int, default=40, help="load: sessions in a row afterwards")
-    b.add_argument("--queue-size", type=int, default=8, help="load: the app's build queue")
+    for flag, default, what in (("--visitors", 12, "visitors at once"), ("--soak", 40, "sessions in a row after"),
+                                ("--queue-size", 8, "the app's build queue")):
+        b.add_argument(flag, type=int, default=default, help=f"load: {what}")
     b.add_argument("--reps", type=int, default=5)
     b.add_argument("--preset", default="cpu")
     b.add_argument("--pair", nargs=2, metavar=("VIEW_A", "VIEW_B"), help="photos to use (default: the bundled example)")
