@@ -12,7 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-__all__ = ["Table", "time_call", "machine_description", "git_commit", "append_to_benchmarks", "peak_rss_mb"]
+__all__ = ["Table", "time_call", "machine_description", "git_commit", "append_to_benchmarks", "peak_rss_mb",
+           "stop_process"]
 
 
 @dataclass
@@ -38,6 +39,17 @@ def time_call(fn: Callable[[], object], reps: int, warmup: int = 1) -> float:
         fn()
         best = min(best, time.perf_counter() - t)
     return best
+
+
+def stop_process(proc: subprocess.Popen, grace_s: float = 10.0) -> None:
+    """Ask a child process to stop (SIGTERM), and kill it if it has not within ``grace_s``."""
+    if proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
 
 
 def peak_rss_mb() -> float:

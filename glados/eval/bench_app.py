@@ -13,7 +13,7 @@ import time
 import urllib.request
 from pathlib import Path
 
-from .bench import Table
+from .bench import Table, stop_process
 
 __all__ = ["run_app_startup", "time_to_first_page"]
 
@@ -43,11 +43,7 @@ def time_to_first_page(sessions: Path, timeout: float = 120.0) -> float:
                 time.sleep(0.05)
         raise RuntimeError(f"glados-app did not answer in {timeout:.0f} s")
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_process(proc)
 
 
 def run_app_startup(reps: int = 3) -> Table:

@@ -22,10 +22,10 @@ import tempfile
 import threading
 import time
 import urllib.request
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-from .bench import Table
+from .bench import Table, stop_process
 
 __all__ = ["run_load", "Visit", "queue_wait"]
 
@@ -183,11 +183,7 @@ def run_load(visitors: int = 12, soak: int = 40, queue_size: int = 8, timeout_s:
             pw.stop()
     finally:
         stop.set()
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_process(proc)
         log.close()
     outcomes = {o: sum(v.outcome == o for v in visits) for o in sorted({v.outcome for v in visits})}
     rows = [[f"{visitors} at once", json.dumps(outcomes), str(len(lost) + len(unfinished)),

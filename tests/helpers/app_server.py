@@ -12,6 +12,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+from glados.eval.bench import stop_process
+
 ROOT = Path(__file__).resolve().parents[2]
 APP_ARGS = ["--preset", "test", "--set", "inputs.working_long_side=256", "--set", "inputs.scene_long_side=96",
             *["--set", "prior_settings.pointmap.affine_features=false"]]  # see PLAIN_SIFT_NOTE
@@ -89,10 +91,5 @@ def running_app(sessions: Path, extra: list[str] | None = None, port: int | None
         with showing_log(info):
             yield info
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_process(proc)
         log.close()
