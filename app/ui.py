@@ -18,7 +18,8 @@ from glados.io.images import ImageInputError
 from glados.session import InvalidSessionId, SessionBusyError, SessionError, StageStatus
 
 from .layout_map import beside_map, layout_reading
-from .viewer import VIEWER_BACKGROUND, ViewerPool, long_side_size
+from .viewer import ViewerPool
+from .viewer_data import VIEWER_BACKGROUND, long_side_size
 from .viewer_proxy import VIEWER_PREFIX
 from .workflow import BUILD_STAGES, EXAMPLES, QueueFull, Workflow
 

@@ -19,11 +19,11 @@ import numpy as np
 from glados.camera import Camera
 from glados.splats import Gaussians
 
-from .viewer_data import (CHUNK_SPLATS, DATA_SCALE, FRUSTUM_RGB, MAX_VIEWER_SPLATS, NOTICE_MIN_S,  # noqa: F401
-                          VIEWER_BACKGROUND, _R_to_wxyz, _thumbnail, camera_from_viser, chunk_slices, long_side_size,
-                          WARMUP_SPLAT, median_depth, provenance_colours, splat_arrays)
+from .viewer_data import (CHUNK_SPLATS, DATA_SCALE, FRUSTUM_RGB, NOTICE_MIN_S, WARMUP_SPLAT, _R_to_wxyz, _thumbnail,
+                          camera_from_viser, chunk_slices, long_side_size, median_depth, splat_arrays)
 
-__all__ = ["ViewerPool", "Viewer", "provenance_colours", "splat_arrays", "chunk_slices", "camera_from_viser", "long_side_size"]
+__all__ = ["ViewerPool", "Viewer"]
+
 
 @dataclass
 class Viewer:

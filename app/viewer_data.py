@@ -9,6 +9,9 @@ import torch
 from glados.camera import Camera, median_depth as camera_median_depth
 from glados.splats import Gaussians, Provenance
 
+__all__ = ["provenance_colours", "splat_arrays", "chunk_slices", "median_depth", "long_side_size", "camera_from_viser",
+           "VIEWER_BACKGROUND", "MAX_VIEWER_SPLATS", "CHUNK_SPLATS"]
+
 VIEWER_BACKGROUND = (1.0, 1.0, 1.0)  # viser's canvas: what "Capture view" renders behind the scene
 NOTICE_MIN_S = 1.5  # the "loading N splats…" notice shows at least this long
 DATA_SCALE = 100.0  # splats are sent this much larger, under a node scaled by its inverse

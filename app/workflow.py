@@ -284,7 +284,7 @@ class Workflow:
         s = self.open(session_id)
         out = s.path / "exports"
         with self.jobs.worker_lock:  # compressing the scene takes a CPU for a while on a large one
-            folder = export_scene(s, out, web=out / "web")["web"]
-        archive = zip_folder(folder, out / f"glados-tour-{s.id}.zip", f"glados-tour-{s.id}")
-        scene = "scene.sog" if (folder / "scene.sog").is_file() else "scene.ply (splat-transform is not installed)"
-        return archive, scene
+            paths = export_scene(s, out, web=out / "web")
+        archive = zip_folder(paths["web"], out / f"glados-tour-{s.id}.zip", f"glados-tour-{s.id}")
+        scene = paths["web_scene"].name
+        return archive, scene if scene == "scene.sog" else f"{scene} (splat-transform is not installed)"

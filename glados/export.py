@@ -92,7 +92,8 @@ def export_scene(session: Session, out_dir: str | os.PathLike, *, video: bool = 
         for fmt in formats:
             paths[fmt] = convert(paths["ply"], out / f"scene{FORMATS[fmt]}", fmt)
     if web is not None:
-        paths["web"] = write_web_page(session, web, paths["ply"], gaussians).folder
+        page = write_web_page(session, web, paths["ply"], gaussians)
+        paths["web"], paths["web_scene"] = page.folder, page.scene
     paths["stage"] = Path(stage)
     return paths
 
@@ -114,20 +115,19 @@ def write_web_page(session: Session, folder: str | os.PathLike, ply: Path, gauss
 
 def zip_session(session: Session, out_path: str | os.PathLike) -> Path:
     """A zip of the whole session folder (inputs, every stage's outputs, manifest)."""
-    out_path = Path(out_path)
-    with zipfile.ZipFile(out_path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        for p in sorted(session.path.rglob("*")):
-            rel = p.relative_to(session.path)  # only the session's own exports/ is left out
-            if p.is_file() and p.name != ".lock" and not p.name.endswith(".tmp") and "exports" not in rel.parts:
-                zf.write(p, f"{session.id}/{rel}")
-    return out_path
+    def kept(rel: Path) -> bool:  # only the session's own exports/ is left out
+        return rel.name != ".lock" and not rel.name.endswith(".tmp") and "exports" not in rel.parts
+
+    return zip_folder(session.path, out_path, session.id, kept)
 
 
-def zip_folder(folder: Path, out_path: str | os.PathLike, root: str) -> Path:
-    """A zip of ``folder``'s files under the name ``root`` (a tour page to upload as it is)."""
+def zip_folder(folder: Path, out_path: str | os.PathLike, root: str, keep=lambda rel: True) -> Path:
+    """A zip of ``folder``'s files (those whose path inside it ``keep`` accepts) under the
+    name ``root``: a tour page to upload as it is, a session to pass on."""
     out_path = Path(out_path)
     with zipfile.ZipFile(out_path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         for p in sorted(folder.rglob("*")):
-            if p.is_file():
-                zf.write(p, f"{root}/{p.relative_to(folder)}")
+            rel = p.relative_to(folder)
+            if p.is_file() and keep(rel):
+                zf.write(p, f"{root}/{rel}")
     return out_path

@@ -5,7 +5,8 @@ check the real one)."""
 import numpy as np
 import torch
 
-from app.viewer import MAX_VIEWER_SPLATS, Viewer, chunk_slices, splat_arrays
+from app.viewer import Viewer
+from app.viewer_data import MAX_VIEWER_SPLATS, chunk_slices, splat_arrays
 from glados.splats import Gaussians
 
 

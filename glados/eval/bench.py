@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Callable
 
 __all__ = ["Table", "time_call", "machine_description", "git_commit", "append_to_benchmarks", "peak_rss_mb",
-           "stop_process"]
+           "stop_process", "free_port", "wait_for_page"]
 
 
 @dataclass
@@ -39,6 +39,33 @@ def time_call(fn: Callable[[], object], reps: int, warmup: int = 1) -> float:
         fn()
         best = min(best, time.perf_counter() - t)
     return best
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for_page(url: str, proc: subprocess.Popen, timeout_s: float, output: Callable[[], str],
+                  poll_s: float = 0.25) -> None:
+    """Until ``url`` answers 200; RuntimeError with the tail of ``output()`` when ``proc``
+    exits first or ``timeout_s`` passes."""
+    import urllib.request
+
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < timeout_s:
+        if proc.poll() is not None:
+            raise RuntimeError(f"glados-app exited: {output()[-800:]}")
+        try:
+            if urllib.request.urlopen(url, timeout=2).status == 200:
+                return
+        except OSError:
+            time.sleep(poll_s)
+    raise RuntimeError(f"glados-app did not answer in {timeout_s:.0f} s: {output()[-800:]}")
 
 
 def stop_process(proc: subprocess.Popen, grace_s: float = 10.0) -> None:

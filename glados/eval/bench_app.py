@@ -5,43 +5,28 @@ from __future__ import annotations
 import importlib.util
 
 import os
-import socket
 import subprocess
 import sys
 import tempfile
 import time
-import urllib.request
 from pathlib import Path
 
-from .bench import Table, stop_process
+from .bench import Table, free_port, stop_process, wait_for_page
 
 __all__ = ["run_app_startup", "time_to_first_page"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def time_to_first_page(sessions: Path, timeout: float = 120.0) -> float:
     """Start the app as a user would (a fresh interpreter) and time it until / answers 200."""
-    port, viser = _free_port(), _free_port()
+    port, viser = free_port(), free_port()
     env = dict(os.environ, GRADIO_ANALYTICS_ENABLED="False", HF_HUB_OFFLINE="1")
     cmd = [sys.executable, "-m", "app.main", "--port", str(port), "--viser-ports", f"{viser}-{viser}",
            "--sessions", str(sessions)]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        while time.perf_counter() - t0 < timeout:
-            if proc.poll() is not None:
-                raise RuntimeError(f"glados-app exited: {proc.stderr.read()[-500:]}")
-            try:
-                if urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2).status == 200:
-                    return time.perf_counter() - t0
-            except OSError:
-                time.sleep(0.05)
-        raise RuntimeError(f"glados-app did not answer in {timeout:.0f} s")
+        wait_for_page(f"http://127.0.0.1:{port}/", proc, timeout, lambda: proc.stderr.read(), poll_s=0.05)
+        return time.perf_counter() - t0
     finally:
         stop_process(proc)
 

@@ -14,18 +14,16 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import statistics
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 
-from .bench import Table, stop_process
+from .bench import Table, free_port, stop_process, wait_for_page
 
 __all__ = ["run_load", "Visit", "queue_wait"]
 
@@ -52,12 +50,6 @@ def queue_wait(updates: list[tuple[float, str]]) -> float | None:
         if "waiting" not in status and "ahead" not in status:
             return t - t0
     return None
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _rss_mb(pid: int) -> float:
@@ -117,7 +109,7 @@ def _open_and_close_tab(browser, url: str) -> None:
 
 def run_load(visitors: int = 12, soak: int = 40, queue_size: int = 8, timeout_s: float = 1800) -> Table:
     root = Path(tempfile.mkdtemp(prefix="glados-load-"))
-    port, lo = _free_port(), _free_port()
+    port, lo = free_port(), free_port()
     viser = range(lo, lo + 16) if lo + 16 < 65000 else range(20000, 20016)
     cmd = [sys.executable, "-m", "app.main", "--port", str(port), "--viser-ports", f"{viser.start}-{viser.stop - 1}",
            "--sessions", str(root / "sessions"), "--queue-size", str(queue_size), *APP_SETTINGS]
@@ -128,15 +120,7 @@ def run_load(visitors: int = 12, soak: int = 40, queue_size: int = 8, timeout_s:
     rss: list[float] = []
     stop = threading.Event()
     try:
-        deadline = time.time() + 120
-        while True:
-            try:
-                if urllib.request.urlopen(url, timeout=2).status == 200:
-                    break
-            except OSError:
-                if time.time() > deadline or proc.poll() is not None:
-                    raise RuntimeError(f"the app did not start: {(root / 'app.log').read_text()[-800:]}")
-                time.sleep(0.25)
+        wait_for_page(url, proc, 120, lambda: (root / "app.log").read_text())
         start_rss = _rss_mb(proc.pid)
 
         def sample() -> None:

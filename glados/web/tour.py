@@ -20,7 +20,7 @@ from pathlib import Path
 
 from ..camera import Camera
 from ..io.atomic import atomic_write_text
-from ..io.cameras import cameras_to_json
+from ..io.cameras import cameras_to_json, write_cameras_json
 from .formats import SplatTransformMissing, convert
 
 __all__ = ["TourPage", "write_tour_page", "PAGE_DIR", "VENDOR_DIR"]
@@ -69,7 +69,7 @@ def write_tour_page(out_dir: str | os.PathLike, ply: str | os.PathLike, cameras:
         scene.unlink(missing_ok=True)
         scene = out / "scene.ply"
         shutil.copyfile(ply, scene)
-    atomic_write_text(out / "cameras.json", json.dumps(cameras_to_json(cameras), indent=2))
+    write_cameras_json(out / "cameras.json", cameras)
     atomic_write_text(out / "path.json", json.dumps(cameras_to_json([(f"path_{i:03d}", c) for i, c in enumerate(path)])))
     tour = {"glados_tour": TOUR_VERSION, "scene": scene.name, "cameras": "cameras.json", "path": "path.json",
             "look_at": float(look_at), "background": background}
