@@ -10,6 +10,7 @@ is now, so a page that comes late starts at the current state instead of at zero
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from collections import deque
 from dataclasses import dataclass, field
@@ -122,19 +123,23 @@ class BuildJob:
 
 
 class JobRegistry:
-    """Each session's build (one at a time per session), waiting in one queue for the one
-    worker. ``worker_lock`` is held while a build runs: other heavy work of the process
-    (the bridge, a fill, a video) takes it too, so it never runs beside a build."""
+    """Each session's build (one at a time per session), waiting in one queue for the
+    workers: one here (the CPU, or one GPU), or ``concurrency`` remote ones (Ray). While a
+    build runs here, ``worker_lock`` is held: other heavy work of the process (the bridge,
+    a fill, a video) takes it too, so it never runs beside a build. Remote builds
+    (``local=False``) leave this machine free and do not take it."""
 
-    def __init__(self, max_waiting: int | None = None) -> None:
+    def __init__(self, max_waiting: int | None = None, concurrency: int = 1, local: bool = True) -> None:
         self.max_waiting = max_waiting
+        self.concurrency = max(1, int(concurrency))
+        self.local = local
         self.worker_lock = threading.Lock()
         self._jobs: dict[str, BuildJob] = {}
         self._waiting: deque[tuple[BuildJob, Callable]] = deque()
-        self._busy = False
+        self._busy = 0  # builds running
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
-        self._worker: threading.Thread | None = None
+        self._workers: list[threading.Thread] = []
 
     def running(self, session_id: str) -> BuildJob | None:
         """The session's job while it waits or runs."""
@@ -157,15 +162,18 @@ class JobRegistry:
             self._jobs[session_id] = job
             self._waiting.append((job, work))
             self._tell_places()
-            if self._worker is None:
-                self._worker = threading.Thread(target=self._work_forever, daemon=True, name="build-worker")
-                self._worker.start()
+            while len(self._workers) < self.concurrency:
+                worker = threading.Thread(target=self._work_forever, daemon=True,
+                                          name=f"build-worker-{len(self._workers)}")
+                self._workers.append(worker)
+                worker.start()
             self._wake.notify()
         return job
 
     def _tell_places(self) -> None:  # (holds self._lock)
+        full = int(self._busy >= self.concurrency)  # every worker busy: one of them is ahead too
         for k, (job, _) in enumerate(self._waiting):
-            job.wait_behind(k + int(self._busy))
+            job.wait_behind(k + full)
 
     def _work_forever(self) -> None:
         while True:
@@ -173,11 +181,11 @@ class JobRegistry:
                 while not self._waiting:
                     self._wake.wait()
                 job, work = self._waiting.popleft()
-                self._busy = True
+                self._busy += 1
                 self._tell_places()
             error = None
             try:
-                with self.worker_lock:
+                with self.worker_lock if self.local else contextlib.nullcontext():
                     job.begin()
                     work(job.on_event)
             except Exception as exc:  # reported to the pages, and kept in the manifest
@@ -185,5 +193,5 @@ class JobRegistry:
             finally:
                 job.finish(error)
                 with self._lock:
-                    self._busy = False
+                    self._busy -= 1
                     self._tell_places()

@@ -23,9 +23,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--prior", action="append", default=[], metavar="ROLE=BACKEND[:PATH]")
     p.add_argument("--queue-size", type=int, default=16,
                    help="builds (and other requests) that may wait for the one worker")
+    p.add_argument("--workers", default="embedded", metavar="embedded|ray[://ADDRESS]",
+                   help="where builds run: this process (default) or a Ray cluster (the ray extra; ray:HOST:PORT "
+                        "or ray://HOST:PORT, plain ray for RAY_ADDRESS or a new local cluster); the sessions folder "
+                        "must be one every node reads")
     p.add_argument("--share", action="store_true", help="open a public Gradio share link (off by default)")
     p.add_argument("--max-upload-mb", type=float, default=50.0,
                    help="largest file a visitor may upload, in MB (refused before it is decoded)")
+    p.add_argument("--max-page-sessions", type=int, default=64,
+                   help="browser sessions whose page state the server keeps in memory, the least recently used "
+                        "forgotten first (Gradio keeps 10000, about 2 MB each here: memory grew with every visitor)")
     p.add_argument("--keep-days", type=float, default=7.0,
                    help="sessions nobody has written for this many days are removed (0: keep forever)")
     p.add_argument("--max-sessions-gb", type=float, default=20.0,
@@ -76,8 +83,13 @@ def make_app(args: argparse.Namespace):
     pool = ViewerPool(host="127.0.0.1", ports=range(lo, hi + 1))  # never exposed: see viewer_proxy
     root = Path(args.sessions).resolve()
     root.mkdir(parents=True, exist_ok=True)
+    from glados.workers import make_workers
+
+    workers = make_workers(args.workers)
+    if workers.concurrency > 1 or args.workers != "embedded":
+        print(f"glados-app: builds run on {args.workers} ({workers.concurrency} at once)", flush=True)
     workflow = Workflow(SessionStore(root), preset=args.preset, overrides=args.set, priors=args.prior,
-                        queue_size=args.queue_size)
+                        queue_size=args.queue_size, workers=workers)
     workflow.config  # fail now on a bad --set or --prior, not at the first click
     demo = build_ui(workflow, pool)
     demo.queue(max_size=args.queue_size, default_concurrency_limit=1)
@@ -103,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         demo.launch(server_name=args.host, server_port=args.port, share=args.share, allowed_paths=[str(root)],
                     css_paths=[str(STATIC / "app.css")], favicon_path=str(STATIC / "icon.svg"), ssr_mode=False,
                     show_error=True, footer_links=["api"], max_file_size=int(args.max_upload_mb * 1024 * 1024),
-                    prevent_thread_lock=True)
+                    state_session_capacity=max(1, args.max_page_sessions), prevent_thread_lock=True)
         add_viewer_routes(demo.server_app, pool.port_of)
         demo.block_thread()
     finally:

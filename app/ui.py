@@ -18,6 +18,7 @@ from glados.io.images import ImageInputError
 from glados.session import InvalidSessionId, SessionBusyError, SessionError, StageStatus
 
 from .layout_map import beside_map, layout_reading
+from .page_files import page_file
 from .viewer import ViewerPool
 from .viewer_data import VIEWER_BACKGROUND, long_side_size
 from .viewer_proxy import VIEWER_PREFIX
@@ -26,8 +27,7 @@ from .workflow import BUILD_STAGES, EXAMPLES, QueueFull, Workflow
 __all__ = ["build_ui"]
 
 EXAMPLE = EXAMPLES / "tum_office_desk"
-# "Build scene" brings the scene section (bars, 3D view) to the top of the window: at 1280 x 800
-# the view is then on screen, not below the anchors
+# "Build scene" brings the scene section (bars, 3D view) to the top: at 1280 x 800 it is then on screen
 SCENE_INTO_VIEW = "(sid) => { document.querySelector('#panel-build')?.scrollIntoView({block: 'start'}); return sid; }"
 CAPTURE_LONG_SIDE = 512  # painting needs room; the viewer's canvas sets the aspect
 
@@ -66,15 +66,15 @@ def _score_table(cands: dict) -> str:
     return "\n".join(lines)
 
 
-def _gallery(cands: dict) -> list[tuple[np.ndarray, str]]:
+def _gallery(cands: dict) -> list[tuple[str, str]]:
     """Each candidate beside a top-down map of its layout, captioned with the layout's reading
     and the judge's score (candidates of sessions without layouts: the image and the score)."""
     items = []
     for i, (img, s, lay) in enumerate(zip(cands["images"], cands["scores"], _layouts_of(cands))):
         if lay is None:
-            items.append((img, f"#{i}  score {s['total']:.2f}"))
+            items.append((page_file(img), f"#{i}  score {s['total']:.2f}"))
         else:
-            items.append((beside_map(img, lay), f"#{i}  score {s['total']:.2f} · {layout_reading(lay)}"))
+            items.append((page_file(beside_map(img, lay)), f"#{i}  score {s['total']:.2f} · {layout_reading(lay)}"))
     return items
 
 
@@ -134,7 +134,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         except (InvalidSessionId, SessionError) as exc:
             return ("", html, f"Could not open session from the link: {exc}", None, None, "", [], "",
                     gr.Dropdown(choices=choices), _bars({}))
-        a, b = workflow.working_images(sid)
+        a, b = (page_file(x) for x in workflow.working_images(sid))
         cands = workflow.candidates(sid)
         push(sid, request)
         # a running build's bars come from following it (follow_build); the rest as the manifest says
@@ -150,7 +150,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
             session = workflow.create(path_a, path_b)
         except ImageInputError as exc:
             raise _fail(exc) from None
-        a, b = workflow.working_images(session.id)
+        a, b = (page_file(x) for x in workflow.working_images(session.id))
         recent = [session.id] + [r for r in (recent or []) if r != session.id][:9]
         return (session.id, _status_of(workflow, session.id), a, b, "", [], "", recent,
                 gr.Dropdown(choices=recent, value=None))
@@ -196,7 +196,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
             if p.gaussians is not None:  # from the first splats on, the viewer starts at view A
                 push(sid, request, p.gaussians, p.home)
             if p.preview is not None:
-                last = p.preview
+                last = page_file(p.preview)
             yield (_bars(p.fractions, p.message), last if last is not None else gr.skip(),
                    _status_of(workflow, sid) if p.done or p.error else _building_status(sid, p.message, p.ahead))
             if p.error:
@@ -267,7 +267,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         except (SessionBusyError, SessionError, ValueError) as exc:
             raise _fail(exc) from None
         push(sid, request, g)
-        after = workflow.render_view(sid, cam, VIEWER_BACKGROUND)
+        after = page_file(workflow.render_view(sid, cam, VIEWER_BACKGROUND))
         added = info[0]["added"] if info else 0
         return f"Filled: {added} new Gaussians where you painted. " + _status_of(workflow, sid), after
 

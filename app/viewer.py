@@ -22,7 +22,9 @@ from glados.splats import Gaussians
 from .viewer_data import (CHUNK_SPLATS, DATA_SCALE, FRUSTUM_RGB, NOTICE_MIN_S, WARMUP_SPLAT, _R_to_wxyz, _thumbnail,
                           camera_from_viser, chunk_slices, long_side_size, median_depth, splat_arrays)
 
-__all__ = ["ViewerPool", "Viewer"]
+__all__ = ["ViewerPool", "Viewer", "PANEL_WIDTH"]
+
+PANEL_WIDTH = 240  # px of the viewer's controls when opened; folded into a rail at first
 
 
 @dataclass
@@ -269,8 +271,11 @@ class ViewerPool:
             port = next((p for p in self.ports if p not in used), 0)
             server = viser.ViserServer(host=self.host, port=port, verbose=False)
             server.scene.set_up_direction("-y")
-            server.gui.configure_theme(control_layout="collapsible", control_width="small", show_logo=False,
-                                       show_share_button=False)
+            server.gui.configure_theme(control_width="small", show_logo=False, show_share_button=False)
+            # the 3D view first: the controls fold into a rail on the right until asked for
+            server.gui.main_panel.dock_right()
+            server.gui.main_panel.set_width(PANEL_WIDTH)
+            server.gui.main_panel.minimize()
             viewer = Viewer(server=server, port=server.get_port(), token=secrets.token_urlsafe(24))
             server.on_client_connect(viewer.connected)
             server.on_client_disconnect(viewer.disconnected)

@@ -59,8 +59,11 @@ class CameraRig:
 
 class Workflow:
     def __init__(self, store: SessionStore, preset: str = "cpu", overrides: list[str] | None = None,
-                 priors: list[str] | None = None, queue_size: int | None = None):
+                 priors: list[str] | None = None, queue_size: int | None = None, workers=None):
+        from glados.workers import EmbeddedWorkers
+
         self.store = store
+        self.workers = workers if workers is not None else EmbeddedWorkers()  # where builds run
         self.preset = preset
         self.overrides = overrides or []
         self.prior_specs = priors or []
@@ -68,7 +71,9 @@ class Workflow:
         self._priors_lock = threading.Lock()
         self._scenes: OrderedDict[str, tuple] = OrderedDict()  # session id -> (file key, gaussians, cameras)
         self._scenes_lock = threading.Lock()
-        self.jobs = JobRegistry(max_waiting=queue_size)  # builds run here, not in the page that asked for them
+        # builds run there, not in the page that asked for them
+        self.jobs = JobRegistry(max_waiting=queue_size, concurrency=self.workers.concurrency,
+                                local=isinstance(self.workers, EmbeddedWorkers))
 
     # --- priors are shared by every session of the process (models load once) --------------
     @property
@@ -163,7 +168,7 @@ class Workflow:
 
         def work(on_event) -> None:  # only a build that starts makes a pipeline
             try:
-                self.pipeline(s, on_event=on_event).run_all()
+                self.workers.run_build(self.store.root, session_id, on_event, priors=self.priors())
             except Exception:  # a failed build ended too: it is not retried at every restart
                 request.unlink(missing_ok=True)
                 raise

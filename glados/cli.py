@@ -214,38 +214,9 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .eval.bench import append_to_benchmarks
+    from .eval.bench_command import run_bench
 
-    if args.what == "render":
-        from .eval import bench_render
-        table = bench_render.run(reps=args.reps)
-    elif args.what == "app":
-        from .eval import bench_app
-        table = bench_app.run_app_startup(reps=min(args.reps, 3))
-    elif args.what == "load":
-        from .eval.bench_load import run_load
-        table = run_load(visitors=args.visitors, soak=args.soak, queue_size=args.queue_size)
-    elif args.what == "web":
-        from .eval.bench_web import run_web
-        table = run_web(*((Path(args.pair[0]), Path(args.pair[1])) if args.pair else (None, None)), preset=args.preset)
-    else:
-        from .eval import bench_pipeline
-
-        pair = (Path(args.pair[0]), Path(args.pair[1])) if args.pair else (None, None)
-        if args.what == "fit":
-            table = bench_pipeline.run_fit()
-        elif args.what == "stages":
-            table = bench_pipeline.run_stages(*pair, preset=args.preset)
-        else:
-            table = bench_pipeline.run_e2e(*pair, preset=args.preset)
-    print(f"\n{table.title}\n")
-    print(table.markdown())
-    for note in table.notes:
-        print(note)
-    if not args.no_record:
-        append_to_benchmarks(Path(args.record), table, "glados " + " ".join(sys.argv[1:]))
-        print(f"\nappended to {args.record}")
-    return EXIT_OK
+    return run_bench(args)
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -346,13 +317,16 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--pictures-for", metavar="NAMES",
                     help="comma-separated scenes whose contact sheet and video may be written (default: all); "
                          "for reports you publish, name only scenes whose photos you may pass on")
+    ev.add_argument("--workers", default="embedded", help="embedded (default) or ray[://ADDRESS]: scenes spread over a Ray cluster")
     _add_config_args(ev)
     ev.set_defaults(func=_cmd_eval)
 
     b = sub.add_parser("bench", help="speed and memory benchmarks")
-    b.add_argument("what", choices=["render", "fit", "stages", "e2e", "app", "web", "load"])
+    b.add_argument("what", choices=["render", "fit", "stages", "e2e", "app", "web", "load", "viewer"])
+    b.add_argument("--splats", type=float, nargs="+", default=[1e6, 2e6], help="viewer: scene sizes sent to a browser")
     for flag, default, what in (("--visitors", 12, "visitors at once"), ("--soak", 40, "sessions in a row after"),
-                                ("--queue-size", 8, "the app's build queue")):
+                                ("--queue-size", 8, "the app's build queue"),
+                                ("--page-sessions", 16, "the app's --max-page-sessions")):
         b.add_argument(flag, type=int, default=default, help=f"load: {what}")
     b.add_argument("--reps", type=int, default=5)
     b.add_argument("--preset", default="cpu")

@@ -243,7 +243,7 @@ def _check_layout_gallery(page, thumbs, session) -> int:
 
 def _check_fill_is_where_painted(session, before, scene_long_side: int, camera_json: str) -> None:
     """The mask the server recorded is the stroke, on the captured camera; a render from that
-    camera after "Fill" changed only there (one scene pixel of splat footprint around it), and
+    camera after "Fill" changed only there (within three scene pixels of it: a new splat's reach), and
     left no hole in it."""
     import json
 
@@ -265,7 +265,8 @@ def _check_fill_is_where_painted(session, before, scene_long_side: int, camera_j
     with torch.no_grad():
         r0, r1 = render(before, cam), render(after, cam)
     changed = ((r1.rgb - r0.rgb).abs().amax(-1) > 0.05).numpy()
-    reach = int(np.ceil(1.5 * max(cam.width, cam.height) / scene_long_side))  # capture pixels per scene pixel
+    # a new splat of one scene pixel's size changes the render up to 3 sigma from its centre
+    reach = int(np.ceil(3.0 * max(cam.width, cam.height) / scene_long_side))  # capture pixels per scene pixel
     near = cv2.dilate(mask.astype(np.uint8), np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)) > 0
     covered = float((r1.alpha.numpy()[mask] >= 0.5).mean())
     print(f"fill: {int(changed.sum())} pixels changed ({100 * changed[mask].mean():.0f} % of the paint), "
@@ -549,7 +550,9 @@ def test_a_viewer_opens_only_through_the_app_and_only_with_its_own_token(browser
         src1 = p1.locator("#viser-frame").get_attribute("src")
         assert src1.startswith("/viewer/"), src1  # the app's own origin, not a viser port
         frame = p1.frame_locator("#viser-frame")
-        frame.get_by_text("View A").first.wait_for(timeout=90_000)  # viser's GUI, over the relayed websocket
+        # viser's GUI over the relayed websocket: the folded controls, and what they hold
+        frame.get_by_role("button", name="Expand column").click(timeout=90_000)
+        frame.get_by_text("View A").first.wait_for(timeout=30_000)
         token1 = src1.split("/")[2]
         assert len(token1) >= 32
 
@@ -608,6 +611,28 @@ def _canvas_shot(canvas) -> np.ndarray:
     return np.asarray(Image.open(__import__("io").BytesIO(canvas.screenshot())))[..., :3]
 
 
+def _check_panel_folded(frame, canvas) -> None:
+    """Issue 15 item 5: the viewer's own controls start folded into a rail, the 3D view
+    takes the frame's width."""
+    frame.get_by_role("button", name="Expand column").wait_for(timeout=30_000)
+    assert not frame.get_by_role("button", name="View A").is_visible()
+    view, whole = canvas.bounding_box(), frame.locator("body").bounding_box()
+    print(f"3D view {view['width']:.0f} of the viewer's {whole['width']:.0f} px with the controls folded")
+    assert view["width"] >= whole["width"] - 60, (view, whole)
+
+
+def _open_panel(frame, canvas) -> None:
+    """Open the folded controls; they stay narrow (PANEL_WIDTH) beside the 3D view."""
+    from app.viewer import PANEL_WIDTH
+
+    if not frame.get_by_role("button", name="View A").is_visible():
+        frame.get_by_role("button", name="Expand column").click()
+    frame.get_by_role("button", name="View A").wait_for(timeout=10_000)
+    view, whole = canvas.bounding_box(), frame.locator("body").bounding_box()
+    print(f"controls opened: {whole['width'] - view['width']:.0f} px of {whole['width']:.0f}")
+    assert whole["width"] - view["width"] <= PANEL_WIDTH + 30, (view, whole)
+
+
 def _build_watching_the_viewer(page) -> None:
     """Build scene with the 3D view on a laptop-sized screen: the view is on screen without
     scrolling, and the first splats show within 30 s of the click (issue 15 asks 20 s)."""
@@ -617,6 +642,7 @@ def _build_watching_the_viewer(page) -> None:
     page.locator("#viser-frame").element_handle().content_frame().add_style_tag(
         content=".mantine-Notifications-root{display:none!important}")
     page.wait_for_timeout(3000)  # the empty viewer, drawn
+    _check_panel_folded(frame, canvas)
     blank = _canvas_shot(canvas)
     viser = page.locator("#viser-frame").element_handle().content_frame()
     t0 = time.perf_counter()
@@ -673,6 +699,7 @@ def _check_viewer_cameras_and_path(page, app, sid, lap=lambda what: None) -> Non
     exported = {k: by_name[inputs[k]["original_name"]] for k in ("view_a", "view_b")}
 
     lap("viewer shown")
+    _open_panel(frame, canvas)
     frame.get_by_role("button", name="View A").click()
     page.wait_for_timeout(2000)
     home = _capture_camera(page)
@@ -694,8 +721,12 @@ def _check_viewer_cameras_and_path(page, app, sid, lap=lambda what: None) -> Non
     at_b = _capture_camera(page)
     assert np.linalg.norm(at_b.center - exported["view_b"].center) < 1e-3 and \
         _angle_deg(at_b.R, exported["view_b"].R) < 0.5
-    track = frame.locator(".mantine-Slider-root").first.bounding_box()
-    page.mouse.click(track["x"] + track["width"] / 2, track["y"] + track["height"] / 2)  # the middle
+    # the middle of the path, from the keyboard (a click's value depends on the panel's width)
+    thumb = frame.get_by_role("slider").first
+    thumb.focus()
+    thumb.press("Home")
+    for _ in range(50):
+        thumb.press("ArrowRight")  # steps of 0.01
     page.wait_for_timeout(1500)
     t = float(frame.get_by_role("slider").first.get_attribute("aria-valuenow"))
     assert abs(t - 0.5) <= 0.02, t

@@ -49,3 +49,43 @@ def test_a_failing_build_tells_every_follower():
     last = list(job.follow())[-1]
     assert not last.done and last.error == "registration failure: view_b"
     assert list(job.follow())[-1].error == "registration failure: view_b"   # also for a page that comes after
+
+
+def test_remote_workers_run_as_many_builds_at_once_as_they_have_and_queue_the_rest():
+    # --workers ray with two actors: two builds run together, the third waits behind them,
+    # and none holds the machine's worker lock (the bridge may run here meanwhile)
+    registry = JobRegistry(concurrency=2, local=False)
+    started = {sid: threading.Event() for sid in ("a", "b", "c")}
+    release = threading.Event()
+
+    def work_for(sid):
+        def work(on_event):
+            started[sid].set()
+            assert release.wait(10)
+        return work
+
+    jobs = {sid: registry.start(sid, {"coarse": 0.0}, work_for(sid)) for sid in ("a", "b", "c")}
+    assert started["a"].wait(5) and started["b"].wait(5)
+    assert not started["c"].wait(0.5)
+    assert jobs["c"].message == "waiting in the queue: 1 build ahead"
+    assert registry.worker_lock.acquire(timeout=1)  # free while remote builds run
+    registry.worker_lock.release()
+    release.set()
+    assert list(jobs["c"].follow())[-1].done and started["c"].is_set()
+
+
+def test_the_embedded_worker_runs_one_build_at_a_time_under_the_worker_lock():
+    registry = JobRegistry()
+    inside, release = threading.Event(), threading.Event()
+
+    def work(on_event):
+        inside.set()
+        assert release.wait(10)
+
+    registry.start("a", {"coarse": 0.0}, work)
+    second = registry.start("b", {"coarse": 0.0}, lambda on_event: None)
+    assert inside.wait(5)
+    assert not registry.worker_lock.acquire(timeout=0.3)  # the build holds it
+    assert second.message == "waiting in the queue: 1 build ahead"
+    release.set()
+    assert list(second.follow())[-1].done

@@ -79,10 +79,14 @@ def _visit(url: str, out: Visit, until: float) -> None:
     from gradio_client import Client
 
     t0 = time.perf_counter()
+    step = "connect"
     try:
         c = Client(url, verbose=False)
+        step = "use_example"
         out.session = c.predict([], api_name="/use_example")[0]
+        step = "generate_anchors"
         c.predict(out.session, "", api_name="/generate_anchors")
+        step = "build_scene"
         job = c.submit(out.session, api_name="/build_scene")
         updates: list[tuple[float, str]] = []
         while not job.done() and time.perf_counter() < until:
@@ -95,7 +99,7 @@ def _visit(url: str, out: Visit, until: float) -> None:
         out.queue_wait_s = queue_wait(updates)
         out.outcome = "scene" if "refine: done" in str(final[2]) else f"ended: {str(final[2])[:80]}"
     except Exception as exc:  # gradio_client raises its own error types
-        out.outcome = "queue full" if "full" in str(exc).lower() else f"error: {str(exc)[:120]}"
+        out.outcome = "queue full" if "full" in str(exc).lower() else f"error in {step}: {str(exc)[:120]}"
     out.seconds = time.perf_counter() - t0
 
 
@@ -107,12 +111,14 @@ def _open_and_close_tab(browser, url: str) -> None:
     ctx.close()
 
 
-def run_load(visitors: int = 12, soak: int = 40, queue_size: int = 8, timeout_s: float = 1800) -> Table:
+def run_load(visitors: int = 12, soak: int = 40, queue_size: int = 8, page_sessions: int = 16,
+             timeout_s: float = 1800) -> Table:
     root = Path(tempfile.mkdtemp(prefix="glados-load-"))
     port, lo = free_port(), free_port()
     viser = range(lo, lo + 16) if lo + 16 < 65000 else range(20000, 20016)
     cmd = [sys.executable, "-m", "app.main", "--port", str(port), "--viser-ports", f"{viser.start}-{viser.stop - 1}",
-           "--sessions", str(root / "sessions"), "--queue-size", str(queue_size), *APP_SETTINGS]
+           "--sessions", str(root / "sessions"), "--queue-size", str(queue_size),
+           "--max-page-sessions", str(page_sessions), *APP_SETTINGS]
     env = dict(os.environ, GRADIO_ANALYTICS_ENABLED="False", HF_HUB_OFFLINE="1")
     log = open(root / "app.log", "w")
     proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
@@ -139,7 +145,7 @@ def run_load(visitors: int = 12, soak: int = 40, queue_size: int = 8, timeout_s:
         for t in threads:
             t.join()
         load_s = time.perf_counter() - t0
-        load_peak = max(rss)
+        load_peak = max(rss, default=start_rss)
         lost = [v.session for v in visits if v.session and not (root / "sessions" / v.session / "manifest.json").is_file()]
         unfinished = [v.session for v in visits if v.outcome == "scene" and any(
             st["status"] != "done" for st in json.loads((root / "sessions" / v.session / "manifest.json").read_text())["stages"].values())]
@@ -174,9 +180,17 @@ def run_load(visitors: int = 12, soak: int = 40, queue_size: int = 8, timeout_s:
              f"{statistics.median(waits):.1f} / {max(waits):.1f}" if waits else "-",
              f"{start_rss:.0f} -> {load_peak:.0f}", f"{load_s:.0f}"],
             [f"{soak} in a row", json.dumps({o: soak_outcomes.count(o) for o in sorted(set(soak_outcomes))}), "-", "-",
-             f"{soak_rss[0]:.0f} .. {soak_rss[len(soak_rss) // 2]:.0f} .. {soak_rss[-1]:.0f}" if soak_rss else "-",
+             " .. ".join(f"{soak_rss[i]:.0f}" for i in sorted({0, *range(9, len(soak_rss), 10), len(soak_rss) - 1}))
+             if soak_rss else "-",
              "-"]]
-    notes = [f"- the app: `glados-app {' '.join(APP_SETTINGS)} --queue-size {queue_size}`; visitors through gradio_client",
+    half = soak_rss[len(soak_rss) // 2:]
+    slope = (half[-1] - half[0]) / (len(half) - 1) if len(half) > 1 else float("nan")
+    notes = [f"- the app: `glados-app {' '.join(APP_SETTINGS)} --queue-size {queue_size} --max-page-sessions "
+             f"{page_sessions}`; visitors through gradio_client",
+             "- verdict: " + ("every visitor ended with its scene or was told the queue is full, none lost"
+                              if set(outcomes) <= {"scene", "queue full"} and not lost and not unfinished
+                              else "NOT MET: a visitor ended otherwise, or a session was lost"),
+             f"- soak RSS after the 1st, every 10th and the last session; over the second half {slope:+.2f} MB a session",
              "- lost: sessions a visitor was given that are not on disk, or not finished though its build said so",
              f"- open viewer servers after each soak session (tabs closed): first {soak_viewers[:1]}, "
              f"most {max(soak_viewers) if soak_viewers else '-'}, last {soak_viewers[-1:]}"

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from ..config_files import load_config
 from ..session import SessionStore
+from ..workers import make_workers
 from .bench import git_commit, machine_description
 from .protocol import evaluate_layouts, evaluate_scene, find_scenes
 from .report import write_report
@@ -23,6 +24,13 @@ def _report_path(output: Path) -> Path:
     return output if output.suffix == ".md" else output / "report.md"
 
 
+def _evaluate_one(layouts_only: bool, scene, store: SessionStore, cfg, seed: int) -> dict:
+    """One scene, where the workers run it (this process, or a Ray actor)."""
+    print(f"{scene.name} ...", flush=True)
+    evaluate = evaluate_layouts if layouts_only else evaluate_scene
+    return evaluate(scene, store, cfg, seed=seed)
+
+
 def run_eval(args: argparse.Namespace) -> int:
     """`glados eval`: the protocol (or the bridge alone) on every scene folder, then the report."""
     scenes = find_scenes(Path(args.scenes_dir), args.only.split(",") if args.only else None,
@@ -34,14 +42,15 @@ def run_eval(args: argparse.Namespace) -> int:
     md_path = _report_path(Path(args.output))
     out = md_path.parent
     # the eval's own sessions stay beside the report unless --sessions puts them elsewhere
-    store = SessionStore(Path(args.sessions) if args.sessions else out / f"{md_path.stem}-sessions")
+    store = SessionStore((Path(args.sessions) if args.sessions else out / f"{md_path.stem}-sessions").resolve())
     results = []
     commit = git_commit()  # the code the numbers come from, before anyone edits it mid-run
     t0 = time.perf_counter()
-    for scene in scenes:
-        print(f"{scene.name} ...", flush=True)
-        evaluate = evaluate_layouts if args.layouts_only else evaluate_scene
-        results.append(evaluate(scene, store, cfg, seed=args.seed or 0))
+    workers = make_workers(getattr(args, "workers", None))
+    try:
+        results = workers.map(_evaluate_one, [(args.layouts_only, scene, store, cfg, args.seed or 0) for scene in scenes])
+    finally:
+        workers.close()
     wall = time.perf_counter() - t0
     header = {"title": Path(args.scenes_dir).name, "date": datetime.date.today().isoformat(),
               "command": "glados " + " ".join(sys.argv[1:]), "preset": args.preset, "machine": machine_description(),
