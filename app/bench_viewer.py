@@ -20,6 +20,10 @@ CHROMIUM = "/usr/bin/chromium"
 WEBGL_ARGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
               "--ignore-gpu-blocklist", "--no-first-run"]
 NOTICE = ".mantine-Notification-root"
+FPS_JS = """() => new Promise(done => { let n = 0; const t0 = performance.now();
+  const tick = () => { n++; const dt = performance.now() - t0;
+    if (dt < 10000) requestAnimationFrame(tick); else done(n / (dt / 1000)); };
+  requestAnimationFrame(tick); })"""
 
 
 def _scene(n: int):
@@ -30,48 +34,59 @@ def _scene(n: int):
     return benchmark_scene(n), home
 
 
-def _drawn(page, blank: np.ndarray) -> float:
+def _shot(page) -> np.ndarray:
+    """The canvas's pixels (a page screenshot of its box: an element screenshot waits for a
+    canvas that redraws all the time to be 'stable')."""
     from io import BytesIO
 
     from PIL import Image
 
-    shot = np.asarray(Image.open(BytesIO(page.locator("canvas").first.screenshot())))[..., :3].astype(int)
+    box = page.locator("canvas").first.bounding_box()
+    png = page.screenshot(clip=box, timeout=60_000, animations="disabled")
+    return np.asarray(Image.open(BytesIO(png)))[..., :3].astype(int)
+
+
+def _drawn(page, blank: np.ndarray) -> float:
+    shot = _shot(page)
     return float((np.abs(shot - blank).max(-1) > 40).mean()) if shot.shape == blank.shape else 1.0
 
 
 def measure(browser, pool, n: int, timeout_s: float = 600.0) -> dict:
-    from io import BytesIO
-
-    from PIL import Image
-
     from .viewer_data import chunk_slices
 
     g, home = _scene(n)
     viewer = pool.get(f"bench-{n}")
     page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page.set_default_timeout(timeout_s * 1000)
     page.goto(f"http://127.0.0.1:{viewer.port}/")
     page.locator("canvas").first.wait_for(timeout=60_000)
     page.wait_for_timeout(2000)
-    blank = np.asarray(Image.open(BytesIO(page.locator("canvas").first.screenshot())))[..., :3].astype(int)
+    blank = _shot(page)
     t0 = time.perf_counter()
     viewer.show(g, home=home)
     t_sent = time.perf_counter() - t0
     page.locator(NOTICE).filter(has_text="loading").first.wait_for(timeout=timeout_s * 1000)
     t_notice = time.perf_counter() - t0
-    text = page.locator(NOTICE).first.inner_text()
+    text = page.locator(NOTICE).filter(has_text="loading").first.inner_text()
     page.locator(NOTICE).filter(has_text="loading").first.wait_for(state="detached", timeout=timeout_s * 1000)
     t_arrived = time.perf_counter() - t0
-    drawn = 0.0
-    while drawn <= 0.01 and time.perf_counter() - t0 < timeout_s:
-        drawn = _drawn(page, blank)
-    t_drawn = time.perf_counter() - t0
+    print(f"{n:,}: notice {t_notice:.1f} s, all arrived {t_arrived:.1f} s", file=sys.stderr, flush=True)
+    fps = page.evaluate(FPS_JS)  # frames the page draws a second now that the splats are in
+    drawn, t_drawn = 0.0, None
+    try:
+        while drawn <= 0.01 and time.perf_counter() - t0 < timeout_s:
+            drawn = _drawn(page, blank)
+        t_drawn = time.perf_counter() - t0
+    except Exception as exc:  # no frame to take a screenshot of within its timeout
+        print(f"{n:,}: no screenshot: {str(exc).splitlines()[0]}", file=sys.stderr, flush=True)
     heap = page.evaluate("() => performance.memory ? performance.memory.usedJSHeapSize : null")
     sent = len(viewer.arrays["centers"])
     page.close()
     pool.release(f"bench-{n}")
     return {"splats": n, "sent": sent, "chunks": len(chunk_slices(sent, viewer.chunk_splats)),
             "server_send_s": round(t_sent, 2), "notice_s": round(t_notice, 2), "arrived_s": round(t_arrived, 2),
-            "drawn_s": round(t_drawn, 2), "drawn_fraction": round(drawn, 3), "notice": text.strip(),
+            "drawn_s": None if t_drawn is None else round(t_drawn, 2), "drawn_fraction": round(drawn, 3),
+            "fps": round(fps, 2), "notice": text.strip(),
             "js_heap_mb": round(heap / 1e6, 1) if heap else None}
 
 

@@ -135,6 +135,23 @@ def test_a_killed_worker_has_its_stage_retried_and_the_session_ends_the_same(clu
     assert _same(_scene(store, victim), _scene(store, reference))
 
 
+def test_the_app_sends_a_build_to_ray_and_its_page_follows_it(cluster, tmp_path):
+    # glados-app --workers ray: the page's queue, bars and viewer splats, the build on an actor
+    from app.workflow import Workflow
+
+    workflow = Workflow(SessionStore(tmp_path / "sessions"), preset="test", overrides=TINY, workers=cluster)
+    assert workflow.jobs.concurrency == 2 and not workflow.jobs.local
+    session = workflow.create(EXAMPLE / "view_a.jpg", EXAMPLE / "view_b.jpg")
+    workflow.generate(session.id)  # the bridge runs in the app's process, as with the embedded worker
+    updates = list(workflow.enqueue(session.id).follow())
+    assert updates[-1].done and updates[-1].error is None, updates[-1]
+    assert updates[-1].fractions == {name: 1.0 for name in updates[-1].fractions}
+    assert any(u.gaussians is not None for u in updates)  # splats for the tab's viewer, from the actor
+    assert any(0 < f < 1 for u in updates for f in u.fractions.values())  # progress on the way
+    stages = workflow.open(session.id).manifest["stages"]
+    assert all(st["status"] == "done" for st in stages.values()), stages
+
+
 def test_eval_spreads_its_scenes_over_the_ray_workers(cluster, tmp_path, capsys):
     import json
 

@@ -23,11 +23,12 @@ def run_viewer(sizes: list[float], timeout_s: float = 1800) -> Table:
     if out.returncode != 0 or len(rows_in) != len(sizes):
         raise RuntimeError(f"app.bench_viewer failed ({out.returncode}): {out.stderr[-2000:]}")
     rows = [[f"{r['splats']:,}", f"{r['sent']:,}", str(r["chunks"]), f"{r['server_send_s']:.1f}",
-             f"{r['notice_s']:.1f}", f"{r['arrived_s']:.1f}", f"{r['drawn_s']:.1f}",
+             f"{r['notice_s']:.1f}", f"{r['arrived_s']:.1f}",
+             "no frame in 60 s" if r["drawn_s"] is None else f"{r['drawn_s']:.1f}", f"{r['fps']:.2f}",
              "-" if r["js_heap_mb"] is None else f"{r['js_heap_mb']:.0f}", r["notice"]] for r in rows_in]
     return Table(title="viewer: a scene of N splats into a browser (headless Chromium, software WebGL, 1280 x 800)",
                  header=["splats", "sent", "chunks", "server send (s)", "notice (s)", "all arrived (s)",
-                         "drawn (s)", "JS heap (MB)", "notice text"],
+                         "drawn (s)", "frames / s after", "JS heap (MB)", "notice text"],
                  rows=rows,
                  notes=["- seconds from the scene handed to the viewer; 'all arrived': the loading notice, which "
                         "follows the last chunk on the same stream, is gone; 'drawn': the canvas differs from the "
