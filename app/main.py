@@ -30,6 +30,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--share", action="store_true", help="open a public Gradio share link (off by default)")
     p.add_argument("--max-upload-mb", type=float, default=50.0,
                    help="largest file a visitor may upload, in MB (refused before it is decoded)")
+    p.add_argument("--max-session-mb", type=float, default=500.0,
+                   help="a session whose folder is over this many MB takes no more regenerations, fills or exports "
+                        "(0: no limit)")
     p.add_argument("--max-page-sessions", type=int, default=64,
                    help="browser sessions whose page state the server keeps in memory, the least recently used "
                         "forgotten first (Gradio keeps 10000, about 2 MB each here: memory grew with every visitor)")
@@ -89,7 +92,7 @@ def make_app(args: argparse.Namespace):
     if workers.concurrency > 1 or args.workers != "embedded":
         print(f"glados-app: builds run on {args.workers} ({workers.concurrency} at once)", flush=True)
     workflow = Workflow(SessionStore(root), preset=args.preset, overrides=args.set, priors=args.prior,
-                        queue_size=args.queue_size, workers=workers)
+                        queue_size=args.queue_size, workers=workers, max_session_mb=args.max_session_mb or None)
     workflow.config  # fail now on a bad --set or --prior, not at the first click
     demo = build_ui(workflow, pool)
     demo.queue(max_size=args.queue_size, default_concurrency_limit=1)

@@ -125,8 +125,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         html = viewer_html(request)
         choices = [r for r in (recent or []) if isinstance(r, str)]
         if not sid:
-            # Leave the session, status and upload components alone: a visitor may have uploaded
-            # photos (or started a session) while this load, which starts a viewer, was running.
+            # Leave the session, status and uploads alone: a visitor may have started one meanwhile
             skip = gr.skip()
             return (skip, html, skip, skip, skip, skip, skip, skip, gr.Dropdown(choices=choices), skip)
         try:
@@ -289,8 +288,10 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
             "Exported: scene.ply (INRIA 3DGS layout), scene.splat, cameras.json and a zip of the session."
 
     def path_video(sid: str):
-        sid = _need(sid)
-        paths = workflow.export(sid, video=True)
+        try:
+            paths = workflow.export(_need(sid), video=True)
+        except SessionError as exc:
+            raise _fail(exc) from None
         return str(paths["video"]), "Rendered the 200-pose path from view A to view B."
 
     def web_page(sid: str):
@@ -386,8 +387,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         regen.click(regenerate, [session_id, prompt], [gallery, scores, prompt, status], api_name="regenerate", **gpu)
         gallery.select(select_anchor, [session_id], [scores, status], api_visibility="private")
         gr.api(choose_anchor, api_name="choose_anchor")
-        # the click only queues the build (the registry runs builds one at a time, beside
-        # nothing else heavy) and follows it: it holds no slot of the page's own queue
+        # the click only queues the build with the workers and follows it: it holds no slot of the page's queue
         build.click(build_scene, [session_id], [progress, preview, status], api_name="build_scene",
                     concurrency_limit=None, js=SCENE_INTO_VIEW)
         prov.change(toggle_provenance, [session_id, prov], [legend], api_visibility="private")

@@ -24,7 +24,8 @@ from glados.io.pixels import to_uint8
 from glados.io.ply import read_ply
 from glados.pipeline import Pipeline
 from glados.render import render
-from glados.session import BUILD_REQUEST, InputSpec, Session, SessionStore, StageStatus
+from glados.retention import folder_bytes
+from glados.session import BUILD_REQUEST, InputSpec, Session, SessionFull, SessionStore, StageStatus
 from glados.stages import STAGES
 
 from .jobs import BuildJob, BuildProgress, JobRegistry, QueueFull
@@ -59,10 +60,13 @@ class CameraRig:
 
 class Workflow:
     def __init__(self, store: SessionStore, preset: str = "cpu", overrides: list[str] | None = None,
-                 priors: list[str] | None = None, queue_size: int | None = None, workers=None):
+                 priors: list[str] | None = None, queue_size: int | None = None, workers=None,
+                 max_session_mb: float | None = None):
         from glados.workers import EmbeddedWorkers
 
         self.store = store
+        # a session over this is refused more writes (regenerations, fills, exports)
+        self.max_session_bytes = int(max_session_mb * 1e6) if max_session_mb else None
         self.workers = workers if workers is not None else EmbeddedWorkers()  # where builds run
         self.preset = preset
         self.overrides = overrides or []
@@ -99,6 +103,13 @@ class Workflow:
     def open(self, session_id: str) -> Session:
         return self.store.open(session_id)
 
+    def _room(self, s: Session) -> Session:
+        """``s``, unless its folder is over the bound for one session (raises SessionFull)."""
+        if self.max_session_bytes is not None and (used := folder_bytes(s.path)) > self.max_session_bytes:
+            raise SessionFull(f"this session holds {used / 1e6:.0f} MB, over the {self.max_session_bytes / 1e6:.0f} MB "
+                              "this server keeps for one: download what you need and start a new session")
+        return s
+
     def summary(self, session_id: str) -> dict[str, Any]:
         s = self.open(session_id)
         return {"id": s.id, "stages": {n: s.status(n) for n in STAGES},
@@ -112,7 +123,7 @@ class Workflow:
     # --- stage 1 -------------------------------------------------------------------------------
     def generate(self, session_id: str, prompt: str | None = None, new_seed: bool = False):
         """Run the bridge (with the user's prompt if it was edited); the candidates and scores."""
-        s = self.open(session_id)
+        s = self._room(self.open(session_id))
         pipe = self.pipeline(s)
         with s.locked():
             if prompt is not None and prompt.strip() and s.status("bridge") == StageStatus.DONE:
@@ -268,13 +279,13 @@ class Workflow:
             return to_uint8(render(g, camera, torch.tensor(background, dtype=torch.float32)).rgb)
 
     def fill(self, session_id: str, camera: Camera, mask: np.ndarray):
-        s = self.open(session_id)
+        s = self._room(self.open(session_id))
         with self.jobs.worker_lock:  # never beside a build
             state = self.pipeline(s).fill_user_mask(camera, mask)
         return state.gaussians, state.reports.get("refine", {}).get("user_masks", [])[-1:]
 
     def export(self, session_id: str, video: bool = False) -> dict[str, Path]:
-        s = self.open(session_id)
+        s = self._room(self.open(session_id))
         out = s.path / "exports"
         with self.jobs.worker_lock if video else nullcontext():  # 200 poses to render: never beside a build
             paths = export_scene(s, out, video=video)
@@ -286,7 +297,7 @@ class Workflow:
     def web_page(self, session_id: str) -> tuple[Path, str]:
         """The tour page of the scene as a zip to publish, and what to say of it (the page
         loads a .ply, larger, where splat-transform is not installed)."""
-        s = self.open(session_id)
+        s = self._room(self.open(session_id))
         out = s.path / "exports"
         with self.jobs.worker_lock:  # compressing the scene takes a CPU for a while on a large one
             paths = export_scene(s, out, web=out / "web")

@@ -94,7 +94,8 @@ def plan_prune(sessions: list[SessionOnDisk], policy: RetentionPolicy, now: floa
     return remove
 
 
-def _folder_bytes(path: Path) -> int:
+def folder_bytes(path: Path) -> int:
+    """The bytes of the files under ``path`` (links not followed)."""
     total = 0
     for dirpath, _, files in os.walk(path):
         for name in files:
@@ -146,7 +147,7 @@ def scan_sessions(root: Path) -> list[SessionOnDisk]:
     out = []
     for p in root.iterdir():
         if _ID_RE.fullmatch(p.name) and (p / "manifest.json").is_file():
-            out.append(SessionOnDisk(p.name, _updated(p), _folder_bytes(p), _busy(p)))
+            out.append(SessionOnDisk(p.name, _updated(p), folder_bytes(p), _busy(p)))
     return out
 
 

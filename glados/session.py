@@ -39,7 +39,7 @@ from .session_inputs import InputSpec, write_input
 from .stages.contract import STAGES
 
 __all__ = [
-    "SessionStore", "Session", "SessionError", "SessionBusyError", "InvalidSessionId", "STAGES",
+    "SessionStore", "Session", "SessionError", "SessionBusyError", "SessionFull", "InvalidSessionId", "STAGES",
     "new_session_id", "validate_session_id", "StageStatus", "InputSpec",
 ]
 
@@ -67,6 +67,10 @@ class InvalidSessionId(SessionError, ValueError):
 
 class SessionBusyError(SessionError):
     pass
+
+
+class SessionFull(SessionError):
+    """The session's folder is over the server's bound for one session."""
 
 
 def new_session_id() -> str:

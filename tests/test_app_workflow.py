@@ -134,3 +134,28 @@ def test_builds_taken_on_before_a_restart_run_after_it_in_the_order_asked(tmp_pa
         assert all(s.status(n) == StageStatus.DONE for n in ("coarse", "expand", "mcs", "refine"))
     assert not list(store.root.glob(f"*/{BUILD_REQUEST}"))  # built: nothing left to take on
     assert second.resume_requested_builds() == []
+
+
+def test_a_session_over_its_size_bound_takes_no_more_writes_and_says_why(tmp_path):
+    # issue 17 item 2: the session folder's own size is bounded (--max-session-mb)
+    import json
+
+    import numpy as np
+    import pytest
+
+    from glados.camera import look_at
+    from glados.session import SessionFull
+
+    store = SessionStore(tmp_path / "sessions")
+    s, pipe = _built_session(store, tmp_path, seed=0)
+    wf = Workflow(store, preset="test", max_session_mb=1.0)
+    assert wf.export(s.id)["ply"].is_file()  # under the bound: as before
+    (s.path / "exports" / "big.bin").write_bytes(b"\0" * 1_200_000)  # what exports and fills would add up to
+    before = json.loads((s.path / "manifest.json").read_text())
+    cam = look_at((0, 0, -1), (0, 0, 1), width=32, height=24)
+    for attempt in (lambda: wf.export(s.id), lambda: wf.export(s.id, video=True), lambda: wf.web_page(s.id),
+                    lambda: wf.generate(s.id, new_seed=True), lambda: wf.fill(s.id, cam, np.ones((24, 32), bool))):
+        with pytest.raises(SessionFull, match=r"this session holds [0-9]+ MB, over the 1 MB"):
+            attempt()
+    assert json.loads((s.path / "manifest.json").read_text()) == before  # nothing was recorded
+    assert Workflow(store, preset="test").export(s.id)["ply"].is_file()  # no bound: as before
