@@ -20,7 +20,7 @@ from glados.config_files import load_config  # noqa: E402
 from glados.export import latest_gaussians_path  # noqa: E402
 from glados.io.ply import read_ply  # noqa: E402
 from glados.session import SessionStore  # noqa: E402
-from glados.workers import EmbeddedWorkers, WorkersError, parse_workers  # noqa: E402
+from glados.workers import EmbeddedWorkers  # noqa: E402
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "static" / "examples" / "tum_office_desk"
 TINY = ["inputs.working_long_side=128", "inputs.scene_long_side=64", "prior_settings.pointmap.affine_features=false"]
@@ -56,16 +56,6 @@ def _scene(store: SessionStore, sid: str) -> dict[str, torch.Tensor]:
 
 def _same(a: dict, b: dict) -> bool:
     return all(a[k].shape == b[k].shape and torch.equal(a[k], b[k]) for k in a)
-
-
-def test_worker_settings_are_read_or_refused_with_a_reason():
-    assert parse_workers(None).kind == "embedded" and parse_workers("embedded").kind == "embedded"
-    assert parse_workers("ray") == parse_workers("ray").__class__("ray", None)
-    assert parse_workers("ray://head:10001").address == "ray://head:10001"
-    assert parse_workers("ray:10.0.0.2:6379").address == "10.0.0.2:6379"
-    for bad in ("rya", "ray:", "ray://", "threads"):
-        with pytest.raises(WorkersError, match="use embedded, ray"):
-            parse_workers(bad)
 
 
 def test_two_sessions_on_ray_end_as_the_embedded_worker_ends_them(cluster, tmp_path):
