@@ -6,6 +6,7 @@ from glados.pipeline import Pipeline
 from glados.session import SessionStore
 
 from app.workflow import SCENE_CACHE_SIZE, Workflow
+from glados.workers import EmbeddedWorkers
 from helpers.fake_stages import fake_stages
 from helpers.images import write_pair
 
@@ -58,19 +59,23 @@ class _ServerDied(BaseException):
     """Ends a build's thread the way a killed process ends it: no ``except Exception`` sees it."""
 
 
+class _FakeWorkers(EmbeddedWorkers):
+    """The embedded worker on the fake stages; a build goes through ``hook(session id,
+    run_all)``, which may hold it, count it or end it."""
+
+    def __init__(self, hook):
+        self.hook = hook
+
+    def run_build(self, root, session_id, on_event=None, priors=None):
+        pipe = Pipeline(SessionStore(root).open(session_id), stages=fake_stages(), priors=object(), on_event=on_event)
+        return self.hook(session_id, pipe.run_all)
+
+
 class _FakeBuildWorkflow(Workflow):
-    """The real workflow and job queue; a build runs the fake stages through ``run_build(
-    session id, run_all)``, which may hold it, count it or end it."""
+    """The real workflow and job queue, its builds on the fake stages (``_FakeWorkers``)."""
 
     def __init__(self, store, run_build, **kw):
-        super().__init__(store, preset="test", **kw)
-        self.run_build = run_build
-
-    def pipeline(self, session, on_event=None):
-        pipe = Pipeline(session, stages=fake_stages(), priors=object(), on_event=on_event)
-        run_all = pipe.run_all
-        pipe.run_all = lambda: self.run_build(session.id, run_all)
-        return pipe
+        super().__init__(store, preset="test", workers=_FakeWorkers(run_build), **kw)
 
 
 def test_builds_taken_on_before_a_restart_run_after_it_in_the_order_asked(tmp_path, monkeypatch):

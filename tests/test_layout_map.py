@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from app.layout_map import BACKGROUND, COLOURS, FILL_ALPHA, beside_map, layout_map, layout_reading, normalise_layout
 from glados.geometry.panorama import yaw_matrix
@@ -110,9 +111,10 @@ def test_gallery_items_carry_map_and_reading_and_old_sessions_still_show():
     scores = [{"total": 0.91, "terms": {"support": 0.9}}, {"total": 0.5}]
     new = {"images": [img, img], "scores": scores, "layouts": _layouts([rotation_layout(90.0)], 2),
            "anchor": 0, "judge_pick": 0}
-    (im0, cap0), (im1, cap1) = _gallery(new)
+    (path0, cap0), (path1, cap1) = _gallery(new)  # files for the page (app.page_files)
+    im0, im1 = (np.asarray(Image.open(p)) for p in (path0, path1))
     assert im0.shape[1] > 64 and "score 0.91" in cap0 and "B is turned 90° right of A" in cap0
-    assert im1 is img and cap1 == "#1  score 0.50"  # a layout missing from the list: just the candidate
+    assert np.array_equal(im1, img) and cap1 == "#1  score 0.50"  # a layout missing from the list: just the candidate
     assert "B is turned 90° right" in _score_table(new)
     old = dict(new, layouts=_layouts(None, 2))
     assert old["layouts"] is None and [c for _, c in _gallery(old)] == ["#0  score 0.91", "#1  score 0.50"]

@@ -154,8 +154,7 @@ def test_eval_spreads_its_scenes_over_the_ray_workers(cluster, tmp_path, capsys)
     report = tmp_path / "report" / "report.md"
     address = ray.get_runtime_context().gcs_address
     code = main(["--sessions", str(tmp_path / "sessions"), "eval", str(tmp_path / "scenes"), "-o", str(report),
-                 "--preset", "test", "--no-video", "--workers", f"ray:{address}",
-                 *[arg for setting in TINY for arg in ("--set", setting)]])
+                 "--preset", "test", "--no-video", "--workers", f"ray:{address}"])
     assert code == 0, capsys.readouterr().err
     scenes = json.loads(report.with_suffix(".json").read_text())["scenes"]
     assert len(scenes) == 2 and len({s["session"] for s in scenes}) == 2
