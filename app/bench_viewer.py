@@ -65,10 +65,11 @@ def measure(browser, pool, n: int, timeout_s: float = 600.0) -> dict:
     t0 = time.perf_counter()
     viewer.show(g, home=home)
     t_sent = time.perf_counter() - t0
-    page.locator(NOTICE).filter(has_text="loading").first.wait_for(timeout=timeout_s * 1000)
+    loading = page.locator(NOTICE).filter(has_text="loading").first
+    loading.wait_for(timeout=timeout_s * 1000)
     t_notice = time.perf_counter() - t0
-    text = page.locator(NOTICE).filter(has_text="loading").first.inner_text()
-    page.locator(NOTICE).filter(has_text="loading").first.wait_for(state="detached", timeout=timeout_s * 1000)
+    text = loading.inner_text()
+    loading.wait_for(state="detached", timeout=timeout_s * 1000)
     t_arrived = time.perf_counter() - t0
     print(f"{n:,}: notice {t_notice:.1f} s, all arrived {t_arrived:.1f} s", file=sys.stderr, flush=True)
     fps = page.evaluate(FPS_JS)  # frames the page draws a second now that the splats are in

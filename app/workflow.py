@@ -77,7 +77,7 @@ class Workflow:
         self._scenes_lock = threading.Lock()
         # builds run there, not in the page that asked for them
         self.jobs = JobRegistry(max_waiting=queue_size, concurrency=self.workers.concurrency,
-                                local=isinstance(self.workers, EmbeddedWorkers))
+                                local=self.workers.local)
 
     # --- priors are shared by every session of the process (models load once) --------------
     @property

@@ -51,21 +51,21 @@ def free_port() -> int:
 
 
 def wait_for_page(url: str, proc: subprocess.Popen, timeout_s: float, output: Callable[[], str],
-                  poll_s: float = 0.25) -> None:
-    """Until ``url`` answers 200; RuntimeError with the tail of ``output()`` when ``proc``
-    exits first or ``timeout_s`` passes."""
+                  poll_s: float = 0.25, tail: int = 800) -> None:
+    """Until ``url`` answers 200; RuntimeError with the last ``tail`` characters of
+    ``output()`` when ``proc`` exits first or ``timeout_s`` passes."""
     import urllib.request
 
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < timeout_s:
         if proc.poll() is not None:
-            raise RuntimeError(f"glados-app exited: {output()[-800:]}")
+            raise RuntimeError(f"glados-app exited: {output()[-tail:]}")
         try:
             if urllib.request.urlopen(url, timeout=2).status == 200:
                 return
         except OSError:
             time.sleep(poll_s)
-    raise RuntimeError(f"glados-app did not answer in {timeout_s:.0f} s: {output()[-800:]}")
+    raise RuntimeError(f"glados-app did not answer in {timeout_s:.0f} s: {output()[-tail:]}")
 
 
 def stop_process(proc: subprocess.Popen, grace_s: float = 10.0) -> None:

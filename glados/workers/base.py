@@ -46,6 +46,7 @@ class Workers(Protocol):
     """What the app and ``glados eval`` hand their work to."""
 
     concurrency: int  # builds that may run at once
+    local: bool       # the builds run in this process (and take its CPU or GPU)
 
     def run_build(self, root: Path, session_id: str, on_event: EventSink | None = None,
                   priors: Any = None) -> list[str]:
@@ -64,6 +65,7 @@ class EmbeddedWorkers:
     """The one worker of this process: the stages run on the calling thread."""
 
     concurrency = 1
+    local = True
 
     def run_build(self, root: Path, session_id: str, on_event: EventSink | None = None,
                   priors: Any = None) -> list[str]:

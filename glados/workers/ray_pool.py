@@ -84,6 +84,8 @@ def _import_ray():
 
 
 class RayWorkers:
+    local = False
+
     def __init__(self, address: str | None = None, *, workers: int | None = None, cpus_per_worker: float = 1,
                  gpus_per_worker: float | None = None, init_options: dict | None = None) -> None:
         ray = self._ray = _import_ray()

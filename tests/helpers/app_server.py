@@ -7,12 +7,11 @@ import socket
 import subprocess
 import sys
 import time
-import urllib.request
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-from glados.eval.bench import stop_process
+from glados.eval.bench import free_port, stop_process, wait_for_page
 
 ROOT = Path(__file__).resolve().parents[2]
 APP_ARGS = ["--preset", "test", "--set", "inputs.working_long_side=256", "--set", "inputs.scene_long_side=96",
@@ -21,12 +20,6 @@ APP_ARGS = ["--preset", "test", "--set", "inputs.working_long_side=256", "--set"
 # app under test skips the affine-simulated features (seconds a pair); a test on real photos
 # passes AFFINE_FEATURES to have them, as users do.
 AFFINE_FEATURES = ["--set", "prior_settings.pointmap.affine_features=true"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def free_range(n: int = 8) -> tuple[int, int]:
@@ -74,18 +67,7 @@ def running_app(sessions: Path, extra: list[str] | None = None, port: int | None
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
     url = f"http://{host}:{port}/"
     try:
-        deadline = time.time() + 90
-        while time.time() < deadline:
-            if proc.poll() is not None:
-                raise RuntimeError(f"the app exited: {log_path.read_text()[-2000:]}")
-            try:
-                if urllib.request.urlopen(url, timeout=2).status == 200:
-                    break
-            except OSError:
-                time.sleep(0.25)
-        else:
-            log.flush()
-            raise RuntimeError(f"the app did not answer in 90 s: {log_path.read_text()[-2000:]}")
+        wait_for_page(url, proc, 90, log_path.read_text, tail=2000)
         info = {"url": url, "proc": proc, "port": port, "startup_s": time.perf_counter() - t0,
                 "sessions": sessions, "log": log, "log_path": log_path}
         with showing_log(info):
