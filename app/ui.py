@@ -7,7 +7,6 @@ so the named API endpoints work for gradio_client as they do for the page.
 
 from __future__ import annotations
 
-import html
 import json
 
 import gradio as gr
@@ -17,12 +16,14 @@ from glados.camera import Camera
 from glados.io.images import ImageInputError
 from glados.session import InvalidSessionId, SessionBusyError, SessionError, StageStatus
 
-from .layout_map import beside_map, layout_reading
+from .layout_map import layout_reading
 from .page_files import page_file
+from .ui_text import (bars, building_status, fail, gallery_items, layouts_of, link_choices, moved, score_table,
+                      status_of, tour_items)
 from .viewer import ViewerPool
 from .viewer_data import VIEWER_BACKGROUND, long_side_size
 from .viewer_proxy import VIEWER_PREFIX
-from .workflow import BUILD_STAGES, EXAMPLES, QueueFull, Workflow
+from .workflow import EXAMPLES, QueueFull, Workflow
 
 __all__ = ["build_ui"]
 
@@ -31,68 +32,12 @@ EXAMPLE = EXAMPLES / "tum_office_desk"
 SCENE_INTO_VIEW = "(sid) => { document.querySelector('#panel-build')?.scrollIntoView({block: 'start'}); return sid; }"
 CAPTURE_LONG_SIDE = 512  # painting needs room; the viewer's canvas sets the aspect
 
-UPLOAD_FIRST = "Upload two photos of one place (they need not overlap), or use the example."
+UPLOAD_FIRST = ("Upload two photos of one place (they need not overlap), a tour of more in their order, "
+                "or use the example.")
 URL_JS = """(sid) => { if (sid) { const u = new URL(window.location); u.searchParams.set('session', sid);
  window.history.replaceState(null, '', u); } return []; }"""
 OPEN_JS = """(sid) => { if (sid) { const u = new URL(window.location); u.searchParams.set('session', sid);
  window.location.assign(u); } return []; }"""
-
-
-def _bars(fractions: dict[str, float], message: str = "") -> str:
-    rows = []
-    for name in BUILD_STAGES:
-        f = fractions.get(name, 0.0)
-        rows.append(f'<div class="stage-bar" data-stage="{name}"><span class="stage-name">{name}</span>'
-                    f'<progress value="{f:.3f}" max="1"></progress><span class="stage-pct">{100 * f:.0f}%</span></div>')
-    msg = f'<div class="stage-message">{html.escape(message)}</div>'
-    return '<div class="stage-bars">' + "".join(rows) + msg + "</div>"
-
-
-def _layouts_of(cands: dict) -> list[dict | None]:
-    return cands.get("layouts") or [None] * len(cands["images"])
-
-
-def _score_table(cands: dict) -> str:
-    lines = ["| # | score | support | consistency | seam | colour | texture | matches A / B | layout |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for i, (s, lay) in enumerate(zip(cands["scores"], _layouts_of(cands))):
-        t, d = s.get("terms", {}), s.get("details", {})
-        mark = " **(chosen)**" if i == cands["anchor"] else (" (judge)" if i == cands["judge_pick"] else "")
-        cells = [f"{t.get(k, float('nan')):.2f}" if k in t else "—" for k in ("support", "consistency", "seam",
-                                                                                "colour", "texture")]
-        match = f"{d.get('matches_a', '—')} / {d.get('matches_b', '—')}"
-        reading = layout_reading(lay) if lay is not None else "—"
-        lines.append(f"| {i}{mark} | {s['total']:.3f} | " + " | ".join(cells) + f" | {match} | {reading} |")
-    return "\n".join(lines)
-
-
-def _gallery(cands: dict) -> list[tuple[str, str]]:
-    """Each candidate beside a top-down map of its layout, captioned with the layout's reading
-    and the judge's score (candidates of sessions without layouts: the image and the score)."""
-    items = []
-    for i, (img, s, lay) in enumerate(zip(cands["images"], cands["scores"], _layouts_of(cands))):
-        if lay is None:
-            items.append((page_file(img), f"#{i}  score {s['total']:.2f}"))
-        else:
-            items.append((page_file(beside_map(img, lay)), f"#{i}  score {s['total']:.2f} · {layout_reading(lay)}"))
-    return items
-
-
-def _status_of(workflow: Workflow, sid: str) -> str:
-    summary = workflow.summary(sid)
-    stages = " · ".join(f"{n}: {st}" for n, st in summary["stages"].items())
-    return f"Session `{sid}` — {' + '.join(summary['inputs'])} — {stages}"
-
-
-def _building_status(sid: str, message: str, ahead: int | None = None) -> str:
-    """The status line while a build waits or runs: which session (a page following a build
-    it opened from a link must still say whose it is), then its place (the job's message
-    while ``ahead`` is set) or how far it is."""
-    return f"Session `{sid}` — {message}" if ahead is not None else f"Session `{sid}` — building: {message}"
-
-
-def _fail(exc: Exception) -> gr.Error:
-    return gr.Error(str(exc), print_exception=False)
 
 
 def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
@@ -112,7 +57,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
             gaussians, cams = workflow.scene(sid)
             if gaussians is None:
                 return
-            viewer.show(gaussians, cams["view_a"])
+            viewer.show(gaussians, cams["view_0"])
         else:
             viewer.show(gaussians, home)
         rig = workflow.camera_rig(sid)  # None until the coarse stage has placed the cameras
@@ -127,66 +72,97 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         if not sid:
             # Leave the session, status and uploads alone: a visitor may have started one meanwhile
             skip = gr.skip()
-            return (skip, html, skip, skip, skip, skip, skip, skip, gr.Dropdown(choices=choices), skip)
+            return (skip, html, skip, skip, skip, skip, skip, skip, gr.Dropdown(choices=choices), skip, skip, skip)
         try:
             workflow.open(sid)
         except (InvalidSessionId, SessionError) as exc:
             return ("", html, f"Could not open session from the link: {exc}", None, None, "", [], "",
-                    gr.Dropdown(choices=choices), _bars({}))
-        a, b = (page_file(x) for x in workflow.working_images(sid))
+                    gr.Dropdown(choices=choices), bars({}), gr.skip(), gr.skip())
+        photos = [page_file(x) for x in workflow.working_images(sid)]
         cands = workflow.candidates(sid)
         push(sid, request)
         # a running build's bars come from following it (follow_build); the rest as the manifest says
-        bars = gr.skip() if workflow.building(sid) else _bars(workflow.stage_fractions(sid))
-        return (sid, html, _status_of(workflow, sid), a, b, cands["prompt"] if cands else "",
-                _gallery(cands) if cands else [], _score_table(cands) if cands else "", gr.Dropdown(choices=choices),
-                bars)
+        bars = gr.skip() if workflow.building(sid) else bars(workflow.stage_fractions(sid))
+        return (sid, html, status_of(workflow, sid), photos[0], photos[-1], cands["prompt"] if cands else "",
+                gallery_items(cands) if cands else [], score_table(cands) if cands else "", gr.Dropdown(choices=choices),
+                bars, gr.Dropdown(choices=link_choices(len(photos)), value=0),
+                tour_items(photos) if len(photos) > 2 else gr.skip())
+
+    def _started(session, recent: list):
+        photos = [page_file(x) for x in workflow.working_images(session.id)]
+        recent = [session.id] + [r for r in (recent or []) if r != session.id][:9]
+        return (session.id, status_of(workflow, session.id), photos[0], photos[-1], "", [], "", recent,
+                gr.Dropdown(choices=recent, value=None), gr.Dropdown(choices=link_choices(len(photos)), value=0),
+                tour_items(photos) if len(photos) > 2 else gr.skip())
 
     def create_session(path_a: str | None, path_b: str | None, recent: list):
         if not path_a or not path_b:
             raise gr.Error("Upload both photos first (view A and view B).", print_exception=False)
+        return create_tour([path_a, path_b], recent)
+
+    def create_tour(paths: list | None, recent: list):
+        """A session of 2 to 8 photos, in the order given (the tour's)."""
+        paths = [str(p) for p in (paths or [])]
+        if len(paths) < 2:
+            raise gr.Error("A tour needs at least two photos: upload them, then order them.", print_exception=False)
         try:
-            session = workflow.create(path_a, path_b)
+            session = workflow.create(*paths)
         except ImageInputError as exc:
-            raise _fail(exc) from None
-        a, b = (page_file(x) for x in workflow.working_images(session.id))
-        recent = [session.id] + [r for r in (recent or []) if r != session.id][:9]
-        return (session.id, _status_of(workflow, session.id), a, b, "", [], "", recent,
-                gr.Dropdown(choices=recent, value=None))
+            raise fail(exc) from None
+        return _started(session, recent)
 
     def use_example(recent: list):
         return create_session(str(EXAMPLE / "view_a.jpg"), str(EXAMPLE / "view_b.jpg"), recent)
+
+    def add_tour_photos(files: list | None):
+        paths = [str(f) for f in (files or [])]
+        return paths, tour_items(paths), None
+
+    def pick_tour_photo(evt: gr.SelectData):
+        return evt.index
+
+    def move_tour_photo(paths: list, index: int | None, step: int):
+        paths, index = moved(paths or [], index, step)
+        return paths, gr.Gallery(value=tour_items(paths), selected_index=index), index
 
     def _need(sid: str) -> str:
         if not sid:
             raise gr.Error("Start a session first: upload two photos (or use the example).", print_exception=False)
         return sid
 
-    def generate_anchors(sid: str, prompt: str, new_seed: bool = False):
+    def generate_anchors(sid: str, prompt: str, link: int = 0, new_seed: bool = False):
         sid = _need(sid)
         try:
-            cands = workflow.generate(sid, prompt, new_seed=new_seed)
+            cands = workflow.generate(sid, prompt, new_seed=new_seed, link=int(link or 0))
         except (SessionBusyError, SessionError) as exc:
-            raise _fail(exc) from None
-        return _gallery(cands), _score_table(cands), cands["prompt"], _status_of(workflow, sid)
+            raise fail(exc) from None
+        return gallery_items(cands), score_table(cands), cands["prompt"], status_of(workflow, sid)
 
-    def regenerate(sid: str, prompt: str):
-        return generate_anchors(sid, prompt, new_seed=True)
+    def regenerate(sid: str, prompt: str, link: int = 0):
+        return generate_anchors(sid, prompt, link, new_seed=True)
 
-    def choose_anchor(sid: str, index: int) -> tuple[str, str]:
-        """Pick anchor candidate ``index``; returns the score table and the status."""
+    def show_link(sid: str, link: int):
+        """The picked link's candidates, scores and prompt (nothing yet before the bridge ran)."""
+        cands = workflow.candidates(sid, int(link or 0)) if sid else None
+        if cands is None:
+            return gr.skip(), gr.skip(), gr.skip()
+        return gallery_items(cands), score_table(cands), cands["prompt"]
+
+    def choose_anchor(sid: str, index: int, link: int = 0) -> tuple[str, str]:
+        """Pick anchor candidate ``index`` of link ``link``; returns the score table and the status."""
         sid = _need(sid)
         try:
-            workflow.choose(sid, int(index))
+            workflow.choose(sid, int(index), int(link or 0))
+            cands = workflow.candidates(sid, int(link or 0))
         except SessionError as exc:
-            raise _fail(exc) from None
-        cands = workflow.candidates(sid)
-        lay = _layouts_of(cands)[int(index)]
+            raise fail(exc) from None
+        lay = layouts_of(cands)[int(index)]
         where = f" ({layout_reading(lay)})" if lay is not None else ""
-        return _score_table(cands), f"Anchor {int(index)} picked{where}. " + _status_of(workflow, sid)
+        of = f" for photo {int(link or 0) + 1} → photo {int(link or 0) + 2}" if workflow.n_links(sid) > 1 else ""
+        return score_table(cands), f"Anchor {int(index)} picked{where}{of}. " + status_of(workflow, sid)
 
-    def select_anchor(sid: str, evt: gr.SelectData):
-        return choose_anchor(sid, evt.index)
+    def select_anchor(sid: str, link: int, evt: gr.SelectData):
+        return choose_anchor(sid, evt.index, link)
 
     def _stream(sid: str, request: gr.Request | None, updates):
         """A build's updates as (bars, preview, status), its splats pushed to this tab's viewer."""
@@ -196,8 +172,8 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
                 push(sid, request, p.gaussians, p.home)
             if p.preview is not None:
                 last = page_file(p.preview)
-            yield (_bars(p.fractions, p.message), last if last is not None else gr.skip(),
-                   _status_of(workflow, sid) if p.done or p.error else _building_status(sid, p.message, p.ahead))
+            yield (bars(p.fractions, p.message), last if last is not None else gr.skip(),
+                   status_of(workflow, sid) if p.done or p.error else building_status(sid, p.message, p.ahead))
             if p.error:
                 raise gr.Error(f"The build stopped: {p.error}", print_exception=False)
         push(sid, request)
@@ -210,7 +186,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         try:
             job = workflow.enqueue(sid)
         except QueueFull as exc:
-            raise _fail(exc) from None
+            raise fail(exc) from None
         yield from _stream(sid, request, job.follow())
 
     def follow_build(sid: str, request: gr.Request):
@@ -220,7 +196,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
             yield gr.skip(), gr.skip(), gr.skip()
             return
         if not workflow.building(sid):  # (also a build that ended since the page loaded)
-            yield _bars(workflow.stage_fractions(sid)), gr.skip(), _status_of(workflow, sid)
+            yield bars(workflow.stage_fractions(sid)), gr.skip(), status_of(workflow, sid)
             return
         yield from _stream(sid, request, workflow.follow(sid))
 
@@ -232,7 +208,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         viewer = pool.existing(request.session_hash) if request is not None else None
         cam = viewer.camera(CAPTURE_LONG_SIDE) if (viewer is not None and path_position < 0) else None
         if cam is None:  # no browser camera: a pose of the path, in view A's shape
-            ref = cams["view_a"]
+            ref = cams["view_0"]
             size = long_side_size(ref.width / ref.height, CAPTURE_LONG_SIDE)
             cam = workflow.path_camera(sid, 0.5 if path_position < 0 else path_position).resized(*size)
         # on the viewer's own background, so the holes look as they did in the viewer
@@ -264,11 +240,11 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         try:
             g, info = workflow.fill(sid, cam, mask)
         except (SessionBusyError, SessionError, ValueError) as exc:
-            raise _fail(exc) from None
+            raise fail(exc) from None
         push(sid, request, g)
         after = page_file(workflow.render_view(sid, cam, VIEWER_BACKGROUND))
         added = info[0]["added"] if info else 0
-        return f"Filled: {added} new Gaussians where you painted. " + _status_of(workflow, sid), after
+        return f"Filled: {added} new Gaussians where you painted. " + status_of(workflow, sid), after
 
     def toggle_provenance(sid: str, on: bool, request: gr.Request):
         viewer = pool.existing(request.session_hash) if request is not None else None
@@ -282,7 +258,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         try:
             paths = workflow.export(sid)
         except SessionError as exc:
-            raise _fail(exc) from None
+            raise fail(exc) from None
         files = [str(paths[k]) for k in ("ply", "splat", "cameras", "zip") if k in paths]
         return files, gr.DownloadButton(value=str(paths["ply"]), interactive=True), \
             "Exported: scene.ply (INRIA 3DGS layout), scene.splat, cameras.json and a zip of the session."
@@ -291,17 +267,17 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         try:
             paths = workflow.export(_need(sid), video=True)
         except SessionError as exc:
-            raise _fail(exc) from None
-        return str(paths["video"]), "Rendered the 200-pose path from view A to view B."
+            raise fail(exc) from None
+        return str(paths["video"]), "Rendered the path through the photos (200 poses from each to the next)."
 
     def web_page(sid: str):
         sid = _need(sid)
         try:
             archive, scene = workflow.web_page(sid)
         except SessionError as exc:
-            raise _fail(exc) from None
+            raise fail(exc) from None
         return [str(archive)], (f"Tour page: {archive.name}, a folder to put on any web server (index.html, "
-                                f"{scene}, the cameras, the path and the Spark viewer). It starts at view A.")
+                                f"{scene}, the cameras, the path and the Spark viewer). It starts at the first photo.")
 
     def release(request: gr.Request):
         pool.release(request.session_hash)
@@ -325,12 +301,25 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
             with gr.Row():
                 start = gr.Button("Start a session", variant="primary", elem_id="start")
                 example = gr.Button("Use the example (TUM RGB-D office, CC BY 4.0)", elem_id="example")
+            with gr.Accordion("A tour: more than two photos (a home's rooms, in the order you walk them)", open=False,
+                              elem_id="tour-panel"):
+                tour_files = gr.File(label="Tour photos (2 to 8)", file_count="multiple", file_types=["image"],
+                                     type="filepath", elem_id="tour-upload")
+                tour_order = gr.Gallery(label="The tour's order (click a photo, then move it)", columns=8, height=160,
+                                        allow_preview=False, object_fit="contain", elem_id="tour-order")
+                with gr.Row():
+                    earlier = gr.Button("◀ Earlier", elem_id="tour-earlier", size="sm")
+                    later = gr.Button("Later ▶", elem_id="tour-later", size="sm")
+                    start_tour = gr.Button("Start the tour", variant="primary", elem_id="start-tour")
+                tour_paths, tour_pick = gr.State([]), gr.State(None)
             with gr.Row():
                 recent_dd = gr.Dropdown(label="Your recent sessions", choices=[], elem_id="recent", scale=3)
                 open_btn = gr.Button("Open", elem_id="open-recent", scale=1)
 
         with gr.Group(elem_id="panel-anchors"):
             gr.Markdown("### 2 · Anchors: views that bridge the photos")
+            link = gr.Dropdown(choices=link_choices(2), value=0, label="Link: the two photos these anchors bridge",
+                               elem_id="link", interactive=True)
             prompt = gr.Textbox(label="Prompt for the space between the photos (edit it, then generate)", lines=2,
                                 elem_id="prompt")
             with gr.Row():
@@ -343,7 +332,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         with gr.Group(elem_id="panel-build"):
             gr.Markdown("### 3 · Scene")
             build = gr.Button("Build scene", variant="primary", elem_id="build")
-            progress = gr.HTML(_bars({}), elem_id="progress")
+            progress = gr.HTML(bars({}), elem_id="progress")
             with gr.Row():
                 with gr.Column(scale=3):  # the 3D view is what the user watches; the preview is a glance
                     viewer = gr.HTML(elem_id="viewer")
@@ -370,22 +359,32 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
                 video_btn = gr.Button("Render the path video (mp4)", elem_id="video-button")
                 web_btn = gr.Button("Tour page to publish (zip)", elem_id="web-page")
             files = gr.File(label="Downloads", file_count="multiple", elem_id="downloads")
-            video = gr.Video(label="Path from view A to view B", elem_id="path-video")
+            video = gr.Video(label="The path through the photos", elem_id="path-video")
 
         gpu = {"concurrency_id": "gpu", "concurrency_limit": 1}
         demo.load(on_load, [recent], [session_id, viewer, status, img_a, img_b, prompt, gallery, scores, recent_dd,
-                                      progress], api_visibility="private").then(
+                                      progress, link, tour_order], api_visibility="private").then(
             follow_build, [session_id], [progress, preview, status], api_visibility="private",
             concurrency_limit=None)  # every page may follow; the build itself holds the gpu slot
-        outs = [session_id, status, img_a, img_b, prompt, gallery, scores, recent, recent_dd]
+        outs = [session_id, status, img_a, img_b, prompt, gallery, scores, recent, recent_dd, link, tour_order]
         start.click(create_session, [img_a, img_b, recent], outs, api_name="create_session").then(
             None, [session_id], None, js=URL_JS)
+        start_tour.click(create_tour, [tour_paths, recent], outs, api_name="create_tour").then(
+            None, [session_id], None, js=URL_JS)
+        tour_files.upload(add_tour_photos, [tour_files], [tour_paths, tour_order, tour_pick], api_visibility="private")
+        tour_order.select(pick_tour_photo, None, [tour_pick], api_visibility="private")
+        earlier.click(lambda p, i: move_tour_photo(p, i, -1), [tour_paths, tour_pick], [tour_paths, tour_order, tour_pick],
+                      api_visibility="private")
+        later.click(lambda p, i: move_tour_photo(p, i, 1), [tour_paths, tour_pick], [tour_paths, tour_order, tour_pick],
+                    api_visibility="private")
+        link.change(show_link, [session_id, link], [gallery, scores, prompt], api_visibility="private")
         example.click(use_example, [recent], outs, api_name="use_example").then(None, [session_id], None, js=URL_JS)
         open_btn.click(None, [recent_dd], None, js=OPEN_JS)
-        gen.click(generate_anchors, [session_id, prompt], [gallery, scores, prompt, status], api_name="generate_anchors",
-                  **gpu)
-        regen.click(regenerate, [session_id, prompt], [gallery, scores, prompt, status], api_name="regenerate", **gpu)
-        gallery.select(select_anchor, [session_id], [scores, status], api_visibility="private")
+        gen.click(generate_anchors, [session_id, prompt, link], [gallery, scores, prompt, status],
+                  api_name="generate_anchors", **gpu)
+        regen.click(regenerate, [session_id, prompt, link], [gallery, scores, prompt, status], api_name="regenerate",
+                    **gpu)
+        gallery.select(select_anchor, [session_id, link], [scores, status], api_visibility="private")
         gr.api(choose_anchor, api_name="choose_anchor")
         # the click only queues the build with the workers and follows it: it holds no slot of the page's queue
         build.click(build_scene, [session_id], [progress, preview, status], api_name="build_scene",

@@ -19,7 +19,7 @@ import numpy as np
 from glados.camera import Camera
 from glados.splats import Gaussians
 
-from .viewer_data import (CHUNK_SPLATS, DATA_SCALE, FRUSTUM_RGB, NOTICE_MIN_S, WARMUP_SPLAT, _R_to_wxyz, _thumbnail,
+from .viewer_data import (CHUNK_SPLATS, DATA_SCALE, FRUSTUM_RGB, frustum_rgb, NOTICE_MIN_S, WARMUP_SPLAT, _R_to_wxyz, _thumbnail,
                           camera_from_viser, chunk_slices, long_side_size, median_depth, splat_arrays)
 
 __all__ = ["ViewerPool", "Viewer", "PANEL_WIDTH"]
@@ -135,18 +135,33 @@ class Viewer:
             view.position = tuple(float(v) for v in cam.center)
 
     def go_home(self, client) -> None:
-        """Put this client's camera back at view A (the "View A" button)."""
+        """Put this client's camera back at the first photo (the "First photo" button)."""
         if client is not None:
             client._glados_homed = False
+            client._glados_at = "view_0"
             self._home_client(client)
 
     def fly_to(self, name: str, client) -> None:
-        """The "View B" / "Anchor" buttons and a click on a frustum."""
+        """A click on a frustum, and the "Next photo" / "Next anchor" buttons."""
         if client is not None and self.rig is not None and name in self.rig.main:
             self.fly(client, self.rig.main[name][0])
+            client._glados_at = name
+
+    def fly_next(self, kind: str, client) -> None:
+        """The "Next photo" / "Next anchor" buttons: the next ``kind`` ("view" or "anchor")
+        after the one this client was last flown to, round the tour."""
+        if client is None or self.rig is None:
+            return
+        names = [k for k in self.rig.main if k.startswith(kind)]
+        if not names:
+            return
+        at = getattr(client, "_glados_at", None)
+        following = names[(names.index(at) + 1) % len(names)] if at in names else \
+            names[1 % len(names)] if kind == "view" else names[0]
+        self.fly_to(following, client)
 
     def walk_path(self, t: float, clients=None) -> None:
-        """The path slider: the camera ``t`` of the way from view A to view B."""
+        """The path slider: the camera ``t`` of the way along the path through the photos."""
         if self.rig is None or not self.rig.path:
             return
         cam = self.rig.path[int(round(float(np.clip(t, 0, 1)) * (len(self.rig.path) - 1)))]
@@ -171,7 +186,7 @@ class Viewer:
             for name, (cam, image) in rig.main.items():
                 frustum = scene.add_camera_frustum(
                     f"/cameras/{name}", fov=float(cam.fov_y), aspect=cam.width / cam.height, scale=size,
-                    color=FRUSTUM_RGB[name], image=_thumbnail(image), wxyz=_R_to_wxyz(cam.cam_to_world[:3, :3]),
+                    color=frustum_rgb(name), image=_thumbnail(image), wxyz=_R_to_wxyz(cam.cam_to_world[:3, :3]),
                     position=tuple(cam.center), visible=self.cameras_shown, thickness=2.0, thickness_units="screen")
                 frustum.on_click(lambda event, name=name: self.fly_to(name, event.client))
                 self.rig_handles.append(frustum)
@@ -279,18 +294,18 @@ class ViewerPool:
             viewer = Viewer(server=server, port=server.get_port(), token=secrets.token_urlsafe(24))
             server.on_client_connect(viewer.connected)
             server.on_client_disconnect(viewer.disconnected)
-            home = server.gui.add_button("View A", hint="Back to where photo A was taken")
+            home = server.gui.add_button("First photo", hint="Back to where the first photo was taken")
             home.on_click(lambda event: viewer.go_home(event.client))
-            to_b = server.gui.add_button("View B", hint="Where photo B was taken")
-            to_b.on_click(lambda event: viewer.fly_to("view_b", event.client))
-            to_anchor = server.gui.add_button("Anchor", hint="Where the chosen anchor image looks from")
-            to_anchor.on_click(lambda event: viewer.fly_to("anchor", event.client))
-            shown = server.gui.add_checkbox("Cameras", True, hint="The photos' and anchor's frusta and the path")
+            to_next = server.gui.add_button("Next photo", hint="Where the next photo of the tour was taken")
+            to_next.on_click(lambda event: viewer.fly_next("view", event.client))
+            to_anchor = server.gui.add_button("Next anchor", hint="Where a chosen anchor image looks from")
+            to_anchor.on_click(lambda event: viewer.fly_next("anchor", event.client))
+            shown = server.gui.add_checkbox("Cameras", True, hint="The photos' and anchors' frusta and the path")
             shown.on_update(lambda _: viewer.show_camera_frusta(shown.value))
-            path = server.gui.add_slider("Path A → B", 0.0, 1.0, 0.01, 0.0,
-                                         hint="Walk the path the evaluation renders, from view A to view B")
+            path = server.gui.add_slider("Path through the photos", 0.0, 1.0, 0.01, 0.0,
+                                         hint="Walk the path the evaluation renders, from the first photo to the last")
             path.on_update(lambda event: viewer.walk_path(path.value, [event.client] if event.client else None))
-            play = server.gui.add_button("Play path", hint="Walk from view A to view B")
+            play = server.gui.add_button("Play path", hint="Walk from the first photo to the last")
             play.on_click(lambda event: viewer.play_path(event.client, path))
             self._viewers[key] = viewer
             return viewer

@@ -10,13 +10,25 @@ from glados.camera import Camera, median_depth as camera_median_depth
 from glados.splats import Gaussians, Provenance
 
 __all__ = ["provenance_colours", "splat_arrays", "chunk_slices", "median_depth", "long_side_size", "camera_from_viser",
-           "VIEWER_BACKGROUND", "MAX_VIEWER_SPLATS", "CHUNK_SPLATS"]
+           "VIEWER_BACKGROUND", "MAX_VIEWER_SPLATS", "CHUNK_SPLATS", "frustum_rgb"]
 
 VIEWER_BACKGROUND = (1.0, 1.0, 1.0)  # viser's canvas: what "Capture view" renders behind the scene
 NOTICE_MIN_S = 1.5  # the "loading N splats…" notice shows at least this long
 DATA_SCALE = 100.0  # splats are sent this much larger, under a node scaled by its inverse
-FRUSTUM_RGB = {"view_a": (40, 110, 240), "view_b": (20, 160, 90), "anchor": (245, 170, 30),
-               "expansion": (150, 150, 150), "path": (220, 60, 120)}
+FRUSTUM_RGB = {"expansion": (150, 150, 150), "path": (220, 60, 120)}
+PHOTO_RGB = [(40, 110, 240), (20, 160, 90), (140, 80, 200), (0, 150, 170), (90, 90, 220), (60, 140, 40),
+             (170, 60, 170), (30, 90, 140)]  # photo i of the tour (blue, green, ...)
+ANCHOR_RGB = (245, 170, 30)
+
+
+def frustum_rgb(name: str) -> tuple[int, int, int]:
+    """The frustum colour of ``view_<i>`` (by the photo's place in the tour), of any
+    ``anchor_<l>`` (amber), else of FRUSTUM_RGB's kinds."""
+    if name.startswith("view_"):
+        return PHOTO_RGB[int(name[5:]) % len(PHOTO_RGB)]
+    if name.startswith("anchor"):
+        return ANCHOR_RGB
+    return FRUSTUM_RGB[name]
 # a scene goes to the browser in chunks of this many splats (one viser node each, about 7 MB
 # on the wire), so the first shows at once; past MAX_VIEWER_SPLATS only the most opaque go
 # (the quality preset makes about 1 M; software WebGL sorts 1.5 M at a few frames a second)

@@ -16,7 +16,7 @@ from typing import Any, Iterator
 import numpy as np
 import torch
 
-from glados.camera import Camera, interpolate, trajectory
+from glados.camera import Camera, interpolate
 from glados.config_files import load_config
 from glados.export import export_scene, latest_gaussians_path, zip_folder, zip_session
 from glados.io.atomic import atomic_write_text
@@ -25,8 +25,9 @@ from glados.io.ply import read_ply
 from glados.pipeline import Pipeline
 from glados.render import render
 from glados.retention import folder_bytes
-from glados.session import BUILD_REQUEST, InputSpec, Session, SessionFull, SessionStore, StageStatus
+from glados.session import BUILD_REQUEST, InputSpec, Session, SessionError, SessionFull, SessionStore, StageStatus
 from glados.stages import STAGES
+from glados.tour import anchor_key, tour_path, view_order
 
 from .jobs import BuildJob, BuildProgress, JobRegistry, QueueFull
 from .viewer_data import median_depth
@@ -96,9 +97,10 @@ class Workflow:
         return Pipeline(session, priors=self.priors(), on_event=on_event)
 
     # --- sessions ----------------------------------------------------------------------------
-    def create(self, path_a: str | Path, path_b: str | Path) -> Session:
-        """A new session from two uploads (raises ImageInputError with a readable message)."""
-        return self.store.create(InputSpec(Path(path_a)), InputSpec(Path(path_b)), self.config)
+    def create(self, *paths: str | Path) -> Session:
+        """A new session from 2 to 8 uploads in the tour's order (raises ImageInputError with a
+        readable message)."""
+        return self.store.create([InputSpec(Path(p)) for p in paths], self.config)
 
     def open(self, session_id: str) -> Session:
         return self.store.open(session_id)
@@ -113,52 +115,64 @@ class Workflow:
     def summary(self, session_id: str) -> dict[str, Any]:
         s = self.open(session_id)
         return {"id": s.id, "stages": {n: s.status(n) for n in STAGES},
-                "inputs": [s.manifest["inputs"][k]["original_name"] for k in ("view_a", "view_b")],
-                "notes": {k: s.manifest["inputs"][k]["transforms"] for k in ("view_a", "view_b")}}
+                "inputs": [s.manifest["inputs"][k]["original_name"] for k in s.photo_keys],
+                "notes": {k: s.manifest["inputs"][k]["transforms"] for k in s.photo_keys}}
 
-    def working_images(self, session_id: str) -> tuple[np.ndarray, np.ndarray]:
+    def working_images(self, session_id: str) -> list[np.ndarray]:
+        """The working copies of the photos, in the tour's order."""
         s = self.open(session_id)
-        return to_uint8(s.input_image("view_a")), to_uint8(s.input_image("view_b"))
+        return [to_uint8(s.input_image(k)) for k in s.photo_keys]
 
     # --- stage 1 -------------------------------------------------------------------------------
-    def generate(self, session_id: str, prompt: str | None = None, new_seed: bool = False):
-        """Run the bridge (with the user's prompt if it was edited); the candidates and scores."""
+    def generate(self, session_id: str, prompt: str | None = None, new_seed: bool = False, link: int = 0):
+        """Run the bridge (with the user's prompt for ``link`` if it was edited; a new seed for
+        that link if asked); that link's candidates and scores. The other links' candidates
+        come out as they were (each draws from its own seed)."""
         s = self._room(self.open(session_id))
         pipe = self.pipeline(s)
         with s.locked():
             if prompt is not None and prompt.strip() and s.status("bridge") == StageStatus.DONE:
-                current = pipe.final_state().prompt
+                links = pipe.final_state().links or []
+                current = links[link].prompt if link < len(links) else None
                 if prompt.strip() != (current or "").strip():
-                    s.set_choice("prompt", prompt.strip())
+                    s.set_choice("prompt", prompt.strip(), link=link)
             elif prompt is not None and prompt.strip() and s.status("bridge") != StageStatus.DONE:
-                s.set_choice("prompt", prompt.strip())
+                s.set_choice("prompt", prompt.strip(), link=link)
             if new_seed:
-                s.set_choice("bridge_seed", int(s.choices.get("bridge_seed", 0)) + 1)
+                s.set_choice("bridge_seed", int(s.link_choice(link, "bridge_seed", 0) or 0) + 1, link=link)
         with self.jobs.worker_lock:  # never beside a build
             state = pipe.run_stage("bridge")
-        return self.candidates(session_id) if state else None
+        return self.candidates(session_id, link) if state else None
 
-    def candidates(self, session_id: str) -> dict[str, Any] | None:
+    def n_links(self, session_id: str) -> int:
+        return self.open(session_id).n_photos - 1
+
+    def candidates(self, session_id: str, link: int = 0) -> dict[str, Any] | None:
+        """Link ``link``'s candidates, scores, the judge's pick and the chosen anchor."""
         s = self.open(session_id)
         if s.status("bridge") != StageStatus.DONE:
             return None
-        out = s.read_outputs("bridge")
-        chosen = s.choices.get("anchor")
+        links = s.read_output("bridge", "links") or []
+        if not 0 <= link < len(links):
+            raise SessionError(f"link must be an index from 0 to {len(links) - 1}")
+        out = links[link]
+        chosen = s.link_choice(link, "anchor")
         return {
-            "images": [to_uint8(c) for c in out["candidates"]],
-            "scores": out["scores"],
-            "judge_pick": int(out["anchor_index"]),
-            "anchor": int(chosen) if chosen is not None else int(out["anchor_index"]),
-            "prompt": s.choices.get("prompt") or out["prompt"],
-            # where each candidate places view B (one dict per candidate); None for sessions made
-            # before the bridge recorded layouts
-            "layouts": _layouts(out.get("layouts"), len(out["candidates"])),
+            "link": link,
+            "images": [to_uint8(c) for c in out.candidates],
+            "scores": out.scores,
+            "judge_pick": int(out.anchor_index),
+            "anchor": int(chosen) if chosen is not None else int(out.anchor_index),
+            "prompt": s.link_choice(link, "prompt") or out.prompt,
+            # where each candidate places the link's second photo (one dict per candidate); None
+            # for sessions made before the bridge recorded layouts
+            "layouts": _layouts(out.layouts, len(out.candidates)),
         }
 
-    def choose(self, session_id: str, index: int) -> int:
+    def choose(self, session_id: str, index: int, link: int = 0) -> int:
         s = self.open(session_id)
         with s.locked():
-            s.set_choice("anchor", int(index))
+            s.set_choice("anchor", int(index), link=int(link))
         return int(index)
 
     # --- stages 2-4 --------------------------------------------------------------------------------
@@ -248,30 +262,37 @@ class Workflow:
         return g, cams
 
     def camera_rig(self, session_id: str) -> CameraRig | None:
-        """Where the photos, the anchor and the expansion views were taken, and the A -> B
-        path, for the viewer (None before the coarse stage has cameras)."""
+        """Where the photos, the anchors and the expansion views were taken, and the path
+        through every photo, for the viewer (None before the coarse stage has cameras)."""
         g, cams = self.scene(session_id)
-        if cams is None or "view_a" not in cams or "view_b" not in cams:
-            return None
         s = self.open(session_id)
-        a, b = self.working_images(session_id)
-        images = {"view_a": a, "view_b": b}
-        chosen = self.candidates(session_id)
-        if chosen is not None and "anchor" in cams:
-            images["anchor"] = chosen["images"][chosen["anchor"]]
-        main = {k: (cams[k], images.get(k)) for k in ("view_a", "view_b", "anchor") if k in cams}
+        keys = s.photo_keys
+        if cams is None or not set(keys) <= set(cams):
+            return None
+        images = dict(zip(keys, self.working_images(session_id)))
+        links = s.read_output("bridge", "links") if s.status("bridge") == StageStatus.DONE else None
+        for link, ln in enumerate(links or []):  # each link's chosen anchor (read once for all)
+            chosen = s.link_choice(link, "anchor")
+            index = int(chosen) if chosen is not None else ln.anchor_index
+            if anchor_key(link) in cams and ln.candidates and index is not None:
+                images[anchor_key(link)] = to_uint8(ln.candidates[index])
+        main = {k: (cams[k], images.get(k)) for k in view_order(len(keys)) if k in cams}
         views = []
         if s.status("expand") == StageStatus.DONE:
             report = (s.read_output("expand", "reports") or {}).get("expand", {})
             views = [Camera.from_dict(f["camera"]) for f in report.get("generated_frames", [])]
-        target = median_depth(g, cams["view_a"]) if g is not None else 1.0
-        return CameraRig(main=main, views=views, path=trajectory(cams["view_a"], cams["view_b"], PATH_POSES),
-                         target_distance=target)
+        photos = [cams[k] for k in keys]
+        target = median_depth(g, photos[0]) if g is not None else 1.0
+        return CameraRig(main=main, views=views, path=tour_path(photos, PATH_POSES).cameras, target_distance=target)
 
     def path_camera(self, session_id: str, t: float) -> Camera:
-        """The camera a fraction ``t`` of the way from view A to view B."""
+        """The camera a fraction ``t`` of the way along the tour, from the first photo to the
+        last (each link an equal share)."""
         _, cams = self.scene(session_id)
-        return interpolate(cams["view_a"], cams["view_b"], float(np.clip(t, 0.0, 1.0)))
+        photos = [cams[k] for k in self.open(session_id).photo_keys]
+        x = float(np.clip(t, 0.0, 1.0)) * (len(photos) - 1)
+        link = min(int(x), len(photos) - 2)
+        return interpolate(photos[link], photos[link + 1], x - link)
 
     def render_view(self, session_id: str, camera: Camera, background=(0.0, 0.0, 0.0)) -> np.ndarray:
         g, _ = self.scene(session_id)

@@ -12,6 +12,7 @@ import os
 import sys
 from pathlib import Path
 
+from .cli_inputs import anchor_choices, input_specs
 from .stages import STAGES
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INPUT, EXIT_BUSY, EXIT_STAGE, EXIT_INTERRUPT = 0, 1, 2, 3, 4, 5, 130
@@ -94,34 +95,27 @@ def _export(session, out: Path, video: bool, formats: tuple[str, ...] = (), web:
         print(f"wrote {p}  ({kind}, scene after the {stage} stage)")
 
 
-def _input_specs(args: argparse.Namespace) -> list:
-    """The two views with their K: ``--intrinsics`` where given, else EXIF (unless --no-exif)."""
-    from .io.intrinsics import choose_intrinsics, parse_intrinsics
-    from .session import InputSpec
-
-    paths = [Path(args.view_a), Path(args.view_b)]
-    chosen = choose_intrinsics(paths, parse_intrinsics(args.intrinsics), use_exif=not args.no_exif)
-    if not args.quiet:
-        for key, (K, source) in zip(("view_a", "view_b"), chosen):
-            if K is not None:
-                print(f"[inputs] {key}: intrinsics from {source} (fx {K[0, 0]:.1f}, fy {K[1, 1]:.1f}, "
-                      f"cx {K[0, 2]:.1f}, cy {K[1, 2]:.1f} px of the photo)", file=sys.stderr, flush=True)
-    return [InputSpec(p, K, source) for p, (K, source) in zip(paths, chosen)]
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
     from .session import SessionStore
 
-    specs = _input_specs(args)  # bad --intrinsics fail before anything else
+    from .io.images import ImageInputError
+    from .tour import MAX_PHOTOS, MIN_PHOTOS
+
+    if not MIN_PHOTOS <= len(args.photos) <= MAX_PHOTOS:
+        raise ImageInputError("photos", f"give {MIN_PHOTOS} to {MAX_PHOTOS} photos, in the tour's order "
+                                        f"(got {len(args.photos)})")
+    anchors = anchor_choices(args.anchor, args.link, len(args.photos) - 1)  # bad choices fail first too
+    specs = input_specs(args)  # bad --intrinsics fail before anything else
     cfg = _config_from_args(args)
     store = SessionStore(_sessions_root(args))
-    session = store.create(specs[0], specs[1], cfg, seed=args.seed)
-    print(f"session {session.id} ({session.path})", flush=True)
+    session = store.create(specs, cfg, seed=args.seed)
+    print(f"session {session.id} ({session.path}), {len(specs)} photos", flush=True)
     pipe = _pipeline(session, args.quiet)
-    if args.anchor is not None:
+    if anchors:
         pipe.run_stage("bridge")
         with session.locked():
-            session.set_choice("anchor", args.anchor)
+            for link, anchor in anchors.items():
+                session.set_choice("anchor", anchor, link=link)
     pipe.run_all()
     _export(session, Path(args.output), args.video)
     return EXIT_OK
@@ -190,13 +184,16 @@ def _cmd_stage(args: argparse.Namespace) -> int:
     from .session import SessionStore
 
     session = SessionStore(_sessions_root(args)).open(args.id)
+    n_links = session.n_photos - 1
+    link = args.link or 0
+    anchors = anchor_choices(args.anchor, args.link, n_links)
     with session.locked():
         if args.prompt is not None:
-            session.set_choice("prompt", args.prompt)
+            session.set_choice("prompt", args.prompt, link=link)
         if args.new_seed:
-            session.set_choice("bridge_seed", int(session.choices.get("bridge_seed", 0)) + 1)
-        if args.anchor is not None:
-            session.set_choice("anchor", args.anchor)
+            session.set_choice("bridge_seed", int(session.link_choice(link, "bridge_seed", 0) or 0) + 1, link=link)
+        for l, anchor in anchors.items():
+            session.set_choice("anchor", anchor, link=l)
     _pipeline(session, args.quiet).run_stage(args.stage)
     return EXIT_OK
 
@@ -256,17 +253,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sessions", help="sessions folder (default: $GLADOS_SESSIONS or ./sessions)")
     sub = p.add_subparsers(dest="command", required=True)
 
-    r = sub.add_parser("run", help="two photos in, a 3DGS scene out (new session, every stage)")
-    r.add_argument("view_a")
-    r.add_argument("view_b")
+    r = sub.add_parser("run", help="2 to 8 photos in (a tour, in order), a 3DGS scene out (new session, every stage)")
+    r.add_argument("photos", nargs="+", metavar="PHOTO", help="the photos in the tour's order (two for a pair)")
     r.add_argument("-o", "--output", default="out", help="folder for scene.ply, scene.splat, cameras.json")
-    r.add_argument("--anchor", type=int, help="use this anchor candidate instead of the judge's pick")
-    r.add_argument("--video", action="store_true", help="also render path.mp4 along the 200-pose path")
+    r.add_argument("--anchor", action="append", metavar="[LINK:]K",
+                   help="use anchor candidate K instead of the judge's pick, for link LINK (photos LINK and "
+                        "LINK + 1; default --link or 0); repeat for other links")
+    r.add_argument("--link", type=int, help="the link --anchor means when it gives no LINK")
+    r.add_argument("--video", action="store_true", help="also render path.mp4 along the path through the photos "
+                                                         "(200 poses per link)")
     r.add_argument("--intrinsics", action="append", metavar="SPEC",
                    help="the photos' pinhole intrinsics in pixels of the original files (after EXIF orientation), "
-                        "OpenCV convention (pixel centres at integers): fx,fy,cx,cy for both views; "
-                        "A:fx,fy,cx,cy and B:fx,fy,cx,cy per view; or a JSON file {\"view_a\": {\"K\": [[...]]} or "
-                        "{\"fx\":..,\"fy\":..,\"cx\":..,\"cy\":..}, \"view_b\": ..., \"convention\": \"opencv\" "
+                        "OpenCV convention (pixel centres at integers): fx,fy,cx,cy for every photo; "
+                        "0:fx,fy,cx,cy, 1:..., ... per photo (A: and B: for 0 and 1); or a JSON file "
+                        "{\"view_0\": {\"K\": [[...]]} or {\"fx\":..,\"fy\":..,\"cx\":..,\"cy\":..}, \"view_1\": ..., "
+                        "\"convention\": \"opencv\" "
                         "or \"colmap\" (pixel centres at +0.5)}. Views without one use their EXIF focal length")
     r.add_argument("--no-exif", action="store_true", help="ignore the photos' EXIF focal lengths")
     r.add_argument("-q", "--quiet", action="store_true")
@@ -287,9 +288,12 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("stage", help="run (or re-run) one stage of a session")
     st.add_argument("id")
     st.add_argument("stage", choices=STAGES)
-    st.add_argument("--anchor", type=int, help="pick anchor candidate K (from the bridge stage)")
-    st.add_argument("--prompt", help="replace the stage-1 prompt")
-    st.add_argument("--new-seed", action="store_true", help="bridge: regenerate candidates with a new seed")
+    st.add_argument("--link", type=int, help="the link (photos LINK and LINK + 1) that --anchor, --prompt and "
+                                             "--new-seed mean (default 0)")
+    st.add_argument("--anchor", action="append", metavar="[LINK:]K", help="pick anchor candidate K (from the "
+                                                                         "bridge stage) for the link")
+    st.add_argument("--prompt", help="replace the link's stage-1 prompt")
+    st.add_argument("--new-seed", action="store_true", help="bridge: regenerate the link's candidates with a new seed")
     st.add_argument("-q", "--quiet", action="store_true")
     st.set_defaults(func=_cmd_stage)
 
@@ -310,6 +314,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="report folder, or the report's .md path (images go in a folder of its name)")
     ev.add_argument("--only", help="comma-separated scene names")
     ev.add_argument("--no-video", action="store_true")
+    ev.add_argument("--tour", metavar="STEMS", help="build each scene as a tour of these images in order, e.g. "
+                                                    "view_a,mid_2,view_b (default: view_a, view_b or view_0, view_1, ...)")
     ev.add_argument("--layouts-only", action="store_true",
                     help="run the bridge stage alone and report where each candidate places view B")
     ev.add_argument("--no-intrinsics", action="store_true",
@@ -324,6 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="speed and memory benchmarks")
     b.add_argument("what", choices=["render", "fit", "stages", "e2e", "app", "web", "load", "viewer"])
     b.add_argument("--splats", type=float, nargs="+", default=[1e6, 2e6], help="viewer: scene sizes sent to a browser")
+    b.add_argument("--views", type=int, default=2, choices=[2, 3], help="e2e: 3 runs the example's pair, then its "
+                                                                          "three-photo tour, and compares")
     for flag, default, what in (("--visitors", 12, "visitors at once"), ("--soak", 40, "sessions in a row after"),
                                 ("--queue-size", 8, "the app's build queue"),
                                 ("--page-sessions", 16, "the app's --max-page-sessions")):

@@ -8,7 +8,7 @@ import os
 import zipfile
 from pathlib import Path
 
-from .camera import Camera, trajectory
+from .camera import Camera
 from .io.cameras import write_cameras_json
 from .io.ply import write_ply
 from .io.splat import write_splat
@@ -16,6 +16,7 @@ from .session import Session, SessionError, StageStatus
 from .stages import STAGES
 from .stages.photo_guard import guard_photos
 from .splats import Gaussians
+from .tour import TourPath, is_photo_key, photo_index, tour_path
 
 __all__ = ["latest_gaussians", "latest_gaussians_path", "export_scene", "zip_session", "scene_cameras",
            "write_web_page", "zip_folder"]
@@ -40,22 +41,39 @@ def latest_gaussians(session: Session) -> tuple[Gaussians, str]:
 
 
 def scene_cameras(session: Session) -> list[tuple[str, Camera]]:
+    """cameras.json's entries: every photo's camera in the tour's order, named as the user's
+    file was, then the anchors'."""
     cams = session.read_output("coarse", "cameras") or {}
-    names = {"view_a": session.manifest["inputs"]["view_a"]["original_name"],
-             "view_b": session.manifest["inputs"]["view_b"]["original_name"]}
-    order = sorted(cams, key=lambda k: (k not in names, k != "view_a", k))  # the photos first, A then B
+    inputs = session.manifest["inputs"]
+    names = {k: inputs[k]["original_name"] for k in session.photo_keys}
+    order = sorted(cams, key=lambda k: (0, photo_index(k), "") if is_photo_key(k) else (1, 0, k))
     return [(names.get(k, f"{k}.png"), cams[k]) for k in order]
+
+
+def photo_cameras_of(session: Session) -> list[Camera] | None:
+    """The photos' cameras from the coarse stage, in the tour's order (None before it)."""
+    cams = session.read_output("coarse", "cameras") or {}
+    keys = session.photo_keys
+    return [cams[k] for k in keys] if set(keys) <= set(cams) else None
+
+
+def session_path(session: Session, per_link: int) -> TourPath:
+    """The tour's path through every photo's camera, ``per_link`` poses per link."""
+    photos = photo_cameras_of(session)
+    if photos is None:
+        raise SessionError("the path through the photos needs the coarse stage's cameras")
+    return tour_path(photos, per_link)
 
 
 def guarded(session: Session, gaussians: Gaussians) -> Gaussians:
     """The scene as exported: the photo guard once more (every stage applies it; a session
     written by an older GLADOS may not have), so no splat that is not a photo's own shows
-    in view A or B of the file."""
-    cams = session.read_output("coarse", "cameras") or {}
-    if not {"view_a", "view_b"} <= set(cams):
+    in any photo's view of the file."""
+    photos = photo_cameras_of(session)
+    if photos is None:
         return gaussians
     cfg = session.config
-    out, removed = guard_photos(gaussians, [cams["view_a"], cams["view_b"]], cfg.photo_guard, cfg.render_backend)
+    out, removed = guard_photos(gaussians, photos, cfg.photo_guard, cfg.render_backend)
     if removed:
         logging.getLogger(__name__).warning("export of %s: the photo guard removed %d splats", session.id, removed)
     return out
@@ -64,7 +82,7 @@ def guarded(session: Session, gaussians: Gaussians) -> Gaussians:
 def export_scene(session: Session, out_dir: str | os.PathLike, *, video: bool = False, video_frames: int = 200,
                  formats: tuple[str, ...] = (), web: str | os.PathLike | None = None) -> dict[str, Path]:
     """The scene as files in ``out_dir``: scene.ply, scene.splat, cameras.json; ``video``: the
-    A -> B path as path.mp4; ``formats``: web formats (keys of ``glados.web.formats.FORMATS``,
+    path through every photo as path.mp4 (``video_frames`` per link); ``formats``: web formats (keys of ``glados.web.formats.FORMATS``,
     through splat-transform); ``web``: a tour page folder (see :func:`write_web_page`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -77,15 +95,10 @@ def export_scene(session: Session, out_dir: str | os.PathLike, *, video: bool = 
     cams = scene_cameras(session)
     if cams:
         paths["cameras"] = write_cameras_json(out / "cameras.json", cams)
-    if video:
-        cam_map = dict(session.read_output("coarse", "cameras") or {})
-        if "view_a" not in cam_map or "view_b" not in cam_map:
-            raise SessionError("a video needs the coarse stage's cameras")
+    if video:  # ``video_frames`` per link: the whole tour at the pace of a pair
         from .io.video import render_path_video
 
-        paths["video"] = render_path_video(
-            gaussians, trajectory(cam_map["view_a"], cam_map["view_b"], video_frames), out / "path.mp4"
-        )
+        paths["video"] = render_path_video(gaussians, session_path(session, video_frames).cameras, out / "path.mp4")
     if formats:
         from .web.formats import FORMATS, convert
 
@@ -100,17 +113,17 @@ def export_scene(session: Session, out_dir: str | os.PathLike, *, video: bool = 
 
 def write_web_page(session: Session, folder: str | os.PathLike, ply: Path, gaussians: Gaussians):
     """The tour page of ``session``'s scene (the exported ``ply``) in ``folder``: it starts at
-    view A, plays the A -> B path and orbits around what view A sees."""
+    the first photo, plays the path through every photo and orbits around what the first sees."""
     from .camera import median_depth
     from .web.tour import write_tour_page
 
-    cams = dict(session.read_output("coarse", "cameras") or {})
-    if "view_a" not in cams or "view_b" not in cams:
+    cams = photo_cameras_of(session)
+    if cams is None:
         raise SessionError("a tour page needs the coarse stage's cameras")
     inputs = session.manifest["inputs"]
-    photos = [(inputs[k]["original_name"], cams[k]) for k in ("view_a", "view_b")]  # as cameras.json names them
-    look_at = median_depth(gaussians.means.detach().double().numpy(), cams["view_a"])
-    return write_tour_page(folder, ply, photos, trajectory(cams["view_a"], cams["view_b"], 200), look_at=look_at)
+    photos = [(inputs[k]["original_name"], c) for k, c in zip(session.photo_keys, cams)]  # as cameras.json names them
+    look_at = median_depth(gaussians.means.detach().double().numpy(), cams[0])
+    return write_tour_page(folder, ply, photos, tour_path(cams, 200).cameras, look_at=look_at)
 
 
 def zip_session(session: Session, out_path: str | os.PathLike) -> Path:

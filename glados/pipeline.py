@@ -21,7 +21,8 @@ from .session import Session, SessionError, StageStatus
 from .stages import STAGES, StageSpec, default_stages, stage_seed
 from .stages.common import photo_cameras
 from .stages.photo_guard import guard_photos
-from .state import FIELD_KINDS, SceneState, UserMask
+from .state import FIELD_KINDS, Link, SceneState, UserMask
+from .tour import photo_keys
 
 __all__ = ["Pipeline", "StageFailed"]
 
@@ -65,13 +66,8 @@ class Pipeline:
     # --- state ------------------------------------------------------------------------
     def _base_state(self) -> SceneState:
         s = self.session
-        return SceneState(
-            view_a=s.input_image("view_a"),
-            view_b=s.input_image("view_b"),
-            K_a=s.input_K("view_a"),
-            K_b=s.input_K("view_b"),
-            seed=s.seed,
-        )
+        keys = s.photo_keys
+        return SceneState(photos=[s.input_image(k) for k in keys], Ks=[s.input_K(k) for k in keys], seed=s.seed)
 
     def _apply_outputs(self, state: SceneState, names: list[str], with_choices: bool) -> SceneState:
         reports: dict[str, Any] = {}
@@ -80,11 +76,15 @@ class Pipeline:
             reports.update(outputs.pop("reports", {}) or {})
             state = dataclasses.replace(state, **{k: v for k, v in outputs.items() if hasattr(state, k)})
         state.reports = reports
-        ch = self.session.choices
-        if ch.get("prompt") is not None:
-            state.prompt = ch["prompt"]
-        if with_choices and ch.get("anchor") is not None:
-            state.anchor_index = int(ch["anchor"])
+        s = self.session
+        if state.links is not None:  # the user's prompt and anchor of each link
+            links = []
+            for l, link in enumerate(state.links):
+                prompt, anchor = s.link_choice(l, "prompt"), s.link_choice(l, "anchor")
+                links.append(dataclasses.replace(
+                    link, prompt=prompt if prompt is not None else link.prompt,
+                    anchor_index=int(anchor) if with_choices and anchor is not None else link.anchor_index))
+            state.links = links
         state.user_masks = [UserMask(camera=cam, mask=mask, id=mid) for mid, cam, mask in self.session.user_masks()]
         return state
 
@@ -121,8 +121,17 @@ class Pipeline:
 
     def _seeded(self, state: SceneState, name: str) -> SceneState:
         """The stage's seed in the state and in torch's and numpy's global generators."""
-        extra = int(self.session.choices.get("bridge_seed", 0)) if name == "bridge" else 0
-        state.seed = stage_seed(self.session.seed, name, extra)
+        s = self.session
+        if name == "bridge":
+            # what the bridge is asked for, per link: the user's prompt, if any, and the link's own
+            # seed (re-rolling one link leaves the others as they were)
+            state.links = [Link(prompt=s.link_choice(l, "prompt"),
+                                seed=stage_seed(s.seed, "bridge" if l == 0 else f"bridge/{l}",
+                                                int(s.link_choice(l, "bridge_seed", 0) or 0)))
+                           for l in range(state.n_links)]
+            state.seed = state.links[0].seed
+        else:
+            state.seed = stage_seed(s.seed, name, 0)
         torch.manual_seed(state.seed)
         np.random.seed(state.seed % (2**32))
         return state
@@ -131,7 +140,8 @@ class Pipeline:
         """The stage's scene without the splats that show in a photo's view and are not the
         photo's own; its report says how many went (``photo_guard`` in the stage's report)."""
         cfg = self.session.config
-        if "gaussians" not in spec.outputs or state.gaussians is None or not {"view_a", "view_b"} <= set(state.cameras):
+        if "gaussians" not in spec.outputs or state.gaussians is None or \
+                not set(photo_keys(len(state.photos))) <= set(state.cameras or {}):
             return state
         g, removed = guard_photos(state.gaussians, photo_cameras(state), cfg.photo_guard, cfg.render_backend)
         report = dict(state.reports.get(spec.name) or {})

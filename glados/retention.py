@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .session import _ID_RE, BUILD_REQUEST
+from .session_basics import BUILD_REQUEST, ID_RE
 
 __all__ = ["RetentionPolicy", "SessionOnDisk", "PruneResult", "plan_prune", "prune_sessions", "scan_sessions",
            "parse_age", "parse_size"]
@@ -146,7 +146,7 @@ def scan_sessions(root: Path) -> list[SessionOnDisk]:
         return []
     out = []
     for p in root.iterdir():
-        if _ID_RE.fullmatch(p.name) and (p / "manifest.json").is_file():
+        if ID_RE.fullmatch(p.name) and (p / "manifest.json").is_file():
             out.append(SessionOnDisk(p.name, _updated(p), folder_bytes(p), _busy(p)))
     return out
 

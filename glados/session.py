@@ -3,8 +3,8 @@
 Layout of ``<root>/<id>/``::
 
     manifest.json            the commit point: written last, atomically
-    inputs/original_a.<ext>  the user's files, byte for byte
-    inputs/view_a.png        the normalised working copies
+    inputs/original_<i>.<ext> the user's files, byte for byte (photo i of the tour, from 0)
+    inputs/view_<i>.png      the normalised working copies
     stages/<stage>/<run>/    each finished run of a stage, as plain files
     choices/                 user-painted masks
     .lock                    flock'ed by the process running the session
@@ -13,6 +13,11 @@ Layout of ``<root>/<id>/``::
 A stage's files go into a fresh ``<run>`` folder; only when they are all on disk does
 the manifest point at it, so a process killed at any moment leaves the session at its
 last finished stage. Folders the manifest does not name are removed on the next run.
+
+The manifest names photos by index, in the tour's order (``view_0``, ``view_1``, ...);
+the user's choices are per link (``choices["links"][l]``: prompt, anchor, bridge seed).
+Sessions of manifest version 1 (two photos, ``view_a`` / ``view_b``) open through
+``glados.session_migrate``; their files are not rewritten.
 """
 
 from __future__ import annotations
@@ -21,7 +26,6 @@ import datetime as _dt
 import fcntl
 import json
 import os
-import re
 import secrets
 import shutil
 import tempfile
@@ -35,60 +39,17 @@ from .camera import Camera
 from .config import Config
 from .io.atomic import atomic_write_text, fsync_dir
 from .io.images import LoadedImage, load_image, read_png, save_png
+from .session_basics import (BUILD_REQUEST, ID_RE, InvalidSessionId, SessionBusyError, SessionError, SessionFull,
+                             StageStatus, new_session_id, validate_session_id)
 from .session_inputs import InputSpec, write_input
+from .session_migrate import MANIFEST_VERSION, candidates_per_link, migrate_manifest
 from .stages.contract import STAGES
+from .tour import MAX_PHOTOS, MIN_PHOTOS, photo_key
 
 __all__ = [
     "SessionStore", "Session", "SessionError", "SessionBusyError", "SessionFull", "InvalidSessionId", "STAGES",
     "new_session_id", "validate_session_id", "StageStatus", "InputSpec",
 ]
-
-MANIFEST_VERSION = 1
-_ID_RE = re.compile(r"^[A-Za-z0-9_-]{22}$")
-# in a session's folder while the app has a build of it waiting or running (see the layout above)
-BUILD_REQUEST = "build-requested"
-
-
-class StageStatus:
-    PENDING = "pending"
-    RUNNING = "running"
-    DONE = "done"
-    FAILED = "failed"
-    STALE = "stale"
-
-
-class SessionError(RuntimeError):
-    pass
-
-
-class InvalidSessionId(SessionError, ValueError):
-    pass
-
-
-class SessionBusyError(SessionError):
-    pass
-
-
-class SessionFull(SessionError):
-    """The session's folder is over the server's bound for one session."""
-
-
-def new_session_id() -> str:
-    """22 URL-safe characters, 128 bits, never starting with "-" (a command line would read
-    ``glados session show -7MB…`` as an option)."""
-    while True:
-        token = secrets.token_urlsafe(16)
-        if not token.startswith("-"):
-            return token
-
-
-def validate_session_id(session_id: Any) -> str:
-    """Refuse anything that is not a token of our own form, before touching the disk."""
-    if not isinstance(session_id, str) or not _ID_RE.fullmatch(session_id):
-        shown = repr(session_id) if len(repr(session_id)) < 60 else repr(session_id)[:57] + "...'"
-        raise InvalidSessionId(f"invalid session id {shown}: ids are 22 characters of A-Z a-z 0-9 _ -")
-    return session_id
-
 
 def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
@@ -98,12 +59,12 @@ class Session:
     def __init__(self, path: Path):
         self.path = path
         self.id = path.name
-        self.manifest: dict[str, Any] = json.loads((path / "manifest.json").read_text())
+        self.manifest: dict[str, Any] = migrate_manifest(json.loads((path / "manifest.json").read_text()))
         self._lock_fh = None
 
     # --- manifest ------------------------------------------------------------------
     def reload(self) -> None:
-        self.manifest = json.loads((self.path / "manifest.json").read_text())
+        self.manifest = migrate_manifest(json.loads((self.path / "manifest.json").read_text()))
 
     def save(self) -> None:
         self.manifest["updated"] = _now()
@@ -120,6 +81,20 @@ class Session:
     @property
     def choices(self) -> dict[str, Any]:
         return self.manifest["choices"]
+
+    @property
+    def n_photos(self) -> int:
+        return len(self.manifest["inputs"])
+
+    @property
+    def photo_keys(self) -> list[str]:
+        """The photos' keys in the tour's order (``view_0``, ``view_1``, ...)."""
+        return [photo_key(i) for i in range(self.n_photos)]
+
+    def link_choice(self, link: int, key: str, default: Any = None) -> Any:
+        """The user's ``key`` (prompt, anchor, bridge_seed) for link ``link``."""
+        links = self.choices["links"]
+        return links[link].get(key, default) if 0 <= link < len(links) else default
 
     def stage(self, name: str) -> dict[str, Any]:
         if name not in self.manifest["stages"]:
@@ -266,20 +241,24 @@ class Session:
         return (self.path / "stages" / name / st["run"] / files[0]) if files else None
 
     # --- user choices ------------------------------------------------------------------
-    def set_choice(self, key: str, value: Any) -> None:
-        """Record a user choice and mark what it invalidates."""
+    def set_choice(self, key: str, value: Any, link: int = 0) -> None:
+        """Record a user choice for one link of the tour and mark what it invalidates."""
         self._require_lock()
         first_affected = {"prompt": "bridge", "bridge_seed": "bridge", "anchor": "coarse"}.get(key)
         if first_affected is None:
             raise SessionError(f"unknown choice {key!r}")
+        n_links = len(self.choices["links"])
+        if not isinstance(link, int) or not 0 <= link < n_links:
+            raise SessionError(f"link must be an index from 0 to {n_links - 1} (the tour has {n_links + 1} photos)")
         if key == "anchor":
             if self.status("bridge") != StageStatus.DONE:
                 raise SessionError("pick an anchor after the bridge stage has produced candidates")
-            n = len(self.stage("bridge")["outputs"]["candidates"]["files"])
+            n = candidates_per_link(self.stage("bridge")["outputs"])[link]
             if not isinstance(value, int) or not 0 <= value < n:
                 raise SessionError(f"anchor must be an index from 0 to {n - 1}")
-        if self.choices.get(key) != value:
-            self.choices[key] = value
+        choices = self.choices["links"][link]
+        if choices.get(key) != value:
+            choices[key] = value
             self.invalidate_from(first_affected)
         self.save()
 
@@ -306,7 +285,7 @@ class Session:
             "id": self.id,
             "created": self.manifest["created"],
             "updated": self.manifest.get("updated"),
-            "inputs": [self.manifest["inputs"][k]["original_name"] for k in ("view_a", "view_b")],
+            "inputs": [entry["original_name"] for entry in self.manifest["inputs"].values()],
             "stages": {n: st["status"] for n, st in self.manifest["stages"].items()},
         }
 
@@ -337,7 +316,7 @@ class SessionStore:
             return []
         out = []
         for p in self.root.iterdir():
-            if _ID_RE.fullmatch(p.name) and (p / "manifest.json").is_file():
+            if ID_RE.fullmatch(p.name) and (p / "manifest.json").is_file():
                 try:
                     out.append(Session(p).summary())
                 except (OSError, ValueError, KeyError):
@@ -351,17 +330,20 @@ class SessionStore:
 
     def create(
         self,
-        view_a: InputSpec | str | os.PathLike,
-        view_b: InputSpec | str | os.PathLike,
+        photos: list[InputSpec | str | os.PathLike],
         config: Config,
         seed: int | None = None,
     ) -> Session:
-        """Validate and copy the inputs, then create the session in one rename.
+        """Validate and copy the photos (the tour's order), then create the session in one rename.
 
         Every input problem raises :class:`~glados.io.images.ImageInputError` before
         anything appears under the root.
         """
-        specs = [v if isinstance(v, InputSpec) else InputSpec(Path(v)) for v in (view_a, view_b)]
+        from .io.images import ImageInputError
+
+        if not MIN_PHOTOS <= len(photos) <= MAX_PHOTOS:
+            raise ImageInputError("photos", f"a session takes {MIN_PHOTOS} to {MAX_PHOTOS} photos, got {len(photos)}")
+        specs = [v if isinstance(v, InputSpec) else InputSpec(Path(v)) for v in photos]
         loaded: list[LoadedImage] = [
             load_image(s.path, max_pixels=config.inputs.max_pixels, min_side=config.inputs.min_side) for s in specs
         ]
@@ -369,8 +351,8 @@ class SessionStore:
         session_id = new_session_id()
         tmp = Path(tempfile.mkdtemp(prefix=".new-", dir=self.root))
         try:
-            inputs = {key: write_input(tmp, key, tag, spec, img, config.inputs.working_long_side)
-                      for key, tag, spec, img in zip(("view_a", "view_b"), "ab", specs, loaded)}
+            inputs = {photo_key(i): write_input(tmp, photo_key(i), str(i), spec, img, config.inputs.working_long_side)
+                      for i, (spec, img) in enumerate(zip(specs, loaded))}
             manifest = {
                 "version": MANIFEST_VERSION,
                 "id": session_id,
@@ -380,7 +362,8 @@ class SessionStore:
                 "config": config.to_dict(),
                 "priors": dict(config.priors),
                 "inputs": inputs,
-                "choices": {"prompt": None, "anchor": None, "bridge_seed": 0, "masks": []},
+                "choices": {"links": [{"prompt": None, "anchor": None, "bridge_seed": 0} for _ in specs[1:]],
+                            "masks": []},
                 "stages": {n: {"status": StageStatus.PENDING, "run": None, "outputs": {}, "started": None,
                                "finished": None, "seconds": None, "error": None} for n in STAGES},
             }

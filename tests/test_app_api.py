@@ -70,7 +70,7 @@ def test_the_whole_flow_through_the_api(app, tmp_path):
     assert len(read_ply(ply)) > 100
     session = app["sessions"] / sid
     manifest = json.loads((session / "manifest.json").read_text())
-    assert manifest["choices"]["anchor"] == 1 and len(manifest["choices"]["masks"]) == 1
+    assert manifest["choices"]["links"][0]["anchor"] == 1 and len(manifest["choices"]["masks"]) == 1
     # the tour page to publish: one zip of a static folder
     import zipfile
 
@@ -82,7 +82,7 @@ def test_the_whole_flow_through_the_api(app, tmp_path):
     scene = "scene.sog" if find_splat_transform() else "scene.ply"
     assert {root + n for n in ("index.html", "tour.js", "tour.json", "cameras.json", "path.json", scene,
                                "vendor/spark/LICENSE", "vendor/spark/spark.module.min.js")} <= names, names
-    assert scene in status and "view A" in status
+    assert scene in status and "the first photo" in status
 
 
 @pytest.mark.parametrize("kind", ["text", "truncated", "huge"])
@@ -149,7 +149,7 @@ def test_two_clients_get_their_own_sessions(app, tmp_path):
     galleries = [job.result(timeout=300)[0] for job in jobs]
     assert sids[0] != sids[1]
     for sid, (a, b), gallery in zip(sids, pairs, galleries):
-        original = next((app["sessions"] / sid / "inputs").glob("original_a.*"))
+        original = next((app["sessions"] / sid / "inputs").glob("original_0.*"))
         assert original.read_bytes() == a.read_bytes()
         item = gallery[0]["image"]
         own = sift(np.asarray(Image.open(item["path"] if isinstance(item, dict) else item).convert("RGB")))

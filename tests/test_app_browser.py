@@ -210,7 +210,7 @@ def _check_capture_is_the_view(page, session) -> None:
         with torch.no_grad():
             captured = (render(scene, cam, torch.ones(3)).rgb.clamp(0, 1).numpy() * 255).astype(np.uint8)
         if not moved:  # the viewer opened at view A, with its field of view
-            home = session.read_output("coarse", "cameras")["view_a"]
+            home = session.read_output("coarse", "cameras")["view_0"]
             assert _angle_deg(cam.R, home.R) < 1.0 and np.linalg.norm(cam.center - home.center) < 1e-3
             assert abs(cam.fov_y - home.fov_y) < 0.01 * home.fov_y, (cam.fov_y, home.fov_y)
         ncc = _ncc(captured, seen)
@@ -223,8 +223,8 @@ def _check_layout_gallery(page, thumbs, session) -> int:
     candidate to pick: one that places B by a rotation, not the judge's own pick."""
     from app.layout_map import layout_reading, normalise_layout
 
-    layouts = session.read_output("bridge", "layouts")
-    candidates = session.read_output("bridge", "candidates")
+    link = session.read_output("bridge", "links")[0]
+    layouts, candidates = link.layouts, link.candidates
     assert layouts and len(layouts) == len(candidates) == thumbs.count()
     captions = page.locator("#gallery .caption-label").all_text_contents()
     assert len(captions) == len(layouts), captions
@@ -235,7 +235,7 @@ def _check_layout_gallery(page, thumbs, session) -> int:
     widths = thumbs.locator("img").evaluate_all("imgs => imgs.map(i => [i.naturalWidth, i.naturalHeight])")
     for (w, h), cand in zip(widths, candidates):
         assert h == cand.shape[0] and w > cand.shape[1] + 0.5 * cand.shape[0], (w, h, tuple(cand.shape))
-    judge = int(session.read_output("bridge", "anchor_index"))
+    judge = int(link.anchor_index)
     placed = [i for i, lay in enumerate(layouts) if normalise_layout(lay).R_b is not None]
     assert placed, layouts
     return next((i for i in placed if i != judge), placed[0])
@@ -287,7 +287,7 @@ def _check_export_places_b(app, sid, layouts, pick) -> None:
 
     cams = dict(read_cameras_json(app["sessions"] / sid / "exports" / "cameras.json"))
     names = SessionStore(app["sessions"]).open(sid).manifest["inputs"]
-    cam_a, cam_b = cams[names["view_a"]["original_name"]], cams[names["view_b"]["original_name"]]
+    cam_a, cam_b = cams[names["view_0"]["original_name"]], cams[names["view_1"]["original_name"]]
     R_rel = cam_b.world_to_cam[:3, :3] @ cam_a.world_to_cam[:3, :3].T  # B's rotation in A's camera frame
     want = normalise_layout(layouts[pick]).R_b
     err = _angle_deg(R_rel, want)
@@ -320,7 +320,7 @@ def test_the_whole_workflow_in_a_browser(browser, shared_app, tmp_path):
         page.locator("#scores").filter(has_text="support").wait_for()
         session = SessionStore(app["sessions"]).open(sid)
         pick = _check_layout_gallery(page, thumbs, session)
-        layouts = session.read_output("bridge", "layouts")
+        layouts = session.read_output("bridge", "links")[0].layouts
         thumbs.nth(pick).click()
         page.locator("#status").filter(has_text=f"Anchor {pick} picked").wait_for(timeout=30_000)
         page.set_viewport_size({"width": 1280, "height": 800})  # a laptop's window for the build
@@ -372,6 +372,68 @@ def test_the_whole_workflow_in_a_browser(browser, shared_app, tmp_path):
         ctx.close()
 
 
+def test_a_three_photo_tour_in_a_browser(browser, shared_app, tmp_path):
+    """Issue 18: upload three photos out of order, put them in order with the arrows, pick an
+    anchor for the second link, build, fly to each photo's frustum (where cameras.json puts
+    it), export."""
+    from glados.io.cameras import read_cameras_json
+    from glados.session import SessionStore
+
+    photos = [write(tmp_path / f"room_{i}.png", textured(160, 120, seed=90 + i), format="PNG") for i in range(3)]
+    with showing_log(shared_app) as app:
+        ctx, page = _page(browser, app["url"])
+        page.locator("#tour-panel").get_by_text("A tour").click()
+        page.set_input_files("#tour-upload input[type=file]", [str(photos[i]) for i in (2, 0, 1)])
+        captions = page.locator("#tour-order .caption-label")
+        captions.nth(2).wait_for(timeout=60_000)
+        assert captions.all_text_contents() == ["1 · room_2.png", "2 · room_0.png", "3 · room_1.png"]
+        page.locator("#tour-order button.thumbnail-item").nth(0).click()  # room_2: to the end, a place at a time
+        for _ in range(2):
+            page.wait_for_timeout(1000)
+            page.click("#tour-later")
+        page.wait_for_function("""() => [...document.querySelectorAll('#tour-order .caption-label')]
+            .map(c => c.textContent).join('|') === '1 · room_0.png|2 · room_1.png|3 · room_2.png'""", timeout=30_000)
+        page.click("#start-tour")
+        page.wait_for_function("() => /session=/.test(location.search)", timeout=60_000)
+        sid = _session_of(page)
+        session = SessionStore(app["sessions"]).open(sid)
+        assert session.summary()["inputs"] == ["room_0.png", "room_1.png", "room_2.png"]
+        page.click("#generate")
+        thumbs = page.locator("#gallery button.thumbnail-item")
+        thumbs.first.wait_for(timeout=240_000)
+        page.locator("#status").filter(has_text="bridge: done").wait_for(timeout=60_000)
+        # the second link's candidates, and one of them picked
+        page.locator("#link").click()
+        page.get_by_role("option", name="photo 2 → photo 3").click()
+        page.locator("#status").filter(has_text="bridge: done").wait_for()
+        page.wait_for_timeout(1500)
+        links = SessionStore(app["sessions"]).open(sid).read_output("bridge", "links")
+        pick = (links[1].anchor_index + 1) % len(links[1].candidates)
+        thumbs.nth(pick).click()
+        page.locator("#status").filter(has_text=f"Anchor {pick} picked").filter(
+            has_text="for photo 2 → photo 3").wait_for(timeout=30_000)
+        session = SessionStore(app["sessions"]).open(sid)
+        assert session.link_choice(1, "anchor") == pick and session.link_choice(0, "anchor") is None
+        page.click("#build")
+        page.locator("#status").filter(has_text="refine: done").wait_for(timeout=480_000)
+        page.click("#export")
+        page.wait_for_selector("#download-ply:not([disabled])", timeout=60_000)
+        cams = read_cameras_json(app["sessions"] / sid / "exports" / "cameras.json")
+        assert [name for name, _ in cams[:3]] == ["room_0.png", "room_1.png", "room_2.png"]
+        # three photos' frusta: "Next photo" flies to each in turn, where cameras.json puts it
+        frame = page.frame_locator("#viser-frame")
+        canvas = frame.locator("canvas").first
+        canvas.wait_for(timeout=60_000)
+        _open_panel(frame, canvas)
+        for i in (1, 2, 0):
+            frame.get_by_role("button", name="Next photo").click()
+            page.wait_for_timeout(1500)
+            at = _capture_camera(page)
+            want = cams[i][1]
+            assert np.linalg.norm(at.center - want.center) < 1e-3 and _angle_deg(at.R, want.R) < 0.5, (i, at.center)
+        ctx.close()
+
+
 def _laps():
     """``lap(what)`` prints the seconds since the test began (where a slow test spends them)."""
     t0 = time.perf_counter()
@@ -394,9 +456,9 @@ def test_two_visitors_never_share_a_session(browser, shared_app, tmp_path):
         src2 = p2.locator("#viser-frame").get_attribute("src")
         assert src1 != src2  # one viewer each
         # their working copies are their own photos
-        inputs1 = (app["sessions"] / s1 / "inputs" / "original_a.png").read_bytes()
+        inputs1 = (app["sessions"] / s1 / "inputs" / "original_0.png").read_bytes()
         assert inputs1 == pairs[0][0].read_bytes()
-        assert (app["sessions"] / s2 / "inputs" / "original_a.png").read_bytes() == pairs[1][0].read_bytes()
+        assert (app["sessions"] / s2 / "inputs" / "original_0.png").read_bytes() == pairs[1][0].read_bytes()
         c1.close()
         c2.close()
 
@@ -417,7 +479,7 @@ def test_photos_uploaded_while_the_page_still_loads_are_kept(browser, tmp_path):
         page.click("#start")
         page.wait_for_function("() => /session=/.test(location.search)", timeout=30_000)
         sid = _session_of(page)
-        assert (app["sessions"] / sid / "inputs" / "original_a.png").read_bytes() == a.read_bytes()
+        assert (app["sessions"] / sid / "inputs" / "original_0.png").read_bytes() == a.read_bytes()
         ctx.close()
 
 
@@ -552,7 +614,7 @@ def test_a_viewer_opens_only_through_the_app_and_only_with_its_own_token(browser
         frame = p1.frame_locator("#viser-frame")
         # viser's GUI over the relayed websocket: the folded controls, and what they hold
         frame.get_by_role("button", name="Expand column").click(timeout=90_000)
-        frame.get_by_text("View A").first.wait_for(timeout=30_000)
+        frame.get_by_text("First photo").first.wait_for(timeout=30_000)
         token1 = src1.split("/")[2]
         assert len(token1) >= 32
 
@@ -615,7 +677,7 @@ def _check_panel_folded(frame, canvas) -> None:
     """Issue 15 item 5: the viewer's own controls start folded into a rail, the 3D view
     takes the frame's width."""
     frame.get_by_role("button", name="Expand column").wait_for(timeout=30_000)
-    assert not frame.get_by_role("button", name="View A").is_visible()
+    assert not frame.get_by_role("button", name="First photo").is_visible()
     view, whole = canvas.bounding_box(), frame.locator("body").bounding_box()
     print(f"3D view {view['width']:.0f} of the viewer's {whole['width']:.0f} px with the controls folded")
     assert view["width"] >= whole["width"] - 60, (view, whole)
@@ -625,9 +687,9 @@ def _open_panel(frame, canvas) -> None:
     """Open the folded controls; they stay narrow (PANEL_WIDTH) beside the 3D view."""
     from app.viewer import PANEL_WIDTH
 
-    if not frame.get_by_role("button", name="View A").is_visible():
+    if not frame.get_by_role("button", name="First photo").is_visible():
         frame.get_by_role("button", name="Expand column").click()
-    frame.get_by_role("button", name="View A").wait_for(timeout=10_000)
+    frame.get_by_role("button", name="First photo").wait_for(timeout=10_000)
     view, whole = canvas.bounding_box(), frame.locator("body").bounding_box()
     print(f"controls opened: {whole['width'] - view['width']:.0f} px of {whole['width']:.0f}")
     assert whole["width"] - view["width"] <= PANEL_WIDTH + 30, (view, whole)
@@ -696,15 +758,15 @@ def _check_viewer_cameras_and_path(page, app, sid, lap=lambda what: None) -> Non
     canvas.wait_for(timeout=60_000)
     by_name = dict(read_cameras_json(app["sessions"] / sid / "exports" / "cameras.json"))
     inputs = SessionStore(app["sessions"]).open(sid).manifest["inputs"]  # cameras.json names the photos' files
-    exported = {k: by_name[inputs[k]["original_name"]] for k in ("view_a", "view_b")}
+    exported = {k: by_name[inputs[k]["original_name"]] for k in ("view_0", "view_1")}
 
     lap("viewer shown")
     _open_panel(frame, canvas)
-    frame.get_by_role("button", name="View A").click()
+    frame.get_by_role("button", name="First photo").click()
     page.wait_for_timeout(2000)
     home = _capture_camera(page)
     lap("home captured")
-    want = exported["view_a"]
+    want = exported["view_0"]
     assert np.linalg.norm(home.center - want.center) < 1e-3 and _angle_deg(home.R, want.R) < 0.5, \
         (home.center, want.center, _angle_deg(home.R, want.R))
     scene = read_ply(latest_gaussians_path(SessionStore(app["sessions"]).open(sid))[0])  # what the viewer shows
@@ -716,11 +778,11 @@ def _check_viewer_cameras_and_path(page, app, sid, lap=lambda what: None) -> Non
 
     # View B, then the path's middle pose from the slider
     lap("home checked")
-    frame.get_by_role("button", name="View B").click()
+    frame.get_by_role("button", name="Next photo").click()
     page.wait_for_timeout(1500)
     at_b = _capture_camera(page)
-    assert np.linalg.norm(at_b.center - exported["view_b"].center) < 1e-3 and \
-        _angle_deg(at_b.R, exported["view_b"].R) < 0.5
+    assert np.linalg.norm(at_b.center - exported["view_1"].center) < 1e-3 and \
+        _angle_deg(at_b.R, exported["view_1"].R) < 0.5
     # the middle of the path, from the keyboard (a click's value depends on the panel's width)
     thumb = frame.get_by_role("slider").first
     thumb.focus()
@@ -732,13 +794,13 @@ def _check_viewer_cameras_and_path(page, app, sid, lap=lambda what: None) -> Non
     assert abs(t - 0.5) <= 0.02, t
     middle = _capture_camera(page)
     cams = SessionStore(app["sessions"]).open(sid).read_output("coarse", "cameras")
-    pose = trajectory(cams["view_a"], cams["view_b"], 200)[int(round(t * 199))]
+    pose = trajectory(cams["view_0"], cams["view_1"], 200)[int(round(t * 199))]
     assert np.linalg.norm(middle.center - pose.center) < 1e-3 and _angle_deg(middle.R, pose.R) < 0.5, \
         (middle.center, pose.center)
 
     # the cameras and the path, seen from further back, and the clean look without them
     lap("B and the path checked")
-    frame.get_by_role("button", name="View A").click()
+    frame.get_by_role("button", name="First photo").click()
     page.wait_for_timeout(1000)
     box = canvas.bounding_box()
     page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)

@@ -18,7 +18,7 @@ def _session(store: SessionStore, tmp_path, seed: int):
     cfg.inputs.working_long_side = 64
     folder = tmp_path / f"photos{seed}"
     folder.mkdir()
-    s = store.create(*write_pair(folder, 96, 64, seed=seed), cfg, seed=seed)
+    s = store.create(list(write_pair(folder, 96, 64, seed=seed)), cfg, seed=seed)
     return s, Pipeline(s, stages=fake_stages(), priors=object())
 
 
@@ -35,7 +35,7 @@ def test_scene_is_read_once_per_change_of_the_scene(tmp_path):
     g1, cams = wf.scene(s.id)
     assert wf.scene(s.id)[0] is g1  # a capture asks three times: one read
     on_disk = read_ply(s.output_path("refine", "gaussians"))
-    assert len(g1) == len(on_disk) and set(cams) >= {"view_a", "view_b"}
+    assert len(g1) == len(on_disk) and set(cams) >= {"view_0", "view_1"}
     old_file = s.output_path("refine", "gaussians")
     pipe.run_stage("refine")  # a new run: the next call must see it
     s.reload()

@@ -106,24 +106,24 @@ def test_bridge_stage_in_a_session_records_scores_and_the_users_pick(tmp_path):
     cfg = preset("test")
     cfg.prior_settings.pointmap.affine_features = False  # made-up photos: plain SIFT matches them
     cfg.inputs.working_long_side = 192
-    session = SessionStore(tmp_path / "s").create(a, b, cfg, seed=3)
+    session = SessionStore(tmp_path / "s").create([a, b], cfg, seed=3)
     events = []
     pipe = Pipeline(session, priors=build_priors(cfg), on_event=events.append)
     state = pipe.run_stage("bridge")
-    assert len(state.candidates) == 3 and len(state.scores) == 3
-    assert state.anchor_index == int(np.argmax([s["total"] for s in state.scores]))
+    assert len(state.links[0].candidates) == 3 and len(state.links[0].scores) == 3
+    assert state.links[0].anchor_index == int(np.argmax([s["total"] for s in state.links[0].scores]))
     assert sum(1 for e in events if e.kind == "preview" and e.image is not None) == 3
     session.reload()
-    assert session.manifest["stages"]["bridge"]["report"]["judge_pick"] == state.anchor_index
-    pick = (state.anchor_index + 1) % 3
+    assert session.manifest["stages"]["bridge"]["report"]["judge_pick"] == state.links[0].anchor_index
+    pick = (state.links[0].anchor_index + 1) % 3
     with session.locked():
         session.set_choice("anchor", pick)
     session.reload()
-    assert session.choices["anchor"] == pick
-    assert pipe.load_state("coarse").anchor_index == pick
+    assert session.link_choice(0, "anchor") == pick
+    assert pipe.load_state("coarse").links[0].anchor_index == pick
     # an edited prompt is an input: the bridge re-runs with it, the writer is not asked
     with session.locked():
         session.set_choice("prompt", "a narrow corridor with a red carpet")
     again = pipe.run_stage("bridge")
-    assert again.prompt == "a narrow corridor with a red carpet"
+    assert again.links[0].prompt == "a narrow corridor with a red carpet"
     assert session.manifest["stages"]["bridge"]["report"]["prompt_source"] == "user"

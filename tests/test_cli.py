@@ -53,7 +53,7 @@ def test_run_writes_the_scene_and_the_session_can_be_inspected(tmp_path, photos)
     rerun = glados("--sessions", str(tmp_path / "s"), "stage", sid, "coarse", "--anchor", "1", "-q", cwd=tmp_path)
     assert rerun.returncode == 0
     shown = json.loads(glados("--sessions", str(tmp_path / "s"), "session", "show", sid, cwd=tmp_path).stdout)
-    assert shown["choices"]["anchor"] == 1 and shown["stages"]["expand"]["status"] == "stale"
+    assert shown["choices"]["links"][0]["anchor"] == 1 and shown["stages"]["expand"]["status"] == "stale"
     exported = glados("--sessions", str(tmp_path / "s"), "export", sid, "-o", str(tmp_path / "exp"), "--zip",
                       cwd=tmp_path).stdout
     assert "scene after the coarse stage" in exported  # later stages are stale: the newest valid scene
@@ -66,6 +66,11 @@ def test_run_writes_the_scene_and_the_session_can_be_inspected(tmp_path, photos)
     (["session", "show", "A" * 22], 1, "no session"),
     (["run", "a.png", "a.png", "--set", "expand.nonsense=1"], 3, "unknown setting"),
     (["run", "a.png", "a.png", "--prior", "depth=onnx:/no/such.onnx"], 5, "/no/such.onnx"),
+    (["run", "a.png"], 3, "give 2 to 8 photos, in the tour's order (got 1)"),
+    (["run", *["a.png"] * 9], 3, "give 2 to 8 photos, in the tour's order (got 9)"),
+    (["run", "a.png", "a.png", "a.png", "--anchor", "2:1"], 1, "links are 0 to 1"),
+    (["run", "a.png", "a.png", "--anchor", "x"], 1, "give a candidate K, or LINK:K"),
+    (["run", "a.png", "a.png", "a.png", "--intrinsics", "3:500,500,99.5,74.5"], 3, "names view_3 but the tour has 3"),
 ])
 def test_errors_are_one_clear_line_with_an_exit_code(tmp_path, args, code, fragment):
     write(tmp_path / "a.png", textured(200, 150, seed=83), format="PNG")

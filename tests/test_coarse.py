@@ -20,9 +20,9 @@ from helpers.images import write_pair
 
 def _check_views(state, min_psnr):
     with torch.no_grad():
-        for key in ("view_a", "view_b"):
+        for key, photo in zip(("view_0", "view_1"), state.photos):
             cam = state.cameras[key]
-            target = resize_image(getattr(state, key), (cam.width, cam.height))
+            target = resize_image(photo, (cam.width, cam.height))
             assert psnr(render(state.gaussians, cam).rgb, target) >= min_psnr, key
 
 
@@ -33,7 +33,7 @@ def test_coarse_stage_on_disjoint_made_up_photos(tmp_path):
     cfg.inputs.working_long_side = 256
     cfg.inputs.scene_long_side = 96
     cfg.coarse.fit_steps = 120
-    session = SessionStore(tmp_path / "s").create(a, b, cfg, seed=1)
+    session = SessionStore(tmp_path / "s").create([a, b], cfg, seed=1)
     events = []
     pipe = Pipeline(session, on_event=events.append)
     pipe.run_stage("bridge")
@@ -41,15 +41,15 @@ def test_coarse_stage_on_disjoint_made_up_photos(tmp_path):
     rep = state.reports["coarse"]
     assert not rep["failed"], rep["failures"]
     assert rep["direct_pair"]["model"] == "none"  # nothing shared: A and B meet through the anchor
-    assert set(state.cameras) == {"view_a", "view_b", "anchor"}
-    assert state.cameras["view_a"].width == 96
+    assert set(state.cameras) == {"view_0", "view_1", "anchor_0"}
+    assert state.cameras["view_0"].width == 96
     codes = set(state.gaussians.provenance.unique().tolist())
     assert {Provenance.observed(0), Provenance.observed(1), Provenance.anchor()} <= codes
     _check_views(state, 30.0)
     assert any(e.kind == "preview" and e.gaussians is not None for e in events)
     # persisted: the next stage sees the same cameras and scaffold
     again = pipe.load_state("expand")
-    assert np.allclose(again.cameras["view_b"].world_to_cam, state.cameras["view_b"].world_to_cam)
+    assert np.allclose(again.cameras["view_1"].world_to_cam, state.cameras["view_1"].world_to_cam)
     assert len(again.gaussians) == len(state.gaussians)
 
 
@@ -59,13 +59,14 @@ def test_a_view_without_support_is_a_registration_failure(tmp_path):
     cfg.prior_settings.pointmap.affine_features = False  # made-up photos: plain SIFT matches them
     cfg.inputs.working_long_side = 256
     cfg.coarse.min_matches = 10**6  # no pair can ever have that many
-    session = SessionStore(tmp_path / "s").create(a, b, cfg)
+    session = SessionStore(tmp_path / "s").create([a, b], cfg)
     pipe = Pipeline(session)
     pipe.run_stage("bridge")
     state = pipe.run_stage("coarse")
     rep = state.reports["coarse"]
-    assert rep["failed"] and set(rep["failures"]) == {"view_a", "anchor", "view_b"}
-    assert "verified correspondences" in rep["failures"]["view_a"]
+    assert rep["failed"] and set(rep["failures"]) == {"view_0", "anchor_0", "view_1"}
+    assert "verified correspondences" in rep["failures"]["view_0"]
+    assert rep["links"][0]["registered"] is False and set(rep["links"][0]["failures"]) == set(rep["failures"])
     session.reload()
     assert session.manifest["stages"]["coarse"]["report"]["failed"] is True
 
@@ -79,8 +80,8 @@ def test_overlapping_real_pair_uses_the_direct_pair(shared_scenes, tmp_path):
     cfg = load_config("fast")  # the 256-px preset, smaller still: what is tested is where B goes
     cfg.inputs.scene_long_side = 160
     cfg.coarse.fit_steps = 80
-    session = SessionStore(tmp_path / "s").create(InputSpec(d / "view_a.jpg", np.array(va["K"])),
-                                                  InputSpec(d / "view_b.jpg", np.array(vb["K"])), cfg, seed=0)
+    session = SessionStore(tmp_path / "s").create([InputSpec(d / "view_a.jpg", np.array(va["K"])),
+                                                   InputSpec(d / "view_b.jpg", np.array(vb["K"]))], cfg, seed=0)
     pipe = Pipeline(session)
     pipe.run_stage("bridge")
     state = pipe.run_stage("coarse")
@@ -88,7 +89,7 @@ def test_overlapping_real_pair_uses_the_direct_pair(shared_scenes, tmp_path):
     assert not rep["failed"], rep["failures"]
     assert rep["direct_pair"]["model"] == "essential" and rep["direct_pair"]["trusted"]
     Ta, Tb = np.array(va["world_to_camera"]), np.array(vb["world_to_camera"])
-    err = rotation_angle_deg(Tb[:3, :3] @ Ta[:3, :3].T, state.cameras["view_b"].R @ state.cameras["view_a"].R.T)
+    err = rotation_angle_deg(Tb[:3, :3] @ Ta[:3, :3].T, state.cameras["view_1"].R @ state.cameras["view_0"].R.T)
     assert err < 5.0
     _check_views(state, 30.0)
 
@@ -102,13 +103,13 @@ def test_no_anchor_ablation_fails_to_register_disjoint_photos(tmp_path):
     cfg = preset("test")
     cfg.prior_settings.pointmap.affine_features = False  # made-up photos: plain SIFT matches them
     cfg.inputs.working_long_side = 256
-    session = SessionStore(tmp_path / "s").create(a, b, cfg)
+    session = SessionStore(tmp_path / "s").create([a, b], cfg)
     pipe = Pipeline(session)
     pipe.run_stage("bridge")
     state = coarse.run(pipe.load_state("coarse"), pipe.priors, cfg, Emitter("coarse"), use_anchor=False)
     rep = state.reports["coarse"]
-    assert rep["failed"] and set(rep["failures"]) == {"view_a", "view_b"}
-    assert "anchor" not in state.cameras
+    assert rep["failed"] and set(rep["failures"]) == {"view_0", "view_1"}
+    assert "anchor_0" not in state.cameras
 
 
 class _RecordingPointmaps:
@@ -133,16 +134,16 @@ def test_unknown_focal_takes_the_layouts_not_the_guess_of_a_pair_that_shares_not
     from types import SimpleNamespace
 
     from glados.events import Emitter
-    from glados.state import SceneState
+    from glados.state import Link, SceneState
     from glados.stages.coarse import _pointmaps
 
     a, b, anchor = torch.rand(48, 64, 3), torch.rand(48, 64, 3), torch.rand(48, 80, 3)
     K_layout = [[41.0, 0, 31.5], [0, 41.0, 23.5], [0, 0, 1]]
     K_anchor = [[30.0, 0, 39.5], [0, 30.0, 23.5], [0, 0, 1]]
-    state = SceneState(view_a=a, view_b=b, candidates=[anchor], anchor_index=0,
-                       layouts=[{"K_a": K_layout, "K_b": K_layout, "K_anchor": K_anchor}])
+    state = SceneState(photos=[a, b], links=[Link(candidates=[anchor], anchor_index=0,
+                                                   layouts=[{"K_a": K_layout, "K_b": K_layout, "K_anchor": K_anchor}])])
     pm = _RecordingPointmaps()
     _, K, _ = _pointmaps(state, SimpleNamespace(pointmap=pm), Emitter("coarse"), 0.9)
-    assert np.allclose(K["view_a"], K_layout) and np.allclose(K["view_b"], K_layout)  # not 0.9 * 64
-    assert np.allclose(K["anchor"], K_anchor)
+    assert np.allclose(K["view_0"], K_layout) and np.allclose(K["view_1"], K_layout)  # not 0.9 * 64
+    assert np.allclose(K["anchor_0"], K_anchor)
     assert np.allclose(pm.asked[(id(anchor), id(a))][1], K_layout)   # the anchor pairs are asked with them

@@ -45,7 +45,7 @@ def test_eval_writes_a_report_with_every_variant_and_its_images(tmp_path, capsys
     full = data["scenes"][0]["full"]
     assert not full["failed"]
     # the views were rendered from the scene the cameras see, so the inputs come back closely
-    assert full["psnr_view_a"] > 25 and full["psnr_view_b"] > 25
+    assert full["psnr_view_0"] > 25 and full["psnr_view_1"] > 25
     assert 0.0 <= full["holes"] <= 1.0
     assert math.isfinite(full["rotation_error_deg"]) and full["rotation_error_deg"] < 5.0
     assert "mid_1" in full["mid_frames"]
@@ -57,7 +57,7 @@ def test_eval_writes_a_report_with_every_variant_and_its_images(tmp_path, capsys
     assert data["scenes"][0]["observed_colour_change"] < 1e-6
     # the export, read as another program reads it, shows the photos as the scene does
     export = data["scenes"][0]["export"]
-    assert abs(export["psnr_view_a"] - full["psnr_view_a"]) < 0.5 and export["intruding_splats"] == 0
+    assert abs(export["psnr_view_0"] - full["psnr_view_0"]) < 0.5 and export["intruding_splats"] == 0
     assert "## The export as another program reads it" in text
     assert "## After each stage" in text
     # images live in a folder named after the report, linked relative to it
@@ -111,3 +111,29 @@ def test_eval_layouts_only_reports_where_each_candidate_places_b(tmp_path, capsy
     assert best["rotation_error_deg"] < 5.0 and "B is turned 10" in best["layout"]
     text = report.read_text()
     assert "## Layouts: where the bridge places view B" in text and "| box | yes |" in text
+
+
+@pytest.mark.slow
+def test_eval_of_a_tour_reports_every_photo_and_every_link(tmp_path, capsys):
+    _write_scene(tmp_path / "scenes" / "room")
+    report = tmp_path / "tour.md"
+    code = main(["--sessions", str(tmp_path / "sessions"), "eval", str(tmp_path / "scenes"), "-o", str(report),
+                 "--preset", "test", "--no-video", "--tour", "view_a,mid_1,view_b"])
+    assert code == 0, capsys.readouterr().err
+    scene = json.loads(report.with_suffix(".json").read_text())["scenes"][0]
+    assert scene["photos"] == 3 and scene["scene"] == "room (3-photo tour)"
+    full = scene["full"]
+    assert all(full[f"psnr_view_{i}"] > 25 for i in range(3)), full
+    assert [ln["photos"] for ln in full["links"]] == [["view_0", "view_1"], ["view_1", "view_2"]]
+    assert all(math.isfinite(ln["rotation_error_deg"]) and ln["rotation_error_deg"] < 5.0 for ln in full["links"])
+    assert len(full["holes_along_path"]) == 2 * 200 - 1  # 200 poses per link, the middle photo once
+    assert len(scene["export"]) >= 3 and "psnr_view_2" in scene["export"]
+    text = report.read_text()
+    assert "## Tours" in text and "| room (3-photo tour) |" in text
+
+
+def test_eval_refuses_a_tour_of_images_the_folder_lacks(tmp_path, capsys):
+    _write_scene(tmp_path / "scenes" / "room")
+    code = main(["--sessions", str(tmp_path / "s"), "eval", str(tmp_path / "scenes"), "-o", str(tmp_path / "r"),
+                 "--tour", "view_a,mid_9,view_b"])
+    assert code == 3 and "no image named mid_9" in capsys.readouterr().err

@@ -94,7 +94,7 @@ def expanded(tmp_path_factory):
     cfg.mcs.start_step = 3
     cfg.mcs.photo_guard = 0.05
     cfg.photo_guard = None  # these tests weigh MCS's own guard, not the pipeline's after each stage
-    session = SessionStore(folder / "s").create(a, b, cfg, seed=2)
+    session = SessionStore(folder / "s").create([a, b], cfg, seed=2)
     pipe = Pipeline(session)
     pipe.run_all(until="expand")
     return pipe
@@ -159,7 +159,7 @@ def test_mcs_leaves_what_the_photos_show_as_it_was(expanded):
     pipe = expanded
     state = pipe.load_state("mcs")
     cfg = _mcs_config(pipe, restart=False, photo_guard=0.05)
-    photos = [state.cameras["view_a"], state.cameras["view_b"]]
+    photos = [state.cameras["view_0"], state.cameras["view_1"]]
 
     def photo_renders(g):
         with torch.no_grad():

@@ -147,5 +147,5 @@ def test_bad_input_leaves_no_session_behind(tmp_path, kind):
     root = tmp_path / "sessions"
     store = SessionStore(root)
     with pytest.raises(ImageInputError):
-        store.create(good, bad, preset("cpu"))
+        store.create([good, bad], preset("cpu"))
     assert not root.exists() or list(root.iterdir()) == []

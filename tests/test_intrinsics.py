@@ -119,20 +119,27 @@ def test_unreadable_files_give_none(tmp_path):
 
 # --- the --intrinsics parser -----------------------------------------------------------
 
-def test_four_numbers_apply_to_both_views():
+def test_four_numbers_apply_to_every_photo():
     Ks = parse_intrinsics(["500,510.5,199.5,149.5"])
-    for key in ("view_a", "view_b"):
+    for key in ("view_0", "view_1", "view_7"):
         np.testing.assert_allclose(Ks[key], [[500, 0, 199.5], [0, 510.5, 149.5], [0, 0, 1]])
-    Ks["view_a"][0, 0] = 1  # two arrays, not one shared
-    assert Ks["view_b"][0, 0] == 500
+    Ks["view_0"][0, 0] = 1  # two arrays, not one shared
+    assert Ks["view_1"][0, 0] == 500
     assert parse_intrinsics(None) == {} and parse_intrinsics([]) == {}
+
+
+def test_per_photo_values_of_a_tour():
+    Ks = parse_intrinsics(["0:500,500,199.5,149.5", "2:600,610,100,75"])
+    assert set(Ks) == {"view_0", "view_2"}
+    np.testing.assert_allclose(Ks["view_2"][:2], [[600, 0, 100], [0, 610, 75]])
+    assert set(parse_intrinsics(["A:1,1,1,1", "B:2,2,2,2"])) == {"view_0", "view_1"}
 
 
 def test_per_view_values():
     Ks = parse_intrinsics(["A:500,500,199.5,149.5", "b: 600, 610, 100, 75"])
-    np.testing.assert_allclose(Ks["view_a"][:2], [[500, 0, 199.5], [0, 500, 149.5]])
-    np.testing.assert_allclose(Ks["view_b"][:2], [[600, 0, 100], [0, 610, 75]])
-    assert set(parse_intrinsics(["B:600,600,100,75"])) == {"view_b"}
+    np.testing.assert_allclose(Ks["view_0"][:2], [[500, 0, 199.5], [0, 500, 149.5]])
+    np.testing.assert_allclose(Ks["view_1"][:2], [[600, 0, 100], [0, 610, 75]])
+    assert set(parse_intrinsics(["B:600,600,100,75"])) == {"view_1"}
 
 
 def test_a_json_file_with_a_matrix_or_four_numbers(tmp_path):
@@ -140,8 +147,8 @@ def test_a_json_file_with_a_matrix_or_four_numbers(tmp_path):
     path.write_text(json.dumps({"view_a": {"K": [[500, 0, 199.5], [0, 505, 149.5], [0, 0, 1]]},
                                 "view_b": {"fx": 600, "fy": 600, "cx": 100, "cy": 75.25}}))
     Ks = parse_intrinsics([str(path)])
-    np.testing.assert_allclose(Ks["view_a"], [[500, 0, 199.5], [0, 505, 149.5], [0, 0, 1]])
-    np.testing.assert_allclose(Ks["view_b"], [[600, 0, 100], [0, 600, 75.25], [0, 0, 1]])
+    np.testing.assert_allclose(Ks["view_0"], [[500, 0, 199.5], [0, 505, 149.5], [0, 0, 1]])
+    np.testing.assert_allclose(Ks["view_1"], [[600, 0, 100], [0, 600, 75.25], [0, 0, 1]])
 
 
 def test_colmap_convention_moves_the_principal_point_by_half_a_pixel(tmp_path):
@@ -151,12 +158,12 @@ def test_colmap_convention_moves_the_principal_point_by_half_a_pixel(tmp_path):
     (tmp_path / "opencv.json").write_text(json.dumps({**body, "convention": "opencv"}))
     (tmp_path / "default.json").write_text(json.dumps(body))
     colmap = parse_intrinsics([str(tmp_path / "colmap.json")])
-    np.testing.assert_allclose(colmap["view_a"], [[500, 0, 199.5], [0, 500, 149.5], [0, 0, 1]])
-    np.testing.assert_allclose(colmap["view_b"], [[600, 0, 99.5], [0, 600, 74.5], [0, 0, 1]])
+    np.testing.assert_allclose(colmap["view_0"], [[500, 0, 199.5], [0, 500, 149.5], [0, 0, 1]])
+    np.testing.assert_allclose(colmap["view_1"], [[600, 0, 99.5], [0, 600, 74.5], [0, 0, 1]])
     for name in ("opencv.json", "default.json"):
         Ks = parse_intrinsics([str(tmp_path / name)])
-        np.testing.assert_allclose(Ks["view_a"][:2, 2], [200, 150])
-        np.testing.assert_allclose(Ks["view_b"][:2, 2], [100, 75])
+        np.testing.assert_allclose(Ks["view_0"][:2, 2], [200, 150])
+        np.testing.assert_allclose(Ks["view_1"][:2, 2], [100, 75])
 
 
 @pytest.mark.parametrize("values,fragment", [
@@ -168,10 +175,11 @@ def test_colmap_convention_moves_the_principal_point_by_half_a_pixel(tmp_path):
     (["nan,500,199.5,149.5"], "not a finite number"),
     (["-500,500,199.5,149.5"], "must be positive"),
     (["500,0,199.5,149.5"], "must be positive"),
-    (["A:500,500,1,1", "A:500,500,1,1"], "A: given more than once"),
+    (["A:500,500,1,1", "A:500,500,1,1"], "A: view_0 given more than once"),
     (["500,500,1,1", "500,500,1,1"], "more than one value"),
     (["500,500,1,1", "B:500,500,1,1"], "more than one value"),
     (["C:500,500,1,1"], "fx is 'C:500', not a number"),
+    (["1:500,500,1,1", "B:500,500,1,1"], "B: view_1 given more than once"),
 ])
 def test_bad_command_line_values(values, fragment):
     with pytest.raises(IntrinsicsError, match=fragment):
@@ -182,7 +190,9 @@ def test_bad_command_line_values(values, fragment):
     ("{not json", "not valid JSON"),
     ("[1, 2]", "expected a JSON object"),
     ('{"view_c": {"fx": 1}}', "unknown keys view_c"),
-    ('{"convention": "opencv"}', "names neither view_a nor view_b"),
+    ('{"convention": "opencv"}', "names no photo"),
+    ('{"view_a": {"fx": 1, "fy": 1, "cx": 1, "cy": 1}, "view_0": {"fx": 1, "fy": 1, "cx": 1, "cy": 1}}',
+     "names photo 0 a second time"),
     ('{"view_a": {"fx": 500, "fy": 500, "cx": 1}}', "missing cy"),
     ('{"view_a": {"fx": 500, "fy": 500, "cx": 1, "cy": 1, "k1": 0}}', "unknown keys k1"),
     ('{"view_a": {"fx": "500", "fy": true, "cx": 1, "cy": 1}}', "fy is True, not a number"),
@@ -247,12 +257,12 @@ def test_run_records_the_users_K_for_the_working_copy(tmp_path, no_stages):
                      "--intrinsics", "A:250,260,110,70", "--intrinsics", "B:300,300,99.5,74.5"])
     assert code == 0
     s = _only_session(tmp_path / "s")
-    entry = s.manifest["inputs"]["view_a"]
+    entry = s.manifest["inputs"]["view_0"]
     assert entry["working_size"] == [128, 96] and entry["intrinsics"] == "user"
     s_ = 128 / 200
-    np.testing.assert_allclose(s.input_K("view_a"), [[250 * s_, 0, 110.5 * s_ - 0.5], [0, 260 * s_, 70.5 * s_ - 0.5],
+    np.testing.assert_allclose(s.input_K("view_0"), [[250 * s_, 0, 110.5 * s_ - 0.5], [0, 260 * s_, 70.5 * s_ - 0.5],
                                                      [0, 0, 1]])
-    np.testing.assert_allclose(s.input_K("view_b"), [[300 * s_, 0, 63.5], [0, 300 * s_, 47.5], [0, 0, 1]])
+    np.testing.assert_allclose(s.input_K("view_1"), [[300 * s_, 0, 63.5], [0, 300 * s_, 47.5], [0, 0, 1]])
 
 
 def test_run_uses_exif_unless_told_not_to(tmp_path, no_stages):
@@ -260,14 +270,14 @@ def test_run_uses_exif_unless_told_not_to(tmp_path, no_stages):
     b = jpeg(tmp_path / "b.jpg", 200, 150, orientation=6, **exif_tags((F35, 26)))  # loads 150 x 200
     cli.main(["--sessions", str(tmp_path / "s1"), "run", str(a), str(b), "--preset", "test", "-q"])
     s = _only_session(tmp_path / "s1")
-    assert s.manifest["inputs"]["view_a"]["intrinsics"] is None and s.input_K("view_a") is None  # a PNG, no EXIF
-    assert s.manifest["inputs"]["view_b"]["intrinsics"] == "exif:FocalLengthIn35mmFilm"
-    assert s.manifest["inputs"]["view_b"]["working_size"] == [96, 128]
+    assert s.manifest["inputs"]["view_0"]["intrinsics"] is None and s.input_K("view_0") is None  # a PNG, no EXIF
+    assert s.manifest["inputs"]["view_1"]["intrinsics"] == "exif:FocalLengthIn35mmFilm"
+    assert s.manifest["inputs"]["view_1"]["working_size"] == [96, 128]
     f = 26 * 250 / DIAG_35 * 128 / 200
-    np.testing.assert_allclose(s.input_K("view_b"), [[f, 0, 47.5], [0, f, 63.5], [0, 0, 1]])
+    np.testing.assert_allclose(s.input_K("view_1"), [[f, 0, 47.5], [0, f, 63.5], [0, 0, 1]])
     cli.main(["--sessions", str(tmp_path / "s2"), "run", str(a), str(b), "--preset", "test", "-q", "--no-exif"])
     s = _only_session(tmp_path / "s2")
-    assert s.input_K("view_b") is None and s.manifest["inputs"]["view_b"]["intrinsics"] is None
+    assert s.input_K("view_1") is None and s.manifest["inputs"]["view_1"]["intrinsics"] is None
 
 
 def test_run_with_a_json_file_in_colmap_convention(tmp_path, no_stages):
@@ -277,23 +287,23 @@ def test_run_with_a_json_file_in_colmap_convention(tmp_path, no_stages):
     cli.main(["--sessions", str(tmp_path / "s"), "run", str(a), str(b), "--preset", "test", "-q",
               "--intrinsics", str(tmp_path / "K.json")])
     s = _only_session(tmp_path / "s")
-    np.testing.assert_allclose(s.input_K("view_a")[:2, 2], [63.5, 47.5])  # centred in the working copy
-    assert s.input_K("view_b") is None
+    np.testing.assert_allclose(s.input_K("view_0")[:2, 2], [63.5, 47.5])  # centred in the working copy
+    assert s.input_K("view_1") is None
 
 
 def test_a_K_without_a_source_is_recorded_as_given_and_old_manifests_still_read(tmp_path):
     a, b = write_pair(tmp_path, 200, 150, seed=8)
     store = SessionStore(tmp_path / "s")
-    s = store.create(InputSpec(a, np.array([[250, 0, 99.5], [0, 250, 74.5], [0, 0, 1.0]])), InputSpec(b),
+    s = store.create([InputSpec(a, np.array([[250, 0, 99.5], [0, 250, 74.5], [0, 0, 1.0]])), InputSpec(b)],
                      load_config("test"))
-    assert s.manifest["inputs"]["view_a"]["intrinsics"] == "given"
-    assert s.manifest["inputs"]["view_b"]["intrinsics"] is None
+    assert s.manifest["inputs"]["view_0"]["intrinsics"] == "given"
+    assert s.manifest["inputs"]["view_1"]["intrinsics"] is None
     m = json.loads((s.path / "manifest.json").read_text())
     for entry in m["inputs"].values():
         del entry["intrinsics"]  # a session written before the field existed
     (s.path / "manifest.json").write_text(json.dumps(m))
     old = store.open(s.id)
-    assert old.input_K("view_a")[0, 0] == pytest.approx(160) and old.input_K("view_b") is None
+    assert old.input_K("view_0")[0, 0] == pytest.approx(160) and old.input_K("view_1") is None
 
 
 @pytest.mark.parametrize("extra,fragment", [

@@ -104,7 +104,7 @@ def test_beside_map_keeps_the_candidate_and_adds_the_map():
 
 
 def test_gallery_items_carry_map_and_reading_and_old_sessions_still_show():
-    from app.ui import _gallery, _score_table
+    from app.ui_text import gallery_items as _gallery, score_table as _score_table
     from app.workflow import _layouts
 
     img = np.zeros((48, 64, 3), np.uint8)

@@ -30,9 +30,9 @@ def _intruding_expansion(state, priors, cfg, emit):
     from A to B looks through A's frustum, and its fill lands close to camera A, over A's
     lower-left corner (some centres inside A's image, some just outside it). Another fill
     of the same view lies where neither photo looks and must survive."""
-    a, b = state.cameras["view_a"], state.cameras["view_b"]
+    a, b = state.cameras["view_0"], state.cameras["view_1"]
     gen = torch.Generator().manual_seed(0)
-    depth = float(np.median(state.depths["view_a"]))
+    depth = float(np.median(state.depths["view_0"]))
     n = 300
     u = torch.rand(n, generator=gen) * 0.45 * a.width - 0.1 * a.width   # the lower-left corner and beyond
     v = a.height * (0.55 + 0.55 * torch.rand(n, generator=gen))
@@ -52,7 +52,7 @@ def _session(tmp_path, guard):
     cfg.photo_guard = guard
     cfg.prior_settings.pointmap.affine_features = False  # made-up photos: plain SIFT matches them
     a, b = write_pair(tmp_path, 96, 72, seed=3)
-    session = SessionStore(tmp_path / f"s{guard}").create(a, b, cfg)
+    session = SessionStore(tmp_path / f"s{guard}").create([a, b], cfg)
     stages = [StageSpec("expand", "intruding expansion", _intruding_expansion, ("gaussians", "reports"))
               if s.name == "expand" else s for s in default_stages()]
     return session, Pipeline(session, stages=stages)
@@ -60,15 +60,15 @@ def _session(tmp_path, guard):
 
 def _photo_psnr(state):
     with torch.no_grad():
-        return psnr(render(state.gaussians, state.cameras["view_a"]).rgb.clamp(0, 1),
+        return psnr(render(state.gaussians, state.cameras["view_0"]).rgb.clamp(0, 1),
                     render_target(state))
 
 
 def render_target(state):
     from glados.stages.common import resize_image
 
-    cam = state.cameras["view_a"]
-    return resize_image(state.view_a, (cam.width, cam.height))
+    cam = state.cameras["view_0"]
+    return resize_image(state.photos[0], (cam.width, cam.height))
 
 
 @pytest.mark.slow

@@ -128,7 +128,7 @@ def _refined_pipeline(tmp_path):
     cfg.inputs.working_long_side = 192
     cfg.inputs.scene_long_side = 64
     cfg.refine.cycles = 2
-    session = SessionStore(tmp_path / "s").create(a, b, cfg, seed=3)
+    session = SessionStore(tmp_path / "s").create([a, b], cfg, seed=3)
     pipe = Pipeline(session)
     pipe.run_all()
     return pipe
@@ -143,7 +143,7 @@ def test_refine_leaves_observed_content_alone_and_user_masks_stay_local(tmp_path
     assert torch.equal(obs_before.sh, obs_after.sh) and torch.equal(obs_before.means, obs_after.means)
     assert state.reports["refine"]["schedule"] == [0.2, pytest.approx(0.0005)]
 
-    path = trajectory(state.cameras["view_a"], state.cameras["view_b"], 12)
+    path = trajectory(state.cameras["view_0"], state.cameras["view_1"], 12)
     cam = path[6]
     mask = np.zeros((cam.height, cam.width), bool)
     mask[10:30, 20:44] = True

@@ -65,7 +65,7 @@ def _session(store, tmp_path, days_old: float, padding: int = 0, seed: int = 0, 
     cfg = preset("test")
     a = write(tmp_path / f"a{seed}.png", textured(80, 60, seed=seed), format="PNG")
     b = write(tmp_path / f"b{seed}.png", textured(80, 60, seed=seed + 100), format="PNG")
-    s = store.create(a, b, cfg)
+    s = store.create([a, b], cfg)
     manifest = json.loads((s.path / "manifest.json").read_text())
     stamp = dt.datetime.fromtimestamp(now - days_old * DAY, dt.timezone.utc).isoformat(timespec="seconds")
     manifest["created"] = manifest["updated"] = stamp

@@ -61,12 +61,12 @@ def _digest(session) -> dict:
 
 def test_create_keeps_originals_and_records_everything(store, photos):
     a, b = photos
-    s = store.create(a, b, _cfg(), seed=5)
+    s = store.create([a, b], _cfg(), seed=5)
     m = s.manifest
     assert validate_session_id(s.id) == s.id and len(s.id) == 22
-    assert (s.path / m["inputs"]["view_a"]["original"]).read_bytes() == a.read_bytes()
-    assert (s.path / m["inputs"]["view_b"]["original"]).read_bytes() == b.read_bytes()
-    assert m["inputs"]["view_a"]["working_size"] == [64, 43] and m["inputs"]["view_b"]["working_size"] == [64, 58]
+    assert (s.path / m["inputs"]["view_0"]["original"]).read_bytes() == a.read_bytes()
+    assert (s.path / m["inputs"]["view_1"]["original"]).read_bytes() == b.read_bytes()
+    assert m["inputs"]["view_0"]["working_size"] == [64, 43] and m["inputs"]["view_1"]["working_size"] == [64, 58]
     assert m["seed"] == 5 and m["config"]["preset"] == "test"
     assert all(st["status"] == "pending" for st in m["stages"].values())
     assert not list(s.path.rglob("*.pkl")) and not list(s.path.rglob("*.pt"))
@@ -90,7 +90,7 @@ def test_well_formed_but_unknown_id(store):
 
 
 def test_run_all_and_artefacts_are_plain_files(store, photos):
-    s = store.create(*photos, _cfg(), seed=1)
+    s = store.create(list(photos), _cfg(), seed=1)
     events = []
     pipe = Pipeline(s, stages=fake_stages(), priors=object(), on_event=events.append)
     assert pipe.run_all() == ["bridge", "coarse", "expand", "mcs", "refine"]
@@ -104,7 +104,7 @@ def test_run_all_and_artefacts_are_plain_files(store, photos):
 
 
 def test_rerunning_a_stage_marks_later_stale_and_leaves_earlier_untouched(store, photos):
-    s = store.create(*photos, _cfg(), seed=2)
+    s = store.create(list(photos), _cfg(), seed=2)
     pipe = _pipe(s)
     pipe.run_all()
     s.reload()
@@ -129,7 +129,7 @@ def test_rerunning_a_stage_marks_later_stale_and_leaves_earlier_untouched(store,
 
 
 def test_picking_another_anchor_redoes_only_what_follows(store, photos):
-    s = store.create(*photos, _cfg(), seed=3)
+    s = store.create(list(photos), _cfg(), seed=3)
     pipe = _pipe(s)
     pipe.run_all()
     bridge_run = s.manifest["stages"]["bridge"]["run"]
@@ -141,11 +141,11 @@ def test_picking_another_anchor_redoes_only_what_follows(store, photos):
     assert s.manifest["stages"]["bridge"]["status"] == "done" and s.manifest["stages"]["bridge"]["run"] == bridge_run
     assert s.manifest["stages"]["coarse"]["status"] == "stale"
     assert pipe.run_all() == ["coarse", "expand", "mcs", "refine"]
-    assert pipe.final_state().anchor_index == 2
+    assert pipe.final_state().links[0].anchor_index == 2
 
 
 def test_lock_refuses_a_second_runner(store, photos):
-    s = store.create(*photos, _cfg())
+    s = store.create(list(photos), _cfg())
     code = (
         "import sys, time; from glados.session import SessionStore\n"
         f"s = SessionStore({str(store.root)!r}).open({s.id!r})\n"
@@ -172,11 +172,11 @@ def _env(**extra):
 
 @pytest.mark.slow
 def test_kill_minus_9_mid_stage_then_resume_gives_the_uninterrupted_result(store, photos):
-    reference = store.create(*photos, _cfg(), seed=11)
+    reference = store.create(list(photos), _cfg(), seed=11)
     _pipe(reference).run_all()
     reference.reload()
 
-    victim = store.create(*photos, _cfg(), seed=11)
+    victim = store.create(list(photos), _cfg(), seed=11)
     proc = subprocess.Popen([sys.executable, "-m", "helpers.fake_stages", str(store.root), victim.id],
                             env=_env(GLADOS_TEST_SLOW="0.1"), cwd=TESTS_DIR)
     deadline = time.time() + 120
@@ -211,13 +211,13 @@ def test_two_sessions_in_parallel_processes_stay_apart(store, tmp_path):
     b1 = write(tmp_path / "b1.png", textured(90, 60, seed=22), format="PNG")
     a2 = write(tmp_path / "a2.png", textured(90, 60, seed=23), format="PNG")
     b2 = write(tmp_path / "b2.png", textured(90, 60, seed=24), format="PNG")
-    s1 = store.create(a1, b1, _cfg(), seed=4)
-    s2 = store.create(a2, b2, _cfg(), seed=4)
+    s1 = store.create([a1, b1], _cfg(), seed=4)
+    s2 = store.create([a2, b2], _cfg(), seed=4)
     procs = [subprocess.Popen([sys.executable, "-m", "helpers.fake_stages", str(store.root), s.id],
                               env=_env(GLADOS_TEST_SLOW="0.02"), cwd=TESTS_DIR) for s in (s1, s2)]
     assert [p.wait(timeout=180) for p in procs] == [0, 0]
     # each equals a solo run of the same inputs, so neither saw the other's files
-    solo = store.create(a1, b1, _cfg(), seed=4)
+    solo = store.create([a1, b1], _cfg(), seed=4)
     _pipe(solo).run_all()
     for s in (s1, s2, solo):
         s.reload()
@@ -227,7 +227,7 @@ def test_two_sessions_in_parallel_processes_stay_apart(store, tmp_path):
 
 
 def test_a_failing_stage_is_recorded_and_reraised(store, photos):
-    s = store.create(*photos, _cfg())
+    s = store.create(list(photos), _cfg())
     stages = fake_stages()
 
     def boom(state, priors, cfg, emit):
@@ -245,10 +245,10 @@ def test_a_failing_stage_is_recorded_and_reraised(store, photos):
 
 
 def test_user_masks_are_recorded_inputs(store, photos):
-    s = store.create(*photos, _cfg())
+    s = store.create(list(photos), _cfg())
     pipe = _pipe(s)
     pipe.run_all()
-    cam = pipe.final_state().cameras["view_a"]
+    cam = pipe.final_state().cameras["view_0"]
     mask = np.zeros((cam.height, cam.width), bool)
     mask[5:20, 10:30] = True
     with s.locked():
@@ -265,13 +265,13 @@ def test_the_session_zip_holds_everything_but_its_own_exports(tmp_path, photos):
     from glados.export import zip_session
 
     # a sessions root that itself lies under a folder named "exports"
-    session = SessionStore(tmp_path / "exports" / "sessions").create(*photos, preset("test"), seed=1)
+    session = SessionStore(tmp_path / "exports" / "sessions").create(list(photos), preset("test"), seed=1)
     (session.path / "exports").mkdir()
     (session.path / "exports" / "scene.ply").write_bytes(b"not part of the session's record")
     with zipfile.ZipFile(zip_session(session, tmp_path / "s.zip")) as zf:
         names = set(zf.namelist())
     assert f"{session.id}/manifest.json" in names
-    assert any(n.startswith(f"{session.id}/inputs/original_a") for n in names)
+    assert any(n.startswith(f"{session.id}/inputs/original_0") for n in names)
     assert not any("/exports/" in n for n in names)
 
 

@@ -39,7 +39,7 @@ def exported(tmp_path_factory):
     root = tmp_path_factory.mktemp("web")
     cfg = preset("test")
     cfg.refine.both_conventions_steps = 150
-    session = SessionStore(root / "sessions").create(EXAMPLE / "view_a.jpg", EXAMPLE / "view_b.jpg", cfg, seed=0)
+    session = SessionStore(root / "sessions").create([EXAMPLE / "view_a.jpg", EXAMPLE / "view_b.jpg"], cfg, seed=0)
     Pipeline(session).run_all()
     export_scene(session, root / "export")
     return root / "export", session
@@ -229,11 +229,11 @@ def test_glados_export_writes_the_web_formats_and_the_tour_page(exported, tmp_pa
     tour = json.loads((web / "tour.json").read_text())
     assert tour["scene"] == "scene.sog" and (web / tour["scene"]).is_file()
     assert [n for n, _ in read_cameras_json(web / "cameras.json")] == \
-        [session.manifest["inputs"][k]["original_name"] for k in ("view_a", "view_b")]
+        [session.manifest["inputs"][k]["original_name"] for k in ("view_0", "view_1")]
     path = read_cameras_json(web / "path.json")
     cams = session.read_output("coarse", "cameras")
-    assert len(path) == 200 and np.allclose(path[0][1].center, cams["view_a"].center) and \
-        np.allclose(path[-1][1].center, cams["view_b"].center)
+    assert len(path) == 200 and np.allclose(path[0][1].center, cams["view_0"].center) and \
+        np.allclose(path[-1][1].center, cams["view_1"].center)
     assert tour["look_at"] > 0 and f"{web}" in said
 
 

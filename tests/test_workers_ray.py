@@ -45,7 +45,7 @@ def _config():
 
 
 def _session(store: SessionStore, seed: int):
-    return store.create(EXAMPLE / "view_a.jpg", EXAMPLE / "view_b.jpg", _config(), seed=seed)
+    return store.create([EXAMPLE / "view_a.jpg", EXAMPLE / "view_b.jpg"], _config(), seed=seed)
 
 
 def _scene(store: SessionStore, sid: str) -> dict[str, torch.Tensor]:
@@ -158,4 +158,4 @@ def test_eval_spreads_its_scenes_over_the_ray_workers(cluster, tmp_path, capsys)
     assert code == 0, capsys.readouterr().err
     scenes = json.loads(report.with_suffix(".json").read_text())["scenes"]
     assert len(scenes) == 2 and len({s["session"] for s in scenes}) == 2
-    assert all(s["full"]["psnr_view_a"] > 20 for s in scenes), [s["full"] for s in scenes]
+    assert all(s["full"]["psnr_view_0"] > 20 for s in scenes), [s["full"] for s in scenes]

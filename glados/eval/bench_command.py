@@ -34,7 +34,7 @@ def _table(args: argparse.Namespace) -> Table:
         return bench_pipeline.run_fit()
     if args.what == "stages":
         return bench_pipeline.run_stages(*pair, preset=args.preset)
-    return bench_pipeline.run_e2e(*pair, preset=args.preset)
+    return bench_pipeline.run_e2e(*pair, preset=args.preset, views=args.views)
 
 
 def run_bench(args: argparse.Namespace) -> int:

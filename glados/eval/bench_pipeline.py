@@ -23,7 +23,7 @@ from ..stages import STAGES
 from .bench import Table
 from .bench_render import benchmark_scene
 
-__all__ = ["run_fit", "run_stages", "run_e2e", "RssSampler", "default_pair"]
+__all__ = ["run_fit", "run_stages", "run_e2e", "RssSampler", "default_pair", "default_tour"]
 
 
 def default_pair() -> tuple[Path, Path]:
@@ -86,7 +86,7 @@ def run_stages(view_a: Path | None = None, view_b: Path | None = None, preset: s
     cfg = load_config(preset)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        session = SessionStore(tmp).create(a, b, cfg, seed=0)
+        session = SessionStore(tmp).create([a, b], cfg, seed=0)
         pipe = Pipeline(session)
         total = 0.0
         for name in STAGES:
@@ -104,21 +104,46 @@ def run_stages(view_a: Path | None = None, view_b: Path | None = None, preset: s
                   "Peak RSS is of the whole process (sampled every 20 ms), so it includes what earlier stages left."])
 
 
-def run_e2e(view_a: Path | None = None, view_b: Path | None = None, preset: str = "cpu") -> Table:
-    """``glados run`` in a child process: wall time and the child's peak RSS."""
-    a, b = (view_a, view_b) if view_a else default_pair()
+def default_tour(n: int) -> list[Path]:
+    """The bundled example as a tour of ``n`` photos: view_a, (mid_2,) view_b."""
+    a, b = default_pair()
+    if n == 2:
+        return [a, b]
+    if n == 3:
+        return [a, a.with_name("mid_2.jpg"), b]
+    raise ValueError("the bundled example makes tours of 2 or 3 photos; give --pair for others")
+
+
+def _timed_run(photos: list[Path], preset: str) -> tuple[float, int, int]:
+    """``glados run`` on ``photos`` in a child process: wall seconds, its peak RSS, scene.ply bytes."""
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "glados.cli", "--sessions", str(Path(tmp) / "s"), "run", str(a), str(b),
+        cmd = [sys.executable, "-m", "glados.cli", "--sessions", str(Path(tmp) / "s"), "run", *map(str, photos),
                "-o", str(Path(tmp) / "out"), "--preset", preset, "-q"]
         t = time.perf_counter()
         proc = subprocess.run(cmd, capture_output=True, text=True)
         dt = time.perf_counter() - t
         if proc.returncode != 0:
             raise RuntimeError(f"glados run failed: {proc.stderr.strip()[-500:]}")
+        # the largest child so far: each run is larger than the one before it or reported with it
         peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
         size = (Path(tmp) / "out" / "scene.ply").stat().st_size
-    return Table(f"e2e: two photos to scene.ply ({preset} preset, {a.parent.name}, 512-px pair)",
-                 ["wall s", "peak RSS GiB", "scene.ply MB"],
-                 [[f"{dt:.1f}", f"{peak / 2**30:.2f}", f"{size / 1e6:.1f}"]],
-                 ["`glados run` as a child process, including interpreter start and imports.",
-                  "Targets: ≤ 4 min and ≤ 4 GB peak RSS on this machine."])
+    return dt, peak, size
+
+
+def run_e2e(view_a: Path | None = None, view_b: Path | None = None, preset: str = "cpu", views: int = 2) -> Table:
+    """``glados run`` in a child process: wall time and the child's peak RSS; with ``views``
+    > 2, the bundled example's pair and then its tour of that many photos, and their ratio."""
+    pair = [view_a, view_b] if view_a else default_tour(2)
+    runs = [("pair", pair)] + ([(f"{views}-photo tour", default_tour(views))] if views > 2 else [])
+    rows, walls = [], []
+    for label, photos in runs:
+        dt, peak, size = _timed_run(photos, preset)
+        walls.append(dt)
+        rows.append([label, " · ".join(p.name for p in photos), f"{dt:.1f}", f"{peak / 2**30:.2f}", f"{size / 1e6:.1f}"])
+    notes = ["`glados run` as a child process, including interpreter start and imports.",
+             "Targets: ≤ 4 min and ≤ 4 GB peak RSS on this machine."]
+    if len(walls) > 1:
+        notes.append(f"The tour took {walls[1] / walls[0]:.2f}× the pair's time (target: at most 2×). Peak RSS is "
+                     "the largest child's so far.")
+    return Table(f"e2e: photos to scene.ply ({preset} preset, {pair[0].parent.name}, 512-px photos)",
+                 ["run", "photos", "wall s", "peak RSS GiB", "scene.ply MB"], rows, notes)

@@ -39,14 +39,14 @@ def run_web(a: Path | None = None, b: Path | None = None, preset: str = "cpu") -
     cfg = load_config(preset)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        session = SessionStore(tmp / "sessions").create(a, b, cfg, seed=0)
+        session = SessionStore(tmp / "sessions").create([a, b], cfg, seed=0)
         pipe = Pipeline(session)
         pipe.run_all()
         state = pipe.final_state()
         export_scene(session, tmp / "export")
         ply = tmp / "export" / "scene.ply"
         scene = read_ply(ply)
-        cams = [state.cameras["view_a"], state.cameras["view_b"]]
+        cams = [state.cameras["view_0"], state.cameras["view_1"]]
         reference = [_rgb(scene, c) for c in cams]
         rows = [["ply (ours)", f"{ply.stat().st_size / 1e6:.2f}", "-", "-", "-"]]
         for fmt, ext in FORMATS.items():
@@ -56,7 +56,7 @@ def run_web(a: Path | None = None, b: Path | None = None, preset: str = "cpu") -
             back = read_ply(to_ply(out, tmp / f"back-{fmt}.ply"))
             scores = [psnr(_rgb(back, c), r) for c, r in zip(cams, reference)]
             rows.append([fmt, f"{out.stat().st_size / 1e6:.2f}", f"{scores[0]:.1f}", f"{scores[1]:.1f}", f"{seconds:.1f}"])
-        photos = [resize_image(getattr(state, k), (c.width, c.height)) for k, c in zip(("view_a", "view_b"), cams)]
+        photos = [resize_image(photo, (c.width, c.height)) for photo, c in zip(state.photos, cams)]
         modes = []
         for name, cam, photo, classic in zip(("A", "B"), cams, photos, reference):
             anti = _rgb(scene, cam, "antialiased")

@@ -33,10 +33,19 @@ def _evaluate_one(layouts_only: bool, scene, store: SessionStore, cfg, seed: int
 
 def run_eval(args: argparse.Namespace) -> int:
     """`glados eval`: the protocol (or the bridge alone) on every scene folder, then the report."""
-    scenes = find_scenes(Path(args.scenes_dir), args.only.split(",") if args.only else None,
-                         intrinsics=not args.no_intrinsics)
+    tour = [t.strip() for t in args.tour.split(",")] if getattr(args, "tour", None) else None
+    if tour is not None and not 2 <= len(tour) <= 8:
+        print(f"glados eval: --tour names 2 to 8 images, got {len(tour)}", file=sys.stderr)
+        return 2
+    try:
+        scenes = find_scenes(Path(args.scenes_dir), args.only.split(",") if args.only else None,
+                             intrinsics=not args.no_intrinsics, tour=tour)
+    except FileNotFoundError as exc:
+        print(f"glados eval: {exc}", file=sys.stderr)
+        return 3
     if not scenes:
-        print(f"glados eval: no scene folders (with view_a and view_b) under {args.scenes_dir}", file=sys.stderr)
+        print(f"glados eval: no scene folders (with view_a and view_b, or view_0, view_1, ...) under "
+              f"{args.scenes_dir}", file=sys.stderr)
         return 3  # bad input
     cfg = load_config(args.preset, args.config, args.set, args.prior)
     md_path = _report_path(Path(args.output))

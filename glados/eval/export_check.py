@@ -50,8 +50,9 @@ def render_as_others_do(splats: dict[str, torch.Tensor], entry: dict) -> torch.T
     return out.rgb.clamp(0, 1)
 
 
-def photo_views_as_others_see_them(ply: Path, cameras_json: Path) -> list[tuple[str, torch.Tensor]]:
-    """(file name, render) of the first two entries of cameras.json: the photos, A then B."""
+def photo_views_as_others_see_them(ply: Path, cameras_json: Path, n_photos: int = 2) -> list[tuple[str, torch.Tensor]]:
+    """(file name, render) of the first ``n_photos`` entries of cameras.json: the photos, in
+    the tour's order."""
     splats = read_ply_as_others_do(ply)
-    entries = json.loads(Path(cameras_json).read_text())[:2]
+    entries = json.loads(Path(cameras_json).read_text())[:n_photos]
     return [(e["img_name"], render_as_others_do(splats, e)) for e in entries]

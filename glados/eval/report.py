@@ -23,8 +23,9 @@ from .report_layouts import layout_lines
 __all__ = ["write_report", "contact_sheet", "line_plot", "VARIANTS"]
 
 VARIANTS = ("full", "coarse only", "no anchor")
-COLUMNS = [("fail", None), ("PSNR A", "psnr_view_a"), ("PSNR B", "psnr_view_b"), ("SSIM A", "ssim_view_a"),
-           ("SSIM B", "ssim_view_b"), ("holes %", "holes"), ("Photo", "photo"), ("consistency", "consistency"),
+# A is the first photo, B the last (a pair's two; a tour's per-photo numbers are in their own table)
+COLUMNS = [("fail", None), ("PSNR A", "psnr_first"), ("PSNR B", "psnr_last"), ("SSIM A", "ssim_first"),
+           ("SSIM B", "ssim_last"), ("holes %", "holes"), ("Photo", "photo"), ("consistency", "consistency"),
            ("generated area", None), ("rot. err °", "rotation_error_deg"), ("mid PSNR", None)]
 
 
@@ -38,9 +39,48 @@ def _fmt(v: Any, digits: int = 2) -> str:
     return f"{v:.{digits}f}"
 
 
+def per_photo(m: dict[str, Any], metric: str = "psnr") -> list[float]:
+    """``metric`` at each photo's view, in the tour's order (``psnr_view_0``, ...)."""
+    out, i = [], 0
+    while f"{metric}_view_{i}" in m:
+        out.append(m[f"{metric}_view_{i}"])
+        i += 1
+    return out
+
+
+def _with_ends(m: dict[str, Any]) -> dict[str, Any]:
+    """``m`` with the first and last photo's PSNR and SSIM under their own keys."""
+    m = dict(m)
+    for metric in ("psnr", "ssim"):
+        values = per_photo(m, metric)
+        if values:
+            m[f"{metric}_first"], m[f"{metric}_last"] = values[0], values[-1]
+    return m
+
+
+def tour_lines(results: list[dict[str, Any]]) -> list[str]:
+    """For scenes of more than two photos: PSNR at every photo, and per link its holes and
+    the rotation error between its photos (full pipeline)."""
+    tours = [r for r in results if r.get("photos", 2) > 2 and "full" in r]
+    if not tours:
+        return []
+    lines = ["## Tours", "", "Full pipeline. PSNR at each photo's view, in the tour's order; per link (photo l to "
+             "l + 1) the holes along its stretch of the path (alpha < 0.5) and the error of the rotation between "
+             "its photos against scene.json.", "",
+             "| scene | PSNR per photo | holes % per link | rot. err ° per link | holes % (tour) |", "|---|---|---|---|---|"]
+    for r in tours:
+        m = r["full"]
+        links = m.get("links", [])
+        lines.append(f"| {r['scene']} | {' / '.join(_fmt(v) for v in per_photo(m))} | "
+                     f"{' / '.join(_fmt(100 * ln['holes'], 3) for ln in links)} | "
+                     f"{' / '.join(_fmt(ln.get('rotation_error_deg')) for ln in links)} | {_fmt(100 * m['holes'], 3)} |")
+    return lines + [""]
+
+
 def _row_values(m: dict[str, Any]) -> list[str]:
-    if m.get("failed") and "psnr_view_a" not in m:
+    if m.get("failed") and "psnr_view_0" not in m and "psnr_first" not in m:
         return ["yes"] + ["—"] * (len(COLUMNS) - 1)
+    m = _with_ends(m)
     mids = [v["psnr"] for v in (m.get("mid_frames") or {}).values()]
     vals = []
     for title, key in COLUMNS:
@@ -89,8 +129,11 @@ def contact_sheet(state, path_cams, out: Path, n: int = 6) -> Path:
     """Inputs, anchor, a few path renders and their holes."""
     cams = state.cameras
     tiles = []
-    h = cams["view_a"].height
-    for img in (state.view_a, state.anchor, state.view_b):
+    h = cams["view_0"].height
+    order = [state.photos[0]]
+    for link, anchor in enumerate(state.anchors()):
+        order += [anchor, state.photos[link + 1]]
+    for img in order:
         t = img if img.shape[0] == h else resize_image(img, (round(img.shape[1] * h / img.shape[0]), h))
         tiles.append(to_uint8(t))
     top = np.concatenate([np.pad(t, ((0, 0), (0, 4), (0, 0)), constant_values=255) for t in tiles], 1)
@@ -154,7 +197,7 @@ def write_report(results: list[dict[str, Any]], md: Path, *, header: dict[str, A
             if not m.get("failed"):
                 ok.append(m)
         if ok:
-            mean = {k: finite_mean([m.get(k) for m in ok]) for _, k in COLUMNS if k}
+            mean = {k: finite_mean([_with_ends(m).get(k) for m in ok]) for _, k in COLUMNS if k}
             mean["share"] = {"generated_area": finite_mean([m["share"]["generated_area"] for m in ok])}
             mean["mid_frames"] = {f"{i}": {"psnr": v} for i, v in enumerate(
                 [v["psnr"] for m in ok for v in (m.get("mid_frames") or {}).values()])}
@@ -162,6 +205,7 @@ def write_report(results: list[dict[str, Any]], md: Path, *, header: dict[str, A
             vals[0] = f"{len(results) - len(ok)}"
             lines.append(f"| **mean ({len(ok)} ok)** | " + " | ".join(vals) + " |")
         lines.append("")
+    lines += tour_lines(results)
     lines += ["## After each stage", "",
               "Every 5th path pose. Holes at alpha < 0.5 (the benchmark's threshold) and < 0.7 (the one "
               "expansion works to); consistency as above; PSNR at the input views. Observed Δ is the largest "
@@ -170,7 +214,7 @@ def write_report(results: list[dict[str, Any]], md: Path, *, header: dict[str, A
     for r in results:
         for stage, m in r.get("after_stage", {}).items():
             lines.append(f"| {r['scene']} | {stage} | {_fmt(100 * m['holes'], 3)} | {_fmt(100 * m['holes_alpha_0.7'], 3)} | "
-                         f"{_fmt(m['consistency'], 5)} | {_fmt(m['psnr_view_a'])} | {_fmt(m['psnr_view_b'])} |")
+                         f"{_fmt(m['consistency'], 5)} | {_fmt(per_photo(m)[0])} | {_fmt(per_photo(m)[-1])} |")
     lines += ["", "| scene | observed Δ colour (max) |", "|---|---|"]
     for r in results:
         lines.append(f"| {r['scene']} | {_fmt(r.get('observed_colour_change'), 6)} |")
@@ -183,7 +227,8 @@ def write_report(results: list[dict[str, Any]], md: Path, *, header: dict[str, A
               "|---|---|---|---|---|---|"]
     for r in results:
         e, share = r.get("export") or {}, r.get("expand_share") or {}
-        lines.append(f"| {r['scene']} | {_fmt(e.get('psnr_view_a'))} | {_fmt(e.get('psnr_view_b'))} | "
+        shown = per_photo(e) or [None]
+        lines.append(f"| {r['scene']} | {_fmt(shown[0])} | {_fmt(shown[-1])} | "
                      f"{e.get('intruding_splats', '—')} | {_fmt(share.get('of_wall'), 3)} | {_fmt(share.get('of_coarse'), 2)} |")
     lines += [""] + layout_lines(results)
     timed = (*STAGES, "pipeline", "metrics")

@@ -4,11 +4,13 @@ Accepted forms (pixels of the photo file as loaded, i.e. after its EXIF orientat
 any resizing; OpenCV convention: pixel centres at integer coordinates, so a centred
 principal point is ((W-1)/2, (H-1)/2)):
 
-* ``fx,fy,cx,cy``                      the same K for both views
-* ``A:fx,fy,cx,cy`` and/or ``B:fx,fy,cx,cy``   per view (each at most once)
-* a JSON file ``{"view_a": {"K": [[fx,0,cx],[0,fy,cy],[0,0,1]]} | {"fx":..,"fy":..,"cx":..,"cy":..},
-  "view_b": ..., "convention": "opencv" | "colmap"}``; ``colmap`` puts pixel centres at
-  +0.5 (COLMAP, OpenGL-style), so ``c_opencv = c_colmap - 0.5``. Default ``opencv``.
+* ``fx,fy,cx,cy``                      the same K for every photo
+* ``0:fx,fy,cx,cy``, ``1:...``, ...   per photo, by its place in the tour (each at most once);
+  ``A:`` and ``B:`` are photos 0 and 1
+* a JSON file ``{"view_0": {"K": [[fx,0,cx],[0,fy,cy],[0,0,1]]} | {"fx":..,"fy":..,"cx":..,"cy":..},
+  "view_1": ..., "convention": "opencv" | "colmap"}`` (``view_a`` / ``view_b`` name photos 0
+  and 1); ``colmap`` puts pixel centres at +0.5 (COLMAP, OpenGL-style), so
+  ``c_opencv = c_colmap - 0.5``. Default ``opencv``.
 
 A view with no K given falls back to its EXIF focal length (centred principal point), then
 to none (the pipeline guesses).
@@ -24,11 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..tour import MAX_PHOTOS, legacy_key, photo_key
 from .exif import focal_from_exif, oriented_size
 
-__all__ = ["IntrinsicsError", "VIEWS", "K_from_values", "parse_intrinsics", "check_K", "choose_intrinsics"]
+__all__ = ["IntrinsicsError", "VIEWS", "K_from_values", "parse_intrinsics", "check_K",
+           "choose_intrinsics"]
 
-VIEWS = ("view_a", "view_b")
+VIEWS = tuple(photo_key(i) for i in range(MAX_PHOTOS))
 CONVENTIONS = ("opencv", "colmap")
 PP_MARGIN = 0.25  # the principal point may lie this fraction of the image size outside it
 
@@ -104,16 +108,24 @@ def _from_json_file(path: Path) -> dict[str, np.ndarray]:
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise IntrinsicsError(f"{where} is not valid JSON ({str(exc).splitlines()[0]})") from None
     if not isinstance(data, dict):
-        raise IntrinsicsError(f"{where}: expected a JSON object with \"view_a\" and/or \"view_b\"")
-    unknown = sorted(set(data) - {*VIEWS, "convention"})
+        raise IntrinsicsError(f"{where}: expected a JSON object with \"view_0\", \"view_1\", ... (or \"view_a\" "
+                              "and/or \"view_b\")")
+    unknown = sorted(k for k in data if k != "convention" and legacy_key(k) not in VIEWS)
     if unknown:
-        raise IntrinsicsError(f"{where}: unknown keys {', '.join(unknown)} (expected view_a, view_b, convention)")
+        raise IntrinsicsError(f"{where}: unknown keys {', '.join(unknown)} (expected view_0, view_1, ... or view_a, "
+                              "view_b, and convention)")
     convention = data.get("convention", "opencv")
     if convention not in CONVENTIONS:
         raise IntrinsicsError(f"{where}: convention must be \"opencv\" or \"colmap\", not {convention!r}")
-    out = {key: _view_from_json(data[key], f"{where}, {key}") for key in VIEWS if key in data}
+    out: dict[str, np.ndarray] = {}
+    for key in data:
+        if key == "convention":
+            continue
+        if legacy_key(key) in out:
+            raise IntrinsicsError(f"{where}: {key} names photo {legacy_key(key)[5:]} a second time")
+        out[legacy_key(key)] = _view_from_json(data[key], f"{where}, {key}")
     if not out:
-        raise IntrinsicsError(f"{where}: names neither view_a nor view_b")
+        raise IntrinsicsError(f"{where}: names no photo (view_0, view_1, ... or view_a, view_b)")
     if convention == "colmap":  # COLMAP: pixel centres at +0.5 -> OpenCV: at integers
         for K in out.values():
             K[0, 2] -= 0.5
@@ -121,7 +133,12 @@ def _from_json_file(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
-_PER_VIEW = re.compile(r"^\s*([AaBb])\s*:(.*)$", re.S)
+_PER_VIEW = re.compile(r"^\s*([AaBb]|\d)\s*:(.*)$", re.S)
+
+
+def _view_key(label: str) -> str:
+    """``A`` / ``B`` / a digit -> the photo's key."""
+    return photo_key(int(label) if label.isdigit() else "AB".index(label.upper()))
 
 
 def parse_intrinsics(values: Sequence[str] | str | None) -> dict[str, np.ndarray]:
@@ -136,11 +153,11 @@ def parse_intrinsics(values: Sequence[str] | str | None) -> dict[str, np.ndarray
     for text in values:
         m = _PER_VIEW.match(text)
         if m:
-            key = "view_a" if m.group(1).upper() == "A" else "view_b"
+            key = _view_key(m.group(1))
             if key in out:
-                raise IntrinsicsError(f"--intrinsics: {m.group(1).upper()}: given more than once" if key in per_view
+                raise IntrinsicsError(f"--intrinsics: {m.group(1).upper()}: {key} given more than once" if key in per_view
                                       else f"--intrinsics: more than one value for {key}; give fx,fy,cx,cy or a "
-                                           "JSON file once, or A:... and B:...")
+                                           "JSON file once, or 0:... 1:... (A:... and B:...) per photo")
             per_view.add(key)
             out[key] = _four(m.group(2), f"--intrinsics {m.group(1).upper()}:")
             continue
@@ -155,7 +172,7 @@ def parse_intrinsics(values: Sequence[str] | str | None) -> dict[str, np.ndarray
         for key in Ks:
             if key in out:
                 raise IntrinsicsError(f"--intrinsics: more than one value for {key}; give fx,fy,cx,cy or a JSON "
-                                      "file once, or A:... and B:...")
+                                      "file once, or 0:... 1:... (A:... and B:...) per photo")
         out.update(Ks)
     return out
 

@@ -1,8 +1,9 @@
 """Stage 1 — generative spatial bridging.
 
-A prompt for the space between the two views (or the user's edited one), M candidate
-anchors that overlap both views, and the judge's scores; the best candidate is the
-default anchor, which the user may override (recorded as a session choice).
+For each link of the tour (two consecutive photos): a prompt for the space between them
+(or the user's edited one), M candidate anchors that overlap both, and the judge's scores;
+the best candidate is the link's default anchor, which the user may override (recorded as
+a session choice per link).
 """
 
 from __future__ import annotations
@@ -11,30 +12,35 @@ import dataclasses
 import time
 
 import numpy as np
+import torch
 
 from ..config import Config
 from ..events import Emitter
 from ..geometry.bridge_layout import manhattan_layouts
 from ..io.pixels import to_uint8
 from .contract import StageSpec
-from ..state import SceneState
+from ..state import Link, SceneState
 
 
-def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
+def bridge_link(view_a, view_b, K_a, K_b, request: Link, priors, cfg: Config, emit: Emitter) -> tuple[Link, dict]:
+    """One link's bridge: its prompt, M candidates (one per layout hypothesis when both photos
+    show a Manhattan frame) and the judge's pick, drawn from ``request.seed``."""
+    seed = request.seed
+    torch.manual_seed(seed)  # each link draws from its own seed, whatever ran before it
+    np.random.seed(seed % (2**32))
     timings = {}
     total = cfg.bridge.m + 2
     t = time.perf_counter()
-    if state.prompt:
-        prompt, source = state.prompt, "user"
+    if request.prompt:
+        prompt, source = request.prompt, "user"
     else:
         emit.progress(0, total, "writing the prompt")
-        prompt, source = priors.prompt.describe(state.view_a, state.view_b), "prompt writer"
+        prompt, source = priors.prompt.describe(view_a, view_b), "prompt writer"
     timings["prompt_s"] = round(time.perf_counter() - t, 3)
     emit.message(f"prompt ({source}): {prompt}")
 
     t = time.perf_counter()
-    layouts, frame_report = manhattan_layouts(to_uint8(state.view_a), to_uint8(state.view_b), state.K_a, state.K_b,
-                                              seed=state.seed)
+    layouts, frame_report = manhattan_layouts(to_uint8(view_a), to_uint8(view_b), K_a, K_b, seed=seed)
     timings["layouts_s"] = round(time.perf_counter() - t, 3)
     if layouts:
         emit.message(f"Manhattan frame in both photos: {len(layouts)} layouts of B")
@@ -42,8 +48,8 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         emit.message(f"{frame_report.get('reason', 'no frame')}: field-of-view layouts")
     emit.progress(1, total, f"generating {len(layouts) or cfg.bridge.m} candidates")
     t = time.perf_counter()
-    made = priors.anchor.generate(state.view_a, state.view_b, prompt, cfg.bridge.m, state.seed,
-                                  K_a=state.K_a, K_b=state.K_b, layouts=layouts or None)
+    made = priors.anchor.generate(view_a, view_b, prompt, cfg.bridge.m, seed, K_a=K_a, K_b=K_b,
+                                  layouts=layouts or None)
     if not made:
         raise RuntimeError("the anchor generator returned no candidates")
     candidates = [c.image for c in made]
@@ -53,7 +59,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
 
     emit.progress(1 + cfg.bridge.m, total, "scoring the candidates")
     t = time.perf_counter()
-    cards = priors.judge.score(state.view_a, state.view_b, candidates, [c.layout for c in made])
+    cards = priors.judge.score(view_a, view_b, candidates, [c.layout for c in made])
     timings["judge_s"] = round(time.perf_counter() - t, 3)
     scores = [c.to_dict() for c in cards]
     best = int(np.argmax([c.total for c in cards]))
@@ -64,18 +70,31 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         "layouts": [c.layout for c in made],
         "frames": frame_report,
         "timings": timings,
-        "seed": state.seed,
+        "seed": seed,
     }
-    return dataclasses.replace(
-        state, prompt=prompt, candidates=candidates, scores=scores, anchor_index=best,
-        layouts=[c.layout for c in made],
-        reports={**state.reports, "bridge": report},
-    )
+    link = Link(prompt=prompt, candidates=candidates, scores=scores, anchor_index=best,
+                layouts=[c.layout for c in made], seed=seed)
+    return link, report
+
+
+def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
+    requests = state.links or [Link(seed=state.seed + l) for l in range(state.n_links)]
+    links, reports = [], []
+    for l, request in enumerate(requests):
+        view_a, view_b = state.link_photos(l)
+        K_a, K_b = state.link_Ks(l)
+        sub = emit.sub(100 * l, 100, 100 * len(requests)) if len(requests) > 1 else emit
+        link, report = bridge_link(view_a, view_b, K_a, K_b, request, priors, cfg, sub)
+        links.append(link)
+        reports.append(report)
+    # link 0's report at the top level, as for a pair; every link's under "links"
+    report = {**reports[0], "links": reports} if len(reports) > 1 else reports[0]
+    return dataclasses.replace(state, links=links, reports={**state.reports, "bridge": report})
 
 
 SPEC = StageSpec(
     name="bridge",
     title="Generative spatial bridging",
     run=run,
-    outputs=("prompt", "candidates", "scores", "anchor_index", "layouts", "reports"),
+    outputs=("links", "reports"),
 )

@@ -1,11 +1,13 @@
 """Stage 2 — robust coarse reconstruction.
 
-Pairwise pointmaps on all six ordered pairs of {view A, anchor, view B}, global
-alignment into one frame, then the coarse scaffold: one Gaussian per pixel of view A,
-then of view B and of the anchor only where the scene does not yet cover them
-(observed views first, so observed content is never represented by generated pixels),
-fitted with the observed views always supervised. A view whose correspondences or
-alignment residual are too poor is a registration failure, reported with its reason.
+Per link of the tour, pairwise pointmaps on all six ordered pairs of {photo l, anchor l,
+photo l + 1}; global alignment of every photo and anchor into one frame (photo 0's);
+then the coarse scaffold: one Gaussian per pixel of photo 0, then of each later photo and
+of the anchors only where the scene does not yet cover them (observed views first, so
+observed content is never represented by generated pixels), fitted with the photos always
+supervised. A view whose correspondences or alignment residual are too poor is a
+registration failure, reported with its reason, per view and per link. With two photos
+this is the paper's stage: {view A, anchor, view B}.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import time
 import numpy as np
 import torch
 
-from ..camera import Camera, rotation_angle_deg, trajectory
+from ..camera import Camera, rotation_angle_deg
 from ..config import Config
 from ..events import Emitter
 from ..geometry.alignment import AlignPair, AlignView, global_align
@@ -28,9 +30,8 @@ from .contract import StageSpec
 from ..render import render
 from ..splats import Gaussians, Provenance
 from ..state import SceneState
+from ..tour import anchor_key, is_photo_key, link_views, photo_index, photo_key, photo_keys, tour_path, view_order
 from .common import drop_hiding_photos, resize_image, scene_size, supervision
-
-VIEWS = ("view_a", "anchor", "view_b")
 
 
 def _scale_K(K: np.ndarray, src: tuple[int, int], dst: tuple[int, int]) -> np.ndarray:
@@ -46,64 +47,77 @@ def _resize_map(arr: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return cv2.resize(arr, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
-def chosen_layout(state: SceneState) -> dict | None:
-    """The layout of the picked anchor, as the bridge stage recorded it (None before layouts)."""
-    if not state.layouts or state.anchor_index is None or state.anchor_index >= len(state.layouts):
-        return None
-    return state.layouts[state.anchor_index]
+def _link_of(view: str) -> int:
+    return int(view.rsplit("_", 1)[1])
 
 
-def _unmeasured_K(view: str, given: np.ndarray | None, layout: dict | None, size: tuple[int, int],
-                  focal_guess: float) -> np.ndarray:
-    """A photo's intrinsics when no pair measured them: given by the user > what the bridge's
-    layout worked with > a guess."""
-    if given is not None:
-        return given
-    if layout is not None and f"K_{view[-1]}" in layout:
-        return np.array(layout[f"K_{view[-1]}"], float)
+def _unmeasured_K(state: SceneState, photo: int, size: tuple[int, int], focal_guess: float) -> np.ndarray:
+    """A photo's intrinsics when no pair measured them: given by the user > what a link's
+    layout worked with (the link that starts at the photo, then the one that ends there) >
+    a guess."""
+    if state.Ks[photo] is not None:
+        return state.Ks[photo]
+    links = state.links or []
+    for link, key in ((photo, "K_a"), (photo - 1, "K_b")):
+        layout = links[link].layout if 0 <= link < len(links) else None
+        if layout is not None and key in layout:
+            return np.array(layout[key], float)
     return default_K(*size, focal_guess)
 
 
-def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, names=VIEWS):
-    """The ordered pairs (six with the anchor) at the working resolution, and the intrinsics used."""
-    imgs = {"view_a": state.view_a, "anchor": state.anchor, "view_b": state.view_b}
-    imgs = {k: imgs[k] for k in names}
+def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, use_anchor: bool = True):
+    """The ordered pairs at the working resolution (per link: the two photos first, then, with
+    the anchor, the five other orders of the three), and the intrinsics used."""
+    n = len(state.photos)
+    imgs = dict(zip(photo_keys(n), state.photos))
+    if use_anchor:
+        imgs.update({anchor_key(l): a for l, a in enumerate(state.anchors())})
     pm = priors.pointmap
-    ab = pm.pair(state.view_a, state.view_b, state.K_a, state.K_b)
+    direct = {}
+    for l in range(n - 1):
+        direct[l] = pm.pair(*state.link_photos(l), *state.link_Ks(l))
     size = {k: (v.shape[1], v.shape[0]) for k, v in imgs.items()}
-    layout = chosen_layout(state)
     K = {}
-    for view, key, given in (("view_a", "K_i", state.K_a), ("view_b", "K_j", state.K_b)):
-        # measured by the pair > given by the user > what the bridge's layout worked with > a guess
+    for i in range(n):
+        # measured by a pair > given by the user > what a link's layout worked with > a guess
         # (a pair that could not measure one reports the guess: the layout's focal is better)
-        if key in ab.info and ab.info.get("intrinsics") != "guess":
-            K[view] = np.array(ab.info[key])
-        else:
-            K[view] = _unmeasured_K(view, given, layout, size[view], focal_guess)
-    if "anchor" in names:  # the anchor's own camera where its layout says, else view A's (same size)
-        K["anchor"] = np.array(layout["K_anchor"], float) if layout is not None and "K_anchor" in layout else \
-            _scale_K(K["view_a"], size["view_a"], size["anchor"])
-    out = {("view_a", "view_b"): ab}
-    todo = [p for p in itertools.permutations(names, 2) if p != ("view_a", "view_b")]
-    for n, (i, j) in enumerate(todo):
-        emit.progress(n + 1, len(todo) + 1, f"pointmaps {i} / {j}")
+        measured = [(direct[l], key) for l, key in ((i, "K_i"), (i - 1, "K_j")) if l in direct]
+        found = next((np.array(pp.info[key]) for pp, key in measured
+                      if key in pp.info and pp.info.get("intrinsics") != "guess"), None)
+        K[photo_key(i)] = found if found is not None else _unmeasured_K(state, i, size[photo_key(i)], focal_guess)
+    out = {}
+    for l in range(n - 1):
+        out[(photo_key(l), photo_key(l + 1))] = direct[l]
+    todo = []
+    for l in range(n - 1):
+        if not use_anchor:  # the photos both ways round
+            todo.append((photo_key(l + 1), photo_key(l)))
+            continue
+        a_key = anchor_key(l)
+        layout = state.links[l].layout
+        # the anchor's own camera where its layout says, else its first photo's (same size)
+        K[a_key] = np.array(layout["K_anchor"], float) if layout is not None and "K_anchor" in layout else \
+            _scale_K(K[photo_key(l)], size[photo_key(l)], size[a_key])
+        todo += [p for p in itertools.permutations(link_views(l), 2) if p != (photo_key(l), photo_key(l + 1))]
+    for k, (i, j) in enumerate(todo):
+        emit.progress(k + 1, len(todo) + 1, f"pointmaps {i} / {j}")
         out[(i, j)] = pm.pair(imgs[i], imgs[j], K[i], K[j])
     return out, K, size
 
 
 def _first_look(state: SceneState, priors, cfg: Config, emit: Emitter) -> None:
-    """View A's pixels at the depth prior's depth, in A's frame (the world's: alignment keeps
-    view A at the origin), before any pair is matched: from view A it looks as the scene will
+    """Photo 0's pixels at the depth prior's depth, in its frame (the world's: alignment keeps
+    photo 0 at the origin), before any pair is matched: from there it looks as the scene will
     (only the depth's scale is the prior's), seconds after the build starts."""
-    h0, w0 = state.view_a.shape[:2]
+    h0, w0 = state.photos[0].shape[:2]
     w, h = scene_size((w0, h0), cfg.inputs.scene_long_side)
-    K = _unmeasured_K("view_a", state.K_a, chosen_layout(state), (w0, h0), cfg.inputs.focal_guess)
+    K = _unmeasured_K(state, 0, (w0, h0), cfg.inputs.focal_guess)
     cam = Camera(_scale_K(K, (w0, h0), (w, h)), np.eye(4), w, h)
-    image = resize_image(state.view_a, (w, h))
+    image = resize_image(state.photos[0], (w, h))
     depth = priors.depth.depth(image, cam.K).float().clamp_min(1e-6)
     g = Gaussians.from_pixels(image, depth, cam, Provenance.observed(0), size=cfg.coarse.photo_splat_size,
                               opacity=cfg.coarse.photo_splat_opacity)
-    emit.preview_gaussians(g, f"first look: view A's {len(g):,} pixels at their depth", camera=cam)
+    emit.preview_gaussians(g, f"first look: the first photo's {len(g):,} pixels at their depth", camera=cam)
 
 
 def _support(pp) -> int:
@@ -116,7 +130,7 @@ def _support(pp) -> int:
     return int(min((pp.conf_i > 0.5).sum(), (pp.conf_j > 0.5).sum()))
 
 
-def _registration(pairs, result, cfg: Config, names=VIEWS) -> dict:
+def _registration(pairs, result, cfg: Config, names: list[str]) -> dict:
     report = {}
     for v_idx, v in enumerate(names):
         best = 0
@@ -186,13 +200,16 @@ def push_behind(g: Gaussians, origin: Camera, cam: Camera, depth: np.ndarray, im
 
 
 def _scaffold(images, cameras, depths, cfg: Config) -> tuple[Gaussians, dict]:
-    """A's pixels, then B's and the anchor's where the scene does not show them yet."""
+    """The first photo's pixels, then each later photo's and each anchor's where the scene
+    does not show them yet."""
     parts: list[Gaussians] = []
     origins: list[str] = []
-    order = [(n, p) for n, p in (("view_a", Provenance.observed(0)), ("view_b", Provenance.observed(1)),
-                                 ("anchor", Provenance.anchor())) if n in images]
-    observed_cams = [cameras["view_a"], cameras["view_b"]]
-    observed_depths = [depths["view_a"], depths["view_b"]]
+    photos = sorted((k for k in images if is_photo_key(k)), key=photo_index)
+    anchors = sorted((k for k in images if not is_photo_key(k)), key=_link_of)
+    order = [(k, Provenance.observed(photo_index(k))) for k in photos] + \
+        [(k, Provenance.anchor()) for k in anchors]
+    observed_cams = [cameras[k] for k in photos]
+    observed_depths = [depths[k] for k in photos]
     stats = {}
     for name, prov in order:
         rgb, cam = images[name], cameras[name]
@@ -210,21 +227,39 @@ def _scaffold(images, cameras, depths, cfg: Config) -> tuple[Gaussians, dict]:
                 g, n_back = push_behind(g, cam, cameras[origin], depths[origin], images[origin])
                 stats[f"{name}_pushed_behind_{origin}"] = n_back
         if not observed and len(g):
-            g, stats["anchor_dropped_occluders"] = drop_hiding_photos(g, observed_cams, observed_depths)
+            g, stats[f"{name}_dropped_occluders"] = drop_hiding_photos(g, observed_cams, observed_depths)
         stats[f"{name}_added"] = len(g)
         parts.append(g)
         origins.append(name)
     return Gaussians.concat(parts), stats
 
 
+def _link_reports(state: SceneState, pairs, cameras, registration: dict, use_anchor: bool) -> list[dict]:
+    """Per link: whether its views registered, the direct pair's verdict and the rotation
+    between its photos."""
+    out = []
+    for l in range(state.n_links):
+        a, b = photo_key(l), photo_key(l + 1)
+        views = list(link_views(l)) if use_anchor else [a, b]
+        info = pairs[(a, b)].info
+        rel = cameras[b].R @ cameras[a].R.T
+        failed = {v: registration[v]["reason"] for v in views if not registration[v]["registered"]}
+        out.append({"link": l, "photos": [a, b], "registered": not failed, "failures": failed,
+                    "direct_pair": {k: info.get(k) for k in ("model", "verified", "inlier_ratio", "trusted", "reason",
+                                                             "intrinsics", "parallax_deg") if k in info},
+                    "rotation_deg": round(rotation_angle_deg(np.eye(3), rel), 3)})
+    return out
+
+
 def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool = True) -> SceneState:
-    """``use_anchor=False`` is the paper's "no anchor" ablation: views A and B alone."""
-    if use_anchor and state.anchor is None:
-        raise RuntimeError("the coarse stage needs an anchor: run the bridge stage first")
-    names = VIEWS if use_anchor else ("view_a", "view_b")
+    """``use_anchor=False`` is the paper's "no anchor" ablation: the photos alone."""
+    if use_anchor and any(a is None for a in state.anchors()):
+        raise RuntimeError("the coarse stage needs an anchor per link: run the bridge stage first")
+    n_photos = len(state.photos)
+    names = view_order(n_photos, with_anchors=use_anchor)
     t0 = time.perf_counter()
     _first_look(state, priors, cfg, emit)
-    pairs, K_work, size_work = _pointmaps(state, priors, emit, cfg.inputs.focal_guess, names)
+    pairs, K_work, size_work = _pointmaps(state, priors, emit, cfg.inputs.focal_guess, use_anchor)
     t_pairs = time.perf_counter() - t0
 
     # alignment at the scene resolution
@@ -239,7 +274,8 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
             _resize_map(pp.conf_i, size[i]), _resize_map(pp.conf_j, size[j]),
         ))
     # focal lengths stay put when known or measured; dense models that imply one refine it
-    free_focal = {"view_a": state.K_a is None, "view_b": state.K_b is None, "anchor": state.K_a is None}
+    # (an anchor's is free when its link's first photo's is)
+    free_focal = {k: state.Ks[photo_index(k) if is_photo_key(k) else _link_of(k)] is None for k in names}
     dense = any(pp.info.get("estimates_focal") for pp in pairs.values())
     views = [AlignView(k, *size[k], K[k], fix_focal=not (dense and free_focal[k])) for k in names]
     sub = emit.sub(6, 4, 10)
@@ -255,31 +291,33 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
     for v in failed:
         emit.message(f"registration failure: {v}: {registration[v]['reason']}")
 
-    sources = {"view_a": state.view_a, "view_b": state.view_b, "anchor": state.anchor}
+    sources = dict(zip(photo_keys(n_photos), state.photos))
+    sources.update({anchor_key(l): a for l, a in enumerate(state.anchors())})
     images = {k: resize_image(sources[k], size[k]) for k in names}
     t2 = time.perf_counter()
     scaffold, scaffold_stats = _scaffold(images, cameras, depths, cfg)
-    emit.preview_gaussians(scaffold, f"coarse scaffold: {len(scaffold):,} splats", camera=cameras["view_a"])
-    # the photos always; the anchor (when used) only where it adds to them
+    first = cameras[photo_key(0)]
+    emit.preview_gaussians(scaffold, f"coarse scaffold: {len(scaffold):,} splats", camera=first)
+    # the photos always; the anchors (when used) only where they add to them
     frames = supervision(dataclasses.replace(state, cameras=cameras, gaussians=scaffold), cfg)
     fit_emit = emit.sub(0, 10, 10)
-    # the path between the views asks to stay covered: fitting only the photos thins and
+    # the path through the photos asks to stay covered: fitting only the photos thins and
     # fades splats until cracks open in every view between them
-    path = trajectory(cameras["view_a"], cameras["view_b"], cfg.expand.n_poses)
+    path = tour_path([cameras[k] for k in photo_keys(n_photos)], cfg.expand.n_poses).cameras
     fitted, fit_report = fit(scaffold, frames, cfg.fit_config(cfg.coarse.fit_steps, seed=state.seed),
                              progress=lambda s, n, loss: fit_emit.progress(s, n, f"fit loss {loss:.4f}"), coverage=path)
-    emit.preview_gaussians(fitted, f"coarse fit: {len(fitted):,} splats", camera=cameras["view_a"])
+    emit.preview_gaussians(fitted, f"coarse fit: {len(fitted):,} splats", camera=first)
     t_fit = time.perf_counter() - t2
 
-    ab_info = pairs[("view_a", "view_b")].info
-    rel = cameras["view_b"].R @ cameras["view_a"].R.T
+    links = _link_reports(state, pairs, cameras, registration, use_anchor)
     report = {
         "registration": registration,
         "failed": bool(failed),
         "failures": {v: registration[v]["reason"] for v in failed},
-        "direct_pair": {k: ab_info.get(k) for k in ("model", "verified", "inlier_ratio", "trusted", "reason",
-                                                      "intrinsics", "parallax_deg") if k in ab_info},
-        "rotation_a_b_deg": round(rotation_angle_deg(np.eye(3), rel), 3),
+        "links": links,
+        # the first link's, as a pair's report has always had them
+        "direct_pair": links[0]["direct_pair"],
+        "rotation_a_b_deg": links[0]["rotation_deg"],
         "pairs": {f"{i}->{j}": {k: pp.info.get(k) for k in ("model", "n_inliers", "residual_px", "parallax_deg",
                                                              "verified", "trusted") if k in pp.info}
                   for (i, j), pp in pairs.items()},

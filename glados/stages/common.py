@@ -8,10 +8,11 @@ import cv2
 import numpy as np
 import torch
 
-from ..camera import Camera, trajectory
+from ..camera import Camera
 from ..optim import Frame
 from ..render import blend_weights, footprint_box, render, visible
 from ..splats import Gaussians, Provenance
+from ..tour import TourPath, anchor_key, photo_keys, tour_path
 
 if TYPE_CHECKING:
     from ..config import Config
@@ -19,7 +20,7 @@ if TYPE_CHECKING:
 
 __all__ = ["scene_size", "resize_image", "occludes_views", "psnr", "seen_by", "prune_visible_in", "unobserved_mask",
            "supervision", "photo_cameras", "photo_depths", "drop_hiding_photos", "not_observed", "made_by",
-           "path_cameras"]
+           "path_cameras", "state_path", "nearest_link"]
 
 
 def scene_size(size: tuple[int, int], long_side: int) -> tuple[int, int]:
@@ -53,8 +54,8 @@ def occludes_views(points: np.ndarray, cameras: list[Camera], depths: list[np.nd
 
 
 def photo_cameras(state: "SceneState") -> list[Camera]:
-    """The cameras of the photos (the ground-truth views), in input order."""
-    return [state.cameras["view_a"], state.cameras["view_b"]]
+    """The cameras of the photos (the ground-truth views), in the tour's order."""
+    return [state.cameras[k] for k in photo_keys(len(state.photos))]
 
 
 def photo_depths(gaussians: Gaussians, cameras: list[Camera], backend=None) -> list[np.ndarray]:
@@ -88,9 +89,29 @@ def made_by(g: Gaussians, *stages: str) -> torch.Tensor:
     return mask
 
 
+def state_path(state: "SceneState", n: int) -> TourPath:
+    """``n`` poses per link through every photo's camera in order (LERP of the centres,
+    SLERP of the rotations), and the link of each."""
+    return tour_path(photo_cameras(state), n)
+
+
+def nearest_link(photos: list[Camera], cam: Camera) -> int:
+    """The link whose stretch of path (between its two photos' centres) passes nearest
+    ``cam``'s centre: the photos a view anywhere in the scene is filled beside."""
+    c = cam.center
+    best, best_d = 0, np.inf
+    for link, (a, b) in enumerate(zip(photos[:-1], photos[1:])):
+        ab = b.center - a.center
+        t = float(np.clip(np.dot(c - a.center, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
+        d = float(np.linalg.norm(c - (a.center + t * ab)))
+        if d < best_d:
+            best, best_d = link, d
+    return best
+
+
 def path_cameras(state: "SceneState", n: int) -> list[Camera]:
-    """``n`` poses from view A to view B (LERP of the centres, SLERP of the rotations)."""
-    return trajectory(state.cameras["view_a"], state.cameras["view_b"], n)
+    """The poses of :func:`state_path`: with two photos, ``n`` poses from the first to the second."""
+    return state_path(state, n).cameras
 
 
 def psnr(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> float:
@@ -146,15 +167,17 @@ def unobserved_mask(gaussians, camera: Camera, threshold: float, backend=None) -
 
 
 def supervision(state: "SceneState", cfg: "Config") -> list[Frame]:
-    """The ground-truth views, and the anchor where it shows what they do not, as
+    """The ground-truth views, and each link's anchor where it shows what they do not, as
     fitting frames at the scene size."""
     frames = []
-    for key, weight in (("view_a", 2.0), ("view_b", 2.0)):
+    for key, photo in zip(photo_keys(len(state.photos)), state.photos):
         cam = state.cameras[key]
-        frames.append(Frame(resize_image(getattr(state, key), (cam.width, cam.height)), cam, weight=weight, name=key))
-    if state.anchor is not None and "anchor" in state.cameras:
-        cam = state.cameras["anchor"]
+        frames.append(Frame(resize_image(photo, (cam.width, cam.height)), cam, weight=2.0, name=key))
+    for link, anchor in enumerate(state.anchors()):
+        key = anchor_key(link)
+        if anchor is None or key not in state.cameras:
+            continue
+        cam = state.cameras[key]
         own = unobserved_mask(state.gaussians, cam, cfg.cover_alpha, cfg.render_backend)
-        frames.append(Frame(resize_image(state.anchor, (cam.width, cam.height)), cam, mask=own, weight=1.0,
-                            name="anchor"))
+        frames.append(Frame(resize_image(anchor, (cam.width, cam.height)), cam, mask=own, weight=1.0, name=key))
     return frames

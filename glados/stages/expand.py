@@ -32,7 +32,7 @@ from ..optim import Frame, fit, scene_extent
 from ..render import render, render_many
 from ..splats import Gaussians, Provenance
 from ..state import SceneState
-from .common import (drop_hiding_photos, made_by, path_cameras, photo_cameras, photo_depths, prune_visible_in,
+from .common import (drop_hiding_photos, made_by, state_path, photo_cameras, photo_depths, prune_visible_in,
                      supervision)
 from .contract import StageSpec
 from .local_fit import fit_in_crop
@@ -97,7 +97,8 @@ def pick_next_view(ratios: np.ndarray, chosen: list[int], skip_ratio: float, nei
 
 def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     ec = cfg.expand
-    poses = path_cameras(state, ec.n_poses)
+    path = state_path(state, ec.n_poses)
+    poses = path.cameras
     probes = [c.scaled(ec.probe_scale) for c in poses]
     gt_frames = supervision(state, cfg)
     observed_cams = photo_cameras(state)
@@ -123,7 +124,8 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         hole = clean_holes(alpha, cfg.cover_alpha, ec.erode)
         colour = out.straight_rgb()
         colour = torch.where(torch.from_numpy(hole)[..., None], torch.zeros_like(colour), colour)
-        painted = priors.inpaint.inpaint(colour, torch.from_numpy(hole), state.prompt or "", seed=state.seed + idx)
+        painted = priors.inpaint.inpaint(colour, torch.from_numpy(hole), state.prompt_of(path.links[idx]),
+                                         seed=state.seed + idx)
         pred = priors.depth.depth(painted, cam.K).numpy()
         known = ~hole & (alpha >= cfg.cover_alpha)
         depth, align = aligned_depth(pred, out.depth.numpy(), known, ec.propagate_iters, behind=True)

@@ -37,10 +37,18 @@ __all__ = ["run", "mcs_views", "rectified_noise", "restore", "restore_unseen", "
 
 
 def mcs_views(state: SceneState, n: int, long_side: int) -> list[Camera]:
-    """N cameras evenly spread along the path, strictly between the input views."""
+    """N cameras per link evenly spread along the tour's path, strictly between its first
+    and last photo."""
     path = path_cameras(state, n + 2)[1:-1]
     w, h = scene_size((path[0].width, path[0].height), long_side)
     return [c.resized(w, h) if (c.width, c.height) != (w, h) else c for c in path]
+
+
+def mcs_prompt(state: SceneState) -> str:
+    """The one prompt the denoiser sees for all views at once: the links' prompts, in order
+    (those repeated once)."""
+    prompts = [state.prompt_of(l) for l in range(state.n_links)]
+    return "; ".join(dict.fromkeys(p for p in prompts if p))
 
 
 def rectified_noise(noisy: torch.Tensor, z_rect: torch.Tensor, eps_pred: torch.Tensor, alpha_bar: float) -> torch.Tensor:
@@ -98,9 +106,10 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     seen_before = seen_by(base, photos, guard, cfg.render_backend) if guard is not None else None
     free = not_observed(base) if seen_before is None else not_observed(base) & ~seen_before
     history = []
+    prompt = mcs_prompt(state)
     for k, t in enumerate(steps):
         emit.progress(k, len(steps), f"MCS step {k + 1}/{len(steps)} (t={t})")
-        x0, eps_pred = den.predict(latents, t, state.prompt or "")
+        x0, eps_pred = den.predict(latents, t, prompt)
         clean = den.decode(x0)
         frames = gt + [Frame(clean[i].float().contiguous(), cam, weight=1.0, name=f"mcs{i}") for i, cam in enumerate(views)]
         start = base if mc.restart else g

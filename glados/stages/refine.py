@@ -26,7 +26,8 @@ from ..geometry.depth import aligned_depth
 from ..render import render
 from ..splats import Gaussians, Provenance
 from ..state import SceneState, UserMask
-from .common import (drop_hiding_photos, made_by, path_cameras, photo_cameras, photo_depths, prune_visible_in,
+from ..tour import is_photo_key
+from .common import (drop_hiding_photos, made_by, nearest_link, state_path, photo_cameras, photo_depths, prune_visible_in,
                      resize_image, seen_by, supervision)
 from .both_conventions import fit_both_conventions
 from .contract import StageSpec
@@ -57,13 +58,13 @@ class Filled:
     gaussians: Gaussians  # the new Gaussians for it
 
 
-def _photo_cells(state: SceneState, size: tuple[int, int]) -> list[torch.Tensor]:
-    return [resize_image(state.view_a, size), resize_image(state.view_b, size)]
+def _photo_cells(state: SceneState, size: tuple[int, int], link: int) -> list[torch.Tensor]:
+    return [resize_image(photo, size) for photo in state.link_photos(link)]
 
 
 def fill_two_views(state: SceneState, priors, cfg: Config, g: Gaussians, cams: list[Camera], holes: list[np.ndarray],
-              strength: float, seed: int, provenance: int) -> list[Filled]:
-    """Grid-inpaint the holes of two views beside the photos, upscale, lift to 3D."""
+              strength: float, seed: int, provenance: int, link: int = 0) -> list[Filled]:
+    """Grid-inpaint the holes of two views beside the photos of their link, upscale, lift to 3D."""
     rc = cfg.refine
     outs = []
     with torch.no_grad():
@@ -74,10 +75,10 @@ def fill_two_views(state: SceneState, priors, cfg: Config, g: Gaussians, cams: l
         colour = out.straight_rgb()
         cells.append(torch.where(torch.from_numpy(hole)[..., None], torch.full_like(colour, 0.5), colour))
         masks.append(torch.from_numpy(hole))
-    photos = _photo_cells(state, size)
+    photos = _photo_cells(state, size, link)
     cells += photos
     masks += [torch.zeros(size[1], size[0], dtype=torch.bool)] * 2
-    filled = priors.grid_inpaint.inpaint_grid(cells, masks, state.prompt or "", strength, seed)
+    filled = priors.grid_inpaint.inpaint_grid(cells, masks, state.prompt_of(link), strength, seed)
     observed_cams = photo_cameras(state)
     observed_depths = photo_depths(g, observed_cams, cfg.render_backend)
     for k, (cam, out, hole) in enumerate(zip(cams, renders, holes)):
@@ -126,7 +127,7 @@ def apply_user_mask(state: SceneState, priors, cfg: Config, g: Gaussians, mask: 
     drop = torch.from_numpy(in_mask & shows) & removable
     g = g.select(~drop)
     filled = fill_two_views(state, priors, cfg, g, [cam, cam], [m, m], cfg.refine.noise_end, seed,
-                       Provenance.generated("user"))
+                            Provenance.generated("user"), link=nearest_link(photo_cameras(state), cam))
     if not filled:
         return g, {"mask": mask.id, "removed": int(drop.sum()), "added": 0}
     new = filled[0].gaussians
@@ -161,7 +162,8 @@ def user_mask_seed(refine_seed: int, index: int) -> int:
 def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     rc = cfg.refine
     t0 = time.perf_counter()
-    path = path_cameras(state, max(rc.n_views, 2) + 2)[1:-1]
+    tour = state_path(state, max(rc.n_views, 2) + 2).interior()
+    path = tour.cameras
     gt = supervision(state, cfg)
     observed_cams = photo_cameras(state)
     g = state.gaussians
@@ -179,7 +181,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         filled: list[Filled] = []
         for k, (i, j) in enumerate(grid_pairs(with_holes)):
             filled += fill_two_views(state, priors, cfg, g, [path[i], path[j]], [holes[i], holes[j]], strength,
-                                state.seed + 101 * c + k, Provenance.generated("refine"))
+                                     state.seed + 101 * c + k, Provenance.generated("refine"), link=tour.links[i])
         new = [f.gaussians for f in filled if len(f.gaussians)]
         if new:
             g = Gaussians.concat([g] + new)
@@ -201,7 +203,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     both = {"steps": 0}
     if rc.both_conventions_steps > 0:
         emit.message(f"fitting the photos in both antialiasing conventions ({rc.both_conventions_steps} steps)")
-        photos = [f for f in gt if f.name in ("view_a", "view_b")]
+        photos = [f for f in gt if is_photo_key(f.name)]
         g, both = fit_both_conventions(g, photos, rc.both_conventions_steps, backend=cfg.render_backend)
         emit.preview_gaussians(g, "both conventions")
     final_holes = float(np.mean([h.mean() for h in _holes(g, path, rc.hole_alpha, cfg.render_backend)]))

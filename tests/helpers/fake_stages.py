@@ -18,37 +18,43 @@ from glados.camera import look_at
 from glados.optim import FitConfig, Frame, fit
 from glados.stages import StageSpec, default_stages
 from glados.splats import Gaussians, Provenance
+from glados.state import Link
 
 
 def _bridge(state, priors, cfg, emit):
-    gen = torch.Generator().manual_seed(state.seed)
-    a, b = state.view_a, state.view_b
-    h, w = a.shape[:2]
-    b_small = torch.nn.functional.interpolate(b.permute(2, 0, 1)[None], size=(h, w), mode="bilinear")[0].permute(1, 2, 0)
-    cands = [(0.5 * a + 0.5 * b_small + 0.1 * torch.rand(h, w, 3, generator=gen)).clamp(0, 1) for _ in range(3)]
-    scores = [{"total": float(c.mean()), "terms": {"mean": float(c.mean())}} for c in cands]
+    links = []
+    for l, request in enumerate(state.links):
+        gen = torch.Generator().manual_seed(request.seed)
+        a, b = state.link_photos(l)
+        h, w = a.shape[:2]
+        b_small = torch.nn.functional.interpolate(b.permute(2, 0, 1)[None], size=(h, w),
+                                                  mode="bilinear")[0].permute(1, 2, 0)
+        cands = [(0.5 * a + 0.5 * b_small + 0.1 * torch.rand(h, w, 3, generator=gen)).clamp(0, 1) for _ in range(3)]
+        scores = [{"total": float(c.mean()), "terms": {"mean": float(c.mean())}} for c in cands]
+        best = int(np.argmax([s["total"] for s in scores]))
+        links.append(Link(prompt=request.prompt or "a test scene", candidates=cands, scores=scores, anchor_index=best,
+                          seed=request.seed))
     emit.progress(3, 3, "candidates")
-    best = int(np.argmax([s["total"] for s in scores]))
-    return dataclasses.replace(state, prompt=state.prompt or "a test scene", candidates=cands, scores=scores,
-                               anchor_index=best)
+    return dataclasses.replace(state, links=links)
 
 
 def _coarse(state, priors, cfg, emit):
     gen = torch.Generator().manual_seed(state.seed)
-    h, w = state.view_a.shape[:2]
-    cam_a = look_at((0, 0, 0), (0, 0, 1), width=w, height=h)
-    cam_b = look_at((0.3, 0, 0), (0.3, 0, 1), width=state.view_b.shape[1], height=state.view_b.shape[0])
+    first = state.photos[0]
+    h, w = first.shape[:2]
+    cams = {f"view_{i}": look_at((0.3 * i, 0, 0), (0.3 * i, 0, 1), width=p.shape[1], height=p.shape[0])
+            for i, p in enumerate(state.photos)}
     depth = 2.0 + 0.1 * torch.rand(h, w, generator=gen)
-    g = Gaussians.from_pixels(state.view_a, depth, cam_a, Provenance.observed(0))
-    anchor = state.anchor
-    g.sh[:, 0, 0] += float(anchor.mean())  # depends on the picked anchor
-    return dataclasses.replace(state, cameras={"view_a": cam_a, "view_b": cam_b}, depths={"view_a": depth.numpy()},
+    g = Gaussians.from_pixels(first, depth, cams["view_0"], Provenance.observed(0))
+    for anchor in state.anchors():
+        g.sh[:, 0, 0] += float(anchor.mean())  # depends on the picked anchors
+    return dataclasses.replace(state, cameras=cams, depths={"view_0": depth.numpy()},
                                gaussians=g, reports={**state.reports, "coarse": {"registered": True}})
 
 
 def _expand(state, priors, cfg, emit):
     slow = float(os.environ.get("GLADOS_TEST_SLOW", "0"))
-    frames = [Frame(state.view_a, state.cameras["view_a"])]
+    frames = [Frame(state.photos[0], state.cameras["view_0"])]
     steps = 12
 
     def progress(step, total, loss):

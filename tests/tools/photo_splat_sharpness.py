@@ -40,7 +40,7 @@ def main(scene: str = "tnt_family", steps: int = 60) -> None:
     cfg.coarse.fit_steps = 0  # the scaffold as built
     specs = [InputSpec(next(folder.glob(f"{k}.*")), np.array(views[k]["K"]) if "K" in views[k] else None)
              for k in ("view_a", "view_b")]
-    session = SessionStore(Path(tempfile.mkdtemp()) / "s").create(*specs, cfg, seed=0)
+    session = SessionStore(Path(tempfile.mkdtemp()) / "s").create(list(specs), cfg, seed=0)
     pipe = Pipeline(session)
     pipe.run_stage("bridge")
     state = pipe.run_stage("coarse")

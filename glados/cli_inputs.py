@@ -1,0 +1,52 @@
+"""What `glados run` and `glados stage` read off the command line: the photos with their
+intrinsics, and the anchor picked per link."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+__all__ = ["input_specs", "anchor_choices"]
+
+
+def input_specs(args: argparse.Namespace) -> list:
+    """The photos with their K: ``--intrinsics`` where given, else EXIF (unless --no-exif)."""
+    from .io.intrinsics import VIEWS, IntrinsicsError, choose_intrinsics, parse_intrinsics
+    from .session import InputSpec
+    from .tour import photo_key
+
+    paths = [Path(p) for p in args.photos]
+    given = parse_intrinsics(args.intrinsics)
+    # (a K given once for every photo names them all)
+    beyond = sorted(k for k in given if int(k[5:]) >= len(paths)) if len(given) < len(VIEWS) else []
+    if beyond:
+        raise IntrinsicsError(f"--intrinsics names {', '.join(beyond)} but the tour has {len(paths)} photos "
+                              f"(view_0 to view_{len(paths) - 1})")
+    chosen = choose_intrinsics(paths, given, use_exif=not args.no_exif)
+    if not args.quiet:
+        for key, (K, source) in zip([photo_key(i) for i in range(len(paths))], chosen):
+            if K is not None:
+                print(f"[inputs] {key}: intrinsics from {source} (fx {K[0, 0]:.1f}, fy {K[1, 1]:.1f}, "
+                      f"cx {K[0, 2]:.1f}, cy {K[1, 2]:.1f} px of the photo)", file=sys.stderr, flush=True)
+    return [InputSpec(p, K, source) for p, (K, source) in zip(paths, chosen)]
+
+
+def anchor_choices(values: list[str] | None, link: int | None, n_links: int) -> dict[int, int]:
+    """``--anchor K`` (for ``--link``, default 0) or ``--anchor L:K`` (link L), repeatable ->
+    {link: candidate}. Raises SessionError naming the problem."""
+    from .session import SessionError
+
+    out: dict[int, int] = {}
+    for text in values or []:
+        parts = str(text).split(":")
+        try:
+            l, k = (int(parts[0]), int(parts[1])) if len(parts) == 2 else (link or 0, int(parts[0]))
+        except (ValueError, IndexError):
+            raise SessionError(f"--anchor {text!r}: give a candidate K, or LINK:K") from None
+        if len(parts) > 2 or not 0 <= l < n_links:
+            raise SessionError(f"--anchor {text!r}: links are 0 to {n_links - 1} (link l joins photos l and l + 1)")
+        if l in out:
+            raise SessionError(f"--anchor: link {l} given more than once")
+        out[l] = k
+    return out
