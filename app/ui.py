@@ -82,10 +82,10 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         cands = workflow.candidates(sid)
         push(sid, request)
         # a running build's bars come from following it (follow_build); the rest as the manifest says
-        bars = gr.skip() if workflow.building(sid) else bars(workflow.stage_fractions(sid))
+        shown = gr.skip() if workflow.building(sid) else bars(workflow.stage_fractions(sid))
         return (sid, html, status_of(workflow, sid), photos[0], photos[-1], cands["prompt"] if cands else "",
                 gallery_items(cands) if cands else [], score_table(cands) if cands else "", gr.Dropdown(choices=choices),
-                bars, gr.Dropdown(choices=link_choices(len(photos)), value=0),
+                shown, gr.Dropdown(choices=link_choices(len(photos)), value=0),
                 tour_items(photos) if len(photos) > 2 else gr.skip())
 
     def _started(session, recent: list):

@@ -31,6 +31,10 @@ def layouts_of(cands: dict) -> list[dict | None]:
 
 
 def score_table(cands: dict) -> str:
+    if cands.get("overlap"):
+        o = cands["overlap"]
+        return (f"These two photos overlap ({o.get('verified')} verified matches): they are placed by their own "
+                "geometry and need no anchor.")
     lines = ["| # | score | support | consistency | seam | colour | texture | matches A / B | layout |",
              "|---|---|---|---|---|---|---|---|---|"]
     for i, (s, lay) in enumerate(zip(cands["scores"], layouts_of(cands))):

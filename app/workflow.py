@@ -157,6 +157,9 @@ class Workflow:
             raise SessionError(f"link must be an index from 0 to {len(links) - 1}")
         out = links[link]
         chosen = s.link_choice(link, "anchor")
+        if out.overlap is not None:  # the photos overlap: no candidates, nothing to pick
+            return {"link": link, "images": [], "scores": [], "judge_pick": None, "anchor": None,
+                    "prompt": s.link_choice(link, "prompt") or out.prompt, "layouts": None, "overlap": out.overlap}
         return {
             "link": link,
             "images": [to_uint8(c) for c in out.candidates],

@@ -42,6 +42,8 @@ class InputConfig:
 @dataclass
 class BridgeConfig:
     m: int = setting(3, "anchor candidates generated (M)")
+    overlap_links: bool = setting(True, "two photos that share verified matches are tied by their measured "
+                                        "geometry alone: no anchor candidates for them")
 
 
 @dataclass

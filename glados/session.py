@@ -254,6 +254,9 @@ class Session:
             if self.status("bridge") != StageStatus.DONE:
                 raise SessionError("pick an anchor after the bridge stage has produced candidates")
             n = candidates_per_link(self.stage("bridge")["outputs"])[link]
+            if n == 0:
+                raise SessionError(f"photos {link + 1} and {link + 2} overlap: their link is their own geometry, "
+                                   "with no anchor to pick")
             if not isinstance(value, int) or not 0 <= value < n:
                 raise SessionError(f"anchor must be an index from 0 to {n - 1}")
         choices = self.choices["links"][link]

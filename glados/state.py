@@ -40,10 +40,12 @@ class Link:
     anchor_index: int | None = None
     layouts: list[dict] | None = None            # per candidate: where it places B, its anchor's camera
     seed: int = 0                                # the seed its candidates were drawn with
+    # the photos overlap (verified matches): the link is their measured geometry, without anchor
+    overlap: dict | None = None
 
     @property
     def anchor(self) -> torch.Tensor | None:
-        if self.candidates is None or self.anchor_index is None:
+        if not self.candidates or self.anchor_index is None:
             return None
         return self.candidates[self.anchor_index]
 
@@ -88,7 +90,8 @@ class SceneState:
         return self.Ks[link], self.Ks[link + 1]
 
     def anchors(self) -> list[torch.Tensor | None]:
-        """Each link's picked anchor (None before the bridge stage)."""
+        """Each link's picked anchor (None before the bridge stage, and for a link whose photos
+        overlap)."""
         return [ln.anchor for ln in self.links] if self.links else [None] * self.n_links
 
     def prompt_of(self, link: int) -> str:

@@ -41,12 +41,13 @@ def link_views(link: int) -> tuple[str, str, str]:
     return photo_key(link), anchor_key(link), photo_key(link + 1)
 
 
-def view_order(n_photos: int, with_anchors: bool = True) -> list[str]:
+def view_order(n_photos: int, with_anchors: bool | list[bool] = True) -> list[str]:
     """Photos and anchors along the tour: view_0, anchor_0, view_1, anchor_1, ... (view_0
-    first: the world frame is its camera's)."""
+    first: the world frame is its camera's); ``with_anchors`` per link, or for all."""
+    has = with_anchors if isinstance(with_anchors, list) else [with_anchors] * (n_photos - 1)
     names = [photo_key(0)]
     for link in range(n_photos - 1):
-        names += [anchor_key(link), photo_key(link + 1)] if with_anchors else [photo_key(link + 1)]
+        names += ([anchor_key(link)] if has[link] else []) + [photo_key(link + 1)]
     return names
 
 

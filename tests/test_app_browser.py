@@ -403,7 +403,7 @@ def test_a_three_photo_tour_in_a_browser(browser, shared_app, tmp_path):
         thumbs.first.wait_for(timeout=240_000)
         page.locator("#status").filter(has_text="bridge: done").wait_for(timeout=60_000)
         # the second link's candidates, and one of them picked
-        page.locator("#link").click()
+        page.locator("#link input").click()
         page.get_by_role("option", name="photo 2 → photo 3").click()
         page.locator("#status").filter(has_text="bridge: done").wait_for()
         page.wait_for_timeout(1500)

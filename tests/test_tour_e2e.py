@@ -75,6 +75,7 @@ def test_a_four_photo_tour_completes_with_every_photo_kept(tmp_path):
     for (name, rgb), key, photo in zip(views, session.photo_keys, state.photos):
         cam = state.cameras[key]
         scores.append(M.psnr(rgb, resize_image(photo, (cam.width, cam.height))))
+    print("PSNR of each photo from the export:", " / ".join(f"{v:.2f}" for v in scores))
     assert min(scores) >= 35.0, scores
 
     # the coarse stage put each photo where it was (relative to the one before)
@@ -84,3 +85,44 @@ def test_a_four_photo_tour_completes_with_every_photo_kept(tmp_path):
     cams = json.loads((out / "cameras.json").read_text())
     assert [c["img_name"] for c in cams[:4]] == [p.name for p in photos]
     assert torch.isfinite(state.gaussians.means).all()
+
+
+@pytest.mark.slow
+def test_photos_that_overlap_are_linked_by_their_own_geometry(tmp_path):
+    """Three rendered views of one room, 10-20 degrees apart: each link's photos share
+    hundreds of verified matches, so the bridge makes no anchor for them and the coarse stage
+    places them by their measured geometry alone."""
+    from glados.render import render as render_scene
+    from glados.session import SessionError
+
+    from helpers.synthetic_scene import textured_room, three_cameras
+
+    WORKING_256 = ["inputs.working_long_side=256"]  # the photos as they are: 128 px is too few for the geometry
+
+    scene, cams = textured_room(), three_cameras(width=256, height=192)
+    photos = []
+    for i, cam in enumerate(cams):
+        with torch.no_grad():
+            rgb = render_scene(scene, cam).rgb.clamp(0, 1).numpy()
+        save_png(tmp_path / f"v{i}.png", (255 * rgb).round().astype(np.uint8))
+        photos.append(InputSpec(tmp_path / f"v{i}.png", cam.K))
+    session = SessionStore(tmp_path / "s").create(photos, load_config("test", overrides=WORKING_256), seed=0)
+    pipe = Pipeline(session)
+    links = pipe.run_stage("bridge").links
+    assert all(ln.overlap is not None and ln.overlap["verified"] >= 80 and not ln.candidates for ln in links), \
+        [ln.overlap for ln in links]
+    with session.locked(), pytest.raises(SessionError, match="photos 1 and 2 overlap"):
+        session.set_choice("anchor", 0, link=0)
+    state = pipe.run_stage("coarse")
+    rep = state.reports["coarse"]
+    assert not rep["failed"], rep["failures"]
+    assert set(state.cameras) == {"view_0", "view_1", "view_2"}  # no anchor cameras
+    assert [ln["anchor"] for ln in rep["links"]] == [False, False]
+    for l in range(2):
+        truth_a, truth_b = cams[l].world_to_cam, cams[l + 1].world_to_cam
+        got_a, got_b = state.cameras[f"view_{l}"], state.cameras[f"view_{l + 1}"]
+        assert M.rotation_error_deg(got_a.world_to_cam, got_b.world_to_cam, truth_a, truth_b) < 2.0
+    # and with the setting off, every link is bridged by anchors as before
+    cfg = load_config("test", overrides=[*WORKING_256, "bridge.overlap_links=false"])
+    other = SessionStore(tmp_path / "s2").create(photos, cfg, seed=0)
+    assert all(ln.candidates and ln.overlap is None for ln in Pipeline(other).run_stage("bridge").links)

@@ -131,8 +131,8 @@ def contact_sheet(state, path_cams, out: Path, n: int = 6) -> Path:
     tiles = []
     h = cams["view_0"].height
     order = [state.photos[0]]
-    for link, anchor in enumerate(state.anchors()):
-        order += [anchor, state.photos[link + 1]]
+    for link, anchor in enumerate(state.anchors()):  # (a link whose photos overlap has no anchor)
+        order += ([anchor] if anchor is not None else []) + [state.photos[link + 1]]
     for img in order:
         t = img if img.shape[0] == h else resize_image(img, (round(img.shape[1] * h / img.shape[0]), h))
         tiles.append(to_uint8(t))

@@ -73,7 +73,7 @@ def _write_links(folder: Path, name: str, links) -> dict:
         files += names
         records.append({"prompt": link.prompt, "candidates": names if link.candidates is not None else None,
                         "scores": link.scores, "anchor_index": link.anchor_index, "layouts": link.layouts,
-                        "seed": link.seed})
+                        "seed": link.seed, "overlap": link.overlap})
     atomic_write_text(folder / f"{name}.json", json.dumps(records, indent=2))
     return {"kind": "links", "files": [f"{name}.json"] + files,
             "candidates_per_link": [len(link.candidates or []) for link in links]}
@@ -86,7 +86,7 @@ def _read_links(folder: Path, entry: dict):
     for r in json.loads((folder / entry["files"][0]).read_text()):
         cands = None if r["candidates"] is None else [from_uint8(read_png(folder / f)) for f in r["candidates"]]
         out.append(Link(prompt=r["prompt"], candidates=cands, scores=r["scores"], anchor_index=r["anchor_index"],
-                        layouts=r["layouts"], seed=int(r.get("seed", 0))))
+                        layouts=r["layouts"], seed=int(r.get("seed", 0)), overlap=r.get("overlap")))
     return out
 
 

@@ -77,6 +77,14 @@ def bridge_link(view_a, view_b, K_a, K_b, request: Link, priors, cfg: Config, em
     return link, report
 
 
+def overlap_of(view_a, view_b, K_a, K_b, priors) -> dict | None:
+    """The two photos' verified geometry when they overlap (a trusted pair), else None."""
+    info = priors.pointmap.pair(view_a, view_b, K_a, K_b).info
+    if not info.get("trusted") or info.get("model", "none") == "none":
+        return None
+    return {k: info.get(k) for k in ("model", "verified", "inlier_ratio", "parallax_deg") if k in info}
+
+
 def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     requests = state.links or [Link(seed=state.seed + l) for l in range(state.n_links)]
     links, reports = [], []
@@ -84,6 +92,14 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         view_a, view_b = state.link_photos(l)
         K_a, K_b = state.link_Ks(l)
         sub = emit.sub(100 * l, 100, 100 * len(requests)) if len(requests) > 1 else emit
+        overlap = overlap_of(view_a, view_b, K_a, K_b, priors) if cfg.bridge.overlap_links else None
+        if overlap is not None:  # an anchor would only repeat what the photos show, less exactly
+            sub.message(f"photos {l + 1} and {l + 2} overlap ({overlap.get('verified')} verified matches, "
+                        f"{overlap.get('model')}): linked by their own geometry, no anchor")
+            links.append(Link(prompt=request.prompt, candidates=[], scores=[], anchor_index=None, layouts=[],
+                              seed=request.seed, overlap=overlap))
+            reports.append({"overlap": overlap, "seed": request.seed})
+            continue
         link, report = bridge_link(view_a, view_b, K_a, K_b, request, priors, cfg, sub)
         links.append(link)
         reports.append(report)

@@ -67,11 +67,12 @@ def _unmeasured_K(state: SceneState, photo: int, size: tuple[int, int], focal_gu
 
 def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, use_anchor: bool = True):
     """The ordered pairs at the working resolution (per link: the two photos first, then, with
-    the anchor, the five other orders of the three), and the intrinsics used."""
+    the anchor, the five other orders of the three; a link without one, the photos both ways
+    round), and the intrinsics used."""
     n = len(state.photos)
     imgs = dict(zip(photo_keys(n), state.photos))
-    if use_anchor:
-        imgs.update({anchor_key(l): a for l, a in enumerate(state.anchors())})
+    anchored = _anchored(state, use_anchor)
+    imgs.update({anchor_key(l): a for l, a in enumerate(state.anchors()) if anchored[l]})
     pm = priors.pointmap
     direct = {}
     for l in range(n - 1):
@@ -90,7 +91,7 @@ def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, use
         out[(photo_key(l), photo_key(l + 1))] = direct[l]
     todo = []
     for l in range(n - 1):
-        if not use_anchor:  # the photos both ways round
+        if not anchored[l]:  # the photos both ways round
             todo.append((photo_key(l + 1), photo_key(l)))
             continue
         a_key = anchor_key(l)
@@ -103,6 +104,11 @@ def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, use
         emit.progress(k + 1, len(todo) + 1, f"pointmaps {i} / {j}")
         out[(i, j)] = pm.pair(imgs[i], imgs[j], K[i], K[j])
     return out, K, size
+
+
+def _anchored(state: SceneState, use_anchor: bool) -> list[bool]:
+    """Per link: whether its anchor takes part (a link whose photos overlap has none)."""
+    return [use_anchor and a is not None for a in state.anchors()]
 
 
 def _first_look(state: SceneState, priors, cfg: Config, emit: Emitter) -> None:
@@ -234,17 +240,18 @@ def _scaffold(images, cameras, depths, cfg: Config) -> tuple[Gaussians, dict]:
     return Gaussians.concat(parts), stats
 
 
-def _link_reports(state: SceneState, pairs, cameras, registration: dict, use_anchor: bool) -> list[dict]:
+def _link_reports(state: SceneState, pairs, cameras, registration: dict, anchored: list[bool]) -> list[dict]:
     """Per link: whether its views registered, the direct pair's verdict and the rotation
     between its photos."""
     out = []
     for l in range(state.n_links):
         a, b = photo_key(l), photo_key(l + 1)
-        views = list(link_views(l)) if use_anchor else [a, b]
+        views = list(link_views(l)) if anchored[l] else [a, b]
         info = pairs[(a, b)].info
         rel = cameras[b].R @ cameras[a].R.T
         failed = {v: registration[v]["reason"] for v in views if not registration[v]["registered"]}
-        out.append({"link": l, "photos": [a, b], "registered": not failed, "failures": failed,
+        out.append({"link": l, "photos": [a, b], "anchor": anchored[l], "registered": not failed,
+                    "failures": failed,
                     "direct_pair": {k: info.get(k) for k in ("model", "verified", "inlier_ratio", "trusted", "reason",
                                                              "intrinsics", "parallax_deg") if k in info},
                     "rotation_deg": round(rotation_angle_deg(np.eye(3), rel), 3)})
@@ -253,10 +260,15 @@ def _link_reports(state: SceneState, pairs, cameras, registration: dict, use_anc
 
 def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool = True) -> SceneState:
     """``use_anchor=False`` is the paper's "no anchor" ablation: the photos alone."""
-    if use_anchor and any(a is None for a in state.anchors()):
-        raise RuntimeError("the coarse stage needs an anchor per link: run the bridge stage first")
+    if use_anchor and state.links is None:
+        raise RuntimeError("the coarse stage needs the bridge stage's links: run the bridge stage first")
+    missing = [l for l, (ln, a) in enumerate(zip(state.links or [], state.anchors()))
+               if a is None and ln.overlap is None]
+    if use_anchor and missing:
+        raise RuntimeError(f"the coarse stage needs an anchor for link {missing[0]}: run the bridge stage first")
     n_photos = len(state.photos)
-    names = view_order(n_photos, with_anchors=use_anchor)
+    anchored = _anchored(state, use_anchor)
+    names = view_order(n_photos, with_anchors=anchored)
     t0 = time.perf_counter()
     _first_look(state, priors, cfg, emit)
     pairs, K_work, size_work = _pointmaps(state, priors, emit, cfg.inputs.focal_guess, use_anchor)
@@ -309,7 +321,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
     emit.preview_gaussians(fitted, f"coarse fit: {len(fitted):,} splats", camera=first)
     t_fit = time.perf_counter() - t2
 
-    links = _link_reports(state, pairs, cameras, registration, use_anchor)
+    links = _link_reports(state, pairs, cameras, registration, anchored)
     report = {
         "registration": registration,
         "failed": bool(failed),
