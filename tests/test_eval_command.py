@@ -118,7 +118,10 @@ def test_eval_of_a_tour_reports_every_photo_and_every_link(tmp_path, capsys):
     _write_scene(tmp_path / "scenes" / "room")
     report = tmp_path / "tour.md"
     code = main(["--sessions", str(tmp_path / "sessions"), "eval", str(tmp_path / "scenes"), "-o", str(report),
-                 "--preset", "test", "--no-video", "--tour", "view_a,mid_1,view_b"])
+                 "--preset", "test", "--no-video", "--tour", "view_a,mid_1,view_b",
+                 # anchors on every link, as the pair's test has: what is tested is the tour's report (at the
+                 # test preset's 128 px the overlapping photos alone land 11 degrees off: a pair too weak there)
+                 "--set", "bridge.overlap_links=false"])
     assert code == 0, capsys.readouterr().err
     scene = json.loads(report.with_suffix(".json").read_text())["scenes"][0]
     assert scene["photos"] == 3 and scene["scene"] == "room (3-photo tour)"

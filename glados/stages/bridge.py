@@ -17,6 +17,7 @@ import torch
 from ..config import Config
 from ..events import Emitter
 from ..geometry.bridge_layout import manhattan_layouts
+from ..geometry.matching import match, sift, verify
 from ..io.pixels import to_uint8
 from .contract import StageSpec
 from ..state import Link, SceneState
@@ -77,12 +78,18 @@ def bridge_link(view_a, view_b, K_a, K_b, request: Link, priors, cfg: Config, em
     return link, report
 
 
-def overlap_of(view_a, view_b, K_a, K_b, priors) -> dict | None:
-    """The two photos' verified geometry when they overlap (a trusted pair), else None."""
-    info = priors.pointmap.pair(view_a, view_b, K_a, K_b).info
-    if not info.get("trusted") or info.get("model", "none") == "none":
+def overlap_of(view_a, view_b, min_matches: int, min_inliers: float) -> dict | None:
+    """The two photos' verified matches when they overlap widely (at least ``min_matches``
+    verified, ``min_inliers`` of all matches), else None: a weaker pair places them less
+    surely than an anchor's views do. Matched here, apart from the pointmap prior: its caches
+    keep each view's depth in the units of the first pair that made it, and that first pair
+    must stay the coarse stage's own."""
+    pi, pj = match(sift(to_uint8(view_a)), sift(to_uint8(view_b)), ratio=0.8, mutual=True)
+    m = verify(pi, pj)
+    ratio = m.n_inliers / max(len(pi), 1)
+    if m.n_inliers < min_matches or ratio < min_inliers:
         return None
-    return {k: info.get(k) for k in ("model", "verified", "inlier_ratio", "parallax_deg") if k in info}
+    return {"verified": int(m.n_inliers), "inlier_ratio": round(float(ratio), 3), "matches": int(len(pi))}
 
 
 def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
@@ -92,10 +99,11 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         view_a, view_b = state.link_photos(l)
         K_a, K_b = state.link_Ks(l)
         sub = emit.sub(100 * l, 100, 100 * len(requests)) if len(requests) > 1 else emit
-        overlap = overlap_of(view_a, view_b, K_a, K_b, priors) if cfg.bridge.overlap_links else None
+        overlap = overlap_of(view_a, view_b, cfg.prior_settings.pointmap.pair_min_matches,
+                             cfg.bridge.overlap_min_inliers) if cfg.bridge.overlap_links else None
         if overlap is not None:  # an anchor would only repeat what the photos show, less exactly
             sub.message(f"photos {l + 1} and {l + 2} overlap ({overlap.get('verified')} verified matches, "
-                        f"{overlap.get('model')}): linked by their own geometry, no anchor")
+                        f"{100 * overlap.get('inlier_ratio', 0):.0f} %): linked by their own geometry, no anchor")
             links.append(Link(prompt=request.prompt, candidates=[], scores=[], anchor_index=None, layouts=[],
                               seed=request.seed, overlap=overlap))
             reports.append({"overlap": overlap, "seed": request.seed})
