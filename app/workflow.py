@@ -132,7 +132,8 @@ class Workflow:
         pipe = self.pipeline(s)
         with s.locked():
             if prompt is not None and prompt.strip() and s.status("bridge") == StageStatus.DONE:
-                links = pipe.final_state().links or []
+                # the prompt the bridge used (the user's when one was set): only its output, not the scene
+                links = s.read_output("bridge", "links") or []
                 current = links[link].prompt if link < len(links) else None
                 if prompt.strip() != (current or "").strip():
                     s.set_choice("prompt", prompt.strip(), link=link)

@@ -164,3 +164,15 @@ def test_a_session_over_its_size_bound_takes_no_more_writes_and_says_why(tmp_pat
             attempt()
     assert json.loads((s.path / "manifest.json").read_text()) == before  # nothing was recorded
     assert Workflow(store, preset="test").export(s.id)["ply"].is_file()  # no bound: as before
+
+
+def test_an_edited_prompt_becomes_the_links_choice_and_an_unchanged_one_does_not(tmp_path):
+    store = SessionStore(tmp_path / "sessions")
+    wf = Workflow(store, preset="test")
+    s = wf.create(*write_pair(tmp_path, 96, 64, seed=5))
+    first = wf.generate(s.id)
+    wf.generate(s.id, prompt=first["prompt"])  # the prompt the bridge wrote, sent back as it was
+    assert wf.open(s.id).link_choice(0, "prompt") is None
+    wf.generate(s.id, prompt="a narrow hallway")
+    assert wf.open(s.id).link_choice(0, "prompt") == "a narrow hallway"
+    assert wf.candidates(s.id)["prompt"] == "a narrow hallway"

@@ -145,8 +145,10 @@ def verify(pts_a: np.ndarray, pts_b: np.ndarray, threshold: float = 2.0) -> Matc
 
 
 def verified_matches(image_a, image_b, *, features_a: Features | None = None, features_b: Features | None = None,
-                     threshold: float = 2.0) -> Matches:
+                     threshold: float = 2.0, mutual: bool = False) -> Matches:
+    """The ratio-test matches of two images (``pts_a``, all of them) and which of them one
+    geometric model verifies; ``mutual``: each match also the other image's best."""
     fa = features_a or sift(image_a)
     fb = features_b or sift(image_b)
-    pa, pb = match(fa, fb)
+    pa, pb = match(fa, fb, mutual=mutual)
     return verify(pa, pb, threshold)

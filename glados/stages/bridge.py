@@ -17,7 +17,7 @@ import torch
 from ..config import Config
 from ..events import Emitter
 from ..geometry.bridge_layout import manhattan_layouts
-from ..geometry.matching import match, sift, verify
+from ..geometry.matching import verified_matches
 from ..io.pixels import to_uint8
 from .contract import StageSpec
 from ..state import Link, SceneState
@@ -84,12 +84,11 @@ def overlap_of(view_a, view_b, min_matches: int, min_inliers: float) -> dict | N
     surely than an anchor's views do. Matched here, apart from the pointmap prior: its caches
     keep each view's depth in the units of the first pair that made it, and that first pair
     must stay the coarse stage's own."""
-    pi, pj = match(sift(to_uint8(view_a)), sift(to_uint8(view_b)), ratio=0.8, mutual=True)
-    m = verify(pi, pj)
-    ratio = m.n_inliers / max(len(pi), 1)
+    m = verified_matches(to_uint8(view_a), to_uint8(view_b), mutual=True)  # as the pointmap prior's first try
+    ratio = m.n_inliers / max(len(m.pts_a), 1)
     if m.n_inliers < min_matches or ratio < min_inliers:
         return None
-    return {"verified": int(m.n_inliers), "inlier_ratio": round(float(ratio), 3), "matches": int(len(pi))}
+    return {"verified": int(m.n_inliers), "inlier_ratio": round(float(ratio), 3), "matches": int(len(m.pts_a))}
 
 
 def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:

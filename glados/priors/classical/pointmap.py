@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from ...geometry.depth import align_scale_shift, densify_edge_aware, resize_depth
-from ...geometry.matching import Features, match, sift, verify
+from ...geometry.matching import Features, sift, verified_matches
 from ...io.pixels import to_uint8
 from ...geometry.panorama import default_K
 from ...geometry.two_view import TwoView, estimate_shared_focal, pixel_rays, rays, relative_geometry
@@ -75,12 +75,10 @@ class ClassicalPointmaps(PointmapModel):
         return self._features[(key, kind)]
 
     def _try(self, a, b, ki, kj, kind: str):
-        fi, fj = self._feat(a, ki, kind), self._feat(b, kj, kind)
-        pi, pj = match(fi, fj, ratio=0.8, mutual=True)
-        m = verify(pi, pj)
-        ratio = m.n_inliers / max(len(pi), 1)
+        m = verified_matches(a, b, features_a=self._feat(a, ki, kind), features_b=self._feat(b, kj, kind), mutual=True)
+        ratio = m.n_inliers / max(len(m.pts_a), 1)
         trusted = m.n_inliers >= self.min_matches and ratio >= self.min_inlier_ratio
-        return m, len(pi), ratio, trusted
+        return m, len(m.pts_a), ratio, trusted
 
     def matches(self, image_i, image_j) -> tuple[np.ndarray, np.ndarray, dict]:
         """Verified matches of a pair and why they are (not) trusted. Plain SIFT first
