@@ -149,3 +149,30 @@ def test_brute_force_matching_finds_the_neighbours_opencv_finds():
     pa, pb = match(fa, fb, ratio=0.8, mutual=True)
     want = [(m.queryIdx, m.trainIdx) for m, n in knn if m.distance < 0.8 * n.distance and back[m.trainIdx] == m.queryIdx]
     assert 1000 < len(pa) == len(want) and np.array_equal(pb, fb.points[[j for _, j in want]])
+
+
+def test_matches_do_not_depend_on_what_ran_before(monkeypatch):
+    # FLANN's randomised trees draw from OpenCV's per-thread RNG: the same two photos
+    # matched after other draws (an earlier pair, an earlier visitor) must match the same
+    from glados.geometry import matching
+
+    rng = np.random.default_rng(9)
+    n = 5200  # enough features for the KD-tree forest (affine SIFT gives tens of thousands)
+    desc_a = rng.random((n, 128), np.float32)
+    desc_b = desc_a[rng.permutation(n)] + rng.normal(0, 0.12, (n, 128)).astype(np.float32)
+    fa = matching.Features(rng.uniform(0, 500, (n, 2)), desc_a, (512, 384))
+    fb = matching.Features(rng.uniform(0, 500, (n, 2)), desc_b, (512, 384))
+
+    def matched_after_other_draws() -> list[np.ndarray]:
+        out = []
+        for burn in (0, 3, 40):
+            if burn:
+                cv2.randu(np.zeros((burn, 1), np.float32), 0, 1)
+            out.append(matching.match(fa, fb, mutual=True)[0])
+        return out
+
+    runs = matched_after_other_draws()
+    assert len(runs[0]) > 100 and all(np.array_equal(r, runs[0]) for r in runs[1:])
+    monkeypatch.setattr(matching, "same_draws", lambda: None)  # the test can tell the two apart
+    unseeded = matched_after_other_draws()
+    assert any(not np.array_equal(r, unseeded[0]) for r in unseeded[1:])

@@ -99,3 +99,33 @@ def test_the_bridge_and_the_coarse_stage_describe_each_photo_once(monkeypatch):
     own = pm.ClassicalPointmaps()
     borrowed = build_priors(preset("test"), overrides={"pointmap": own}).anchor.pointmaps
     assert borrowed is not own and borrowed._features is not own._features
+
+
+def _bundled_tour(long_side: int = 512):
+    from glados.eval.bench_pipeline import default_tour
+    from glados.io.images import load_image, resize_long_side
+
+    return [resize_long_side(load_image(p).rgb, long_side) for p in default_tour(3)]
+
+
+def test_a_pair_answers_the_same_whatever_scene_the_prior_saw_before():
+    # the classical prior keeps each view's depth in the units of the first pair that made it
+    # (within one scene every pair then agrees on its shape); a photo shared with an earlier
+    # scene (the middle photo of a tour, a booth's example) must not carry that scene's depth
+    from glados.geometry.panorama import default_K
+    from glados.priors.classical.pointmap import ClassicalPointmaps
+
+    a, mid, b = _bundled_tour()
+    K = default_K(a.shape[1], a.shape[0], 0.8)  # one camera, as the coarse stage asks its pairs
+    first = ClassicalPointmaps()
+    fresh = first.pair(mid, b, K, K)
+    assert fresh.info["model"] == "essential"  # a pair with a baseline: its depths are cached
+
+    seen_before = ClassicalPointmaps().sharing_features_of(first)  # (ASIFT once: the test's time)
+    seen_before.pair(a, mid, K, K)              # another scene made mid's depth first
+    stale = seen_before.pair(mid, b, K, K)
+    assert not np.array_equal(stale.pts_j, fresh.pts_j) or not np.array_equal(stale.pts_i, fresh.pts_i)
+    seen_before.new_scene()
+    again = seen_before.pair(mid, b, K, K)
+    for name in ("pts_i", "pts_j", "conf_i", "conf_j"):
+        assert np.array_equal(getattr(again, name), getattr(fresh, name)), name

@@ -14,7 +14,7 @@ import torch
 
 from ..io.pixels import to_uint8
 
-__all__ = ["Features", "Matches", "sift", "match", "nearest_two", "verify", "verified_matches", "to_gray"]
+__all__ = ["Features", "Matches", "sift", "match", "nearest_two", "same_draws", "verify", "verified_matches", "to_gray"]
 
 
 def to_gray(image: torch.Tensor | np.ndarray) -> np.ndarray:
@@ -104,6 +104,7 @@ def match(fa: Features, fb: Features, ratio: float = 0.8, mutual: bool = False) 
 
 
 def _match_flann(fa: Features, fb: Features, ratio: float, mutual: bool) -> tuple[np.ndarray, np.ndarray]:
+    same_draws()  # the forest's trees are random
     flann = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 64})
     ab = flann.knnMatch(fa.descriptors, fb.descriptors, k=2)
     back = {m.queryIdx: m.trainIdx for m in flann.match(fb.descriptors, fa.descriptors)} if mutual else {}
@@ -118,6 +119,15 @@ def _match_flann(fa: Features, fb: Features, ratio: float, mutual: bool) -> tupl
     return fa.points[ia], fb.points[ib]
 
 
+def same_draws() -> None:
+    """Reset the calling thread's OpenCV RNG to its start state. FLANN's randomised trees
+    and the USAC estimators (MAGSAC) draw from it, so without this a pair's matches, and
+    every pose and focal built on them, depend on how many draws the process made before:
+    a booth's second visitor, or a tour's second link, would get another scene than a
+    fresh process gives. Called before each such step."""
+    cv2.setRNGSeed(0)  # 0 is OpenCV's default state (0xffffffff), what a fresh thread starts with
+
+
 def verify(pts_a: np.ndarray, pts_b: np.ndarray, threshold: float = 2.0) -> Matches:
     """Keep the matches a homography or a fundamental matrix explains (MAGSAC),
     whichever explains more: the first covers rotations and planes, the second parallax."""
@@ -127,12 +137,14 @@ def verify(pts_a: np.ndarray, pts_b: np.ndarray, threshold: float = 2.0) -> Matc
         return none
     best = none
     try:
+        same_draws()
         H, mh = cv2.findHomography(pts_a, pts_b, cv2.USAC_MAGSAC, threshold, maxIters=5000, confidence=0.999)
     except cv2.error:
         H, mh = None, None
     if H is not None and mh is not None:
         best = Matches(pts_a, pts_b, mh.ravel().astype(bool), "homography", H)
     try:
+        same_draws()
         F, mf = cv2.findFundamentalMat(pts_a, pts_b, cv2.USAC_MAGSAC, threshold, 0.999, 5000)
     except cv2.error:  # degenerate sets (e.g. all points on a line) make MAGSAC assert
         F, mf = None, None

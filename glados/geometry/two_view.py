@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from .matching import same_draws
 from .panorama import rotation_from_rays
 
 __all__ = ["TwoView", "relative_geometry", "rays", "pixel_rays", "estimate_shared_focal"]
@@ -99,6 +100,7 @@ def relative_geometry(
     f = 0.5 * (K_i[0, 0] + K_j[0, 0])
     ess = None
     try:
+        same_draws()
         E, mask = cv2.findEssentialMat(ni, nj, np.eye(3), cv2.USAC_MAGSAC, 0.999, threshold_px / f)
     except cv2.error:
         E, mask = None, None

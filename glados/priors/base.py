@@ -87,6 +87,11 @@ class PairPointmaps:
 class PointmapModel(ABC):
     """P_geo: pairwise pointmaps."""
 
+    def new_scene(self) -> None:
+        """A new scene starts: forget whatever per-view state earlier pairs left (a model
+        whose answer for a pair depends on the pairs asked before it clears that here), so a
+        scene's pairs answer as they would in a fresh process."""
+
     @abstractmethod
     def pair(self, image_i: torch.Tensor, image_j: torch.Tensor, K_i: np.ndarray | None = None,
              K_j: np.ndarray | None = None) -> PairPointmaps: ...

@@ -177,6 +177,7 @@ class PanoramicBridge(AnchorGenerator):
 
     def generate(self, image_a, image_b, prompt, m, seed, K_a=None, K_b=None, layouts=None) -> list[AnchorCandidate]:
         a, b = to_uint8(image_a), to_uint8(image_b)
+        self.pointmaps.new_scene()  # a link's candidates never depend on the links made before
         pair = self.pointmaps.pair(a, b, K_a, K_b)
         jobs, described = [], []
         if pair.info.get("model") in ("essential", "rotation"):

@@ -25,7 +25,7 @@ import math
 import cv2
 import numpy as np
 
-from ...geometry.matching import Features, match, sift, verify
+from ...geometry.matching import Features, match, same_draws, sift, verify
 from ...io.pixels import to_uint8
 from ..base import AnchorJudge, ScoreCard
 from .layout_cues import (agreement, facing_distance, facing_term, join_roughness, join_term, lay_photos,
@@ -74,6 +74,7 @@ def footprint_agreement(cand: np.ndarray, view: np.ndarray, pts_c: np.ndarray, p
     and the agreement is 1 (coverage -1 says so)."""
     if len(pts_c) < 8:
         return 0.0, 0.0
+    same_draws()
     H, inl = cv2.findHomography(pts_c, pts_v, cv2.USAC_MAGSAC, 3.0)
     if H is None:
         return 0.0, 0.0

@@ -8,9 +8,9 @@ Depth: with a baseline, the triangulated matches are densified edge-aware (a spa
 least-squares solve with image-guided smoothness) on top of the monocular prior
 aligned to them; with a rotation, depth carries over exactly where the views overlap
 (same centre: same distance along the ray), the prior aligned to it elsewhere. Each
-view's depth is worked out once, by the first pair that sees it, and reused (rescaled)
-by the others, so all pairs agree on its shape and global alignment can reconcile
-them. Output in DUSt3R's shape: both pointmaps in i's camera frame.
+view's depth is worked out once, by the first pair of the scene that sees it, and
+reused (rescaled) by the others, so all pairs agree on its shape and global alignment
+can reconcile them; ``new_scene`` starts the next scene afresh. Output in DUSt3R's shape: both pointmaps in i's camera frame.
 """
 
 from __future__ import annotations
@@ -65,6 +65,11 @@ class ClassicalPointmaps(PointmapModel):
         someone else would not be the pair this one would have matched."""
         self._features = other._features
         return self
+
+    def new_scene(self) -> None:
+        # the depths are the scene's (in the units of its first pair); features and matches
+        # depend on the images alone and stay
+        self._depths.clear()
 
     # --- caches (six ordered pairs of three images share features and geometry) --------------
     def _feat(self, img: np.ndarray, key, kind: str) -> Features:
