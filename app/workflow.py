@@ -157,7 +157,6 @@ class Workflow:
         if not 0 <= link < len(links):
             raise SessionError(f"link must be an index from 0 to {len(links) - 1}")
         out = links[link]
-        chosen = s.link_choice(link, "anchor")
         if out.overlap is not None:  # the photos overlap: no candidates, nothing to pick
             return {"link": link, "images": [], "scores": [], "judge_pick": None, "anchor": None,
                     "prompt": s.link_choice(link, "prompt") or out.prompt, "layouts": None, "overlap": out.overlap}
@@ -166,7 +165,7 @@ class Workflow:
             "images": [to_uint8(c) for c in out.candidates],
             "scores": out.scores,
             "judge_pick": int(out.anchor_index),
-            "anchor": int(chosen) if chosen is not None else int(out.anchor_index),
+            "anchor": s.chosen_anchor(link, int(out.anchor_index)),
             "prompt": s.link_choice(link, "prompt") or out.prompt,
             # where each candidate places the link's second photo (one dict per candidate); None
             # for sessions made before the bridge recorded layouts
@@ -276,8 +275,7 @@ class Workflow:
         images = dict(zip(keys, self.working_images(session_id)))
         links = s.read_output("bridge", "links") if s.status("bridge") == StageStatus.DONE else None
         for link, ln in enumerate(links or []):  # each link's chosen anchor (read once for all)
-            chosen = s.link_choice(link, "anchor")
-            index = int(chosen) if chosen is not None else ln.anchor_index
+            index = s.chosen_anchor(link, ln.anchor_index)
             if anchor_key(link) in cams and ln.candidates and index is not None:
                 images[anchor_key(link)] = to_uint8(ln.candidates[index])
         main = {k: (cams[k], images.get(k)) for k in view_order(len(keys)) if k in cams}

@@ -18,8 +18,8 @@ from .stages.photo_guard import guard_photos
 from .splats import Gaussians
 from .tour import TourPath, is_photo_key, photo_index, tour_path
 
-__all__ = ["latest_gaussians", "latest_gaussians_path", "export_scene", "zip_session", "scene_cameras",
-           "write_web_page", "zip_folder"]
+__all__ = ["latest_gaussians", "latest_gaussians_path", "export_scene", "zip_session", "coarse_cameras",
+           "scene_cameras", "write_web_page", "zip_folder"]
 
 
 def latest_gaussians_path(session: Session) -> tuple[Path, str]:
@@ -40,36 +40,41 @@ def latest_gaussians(session: Session) -> tuple[Gaussians, str]:
     return read_ply(path), name
 
 
-def scene_cameras(session: Session) -> list[tuple[str, Camera]]:
+def coarse_cameras(session: Session) -> dict[str, Camera]:
+    """The coarse stage's cameras by key (empty before it): read once per export and handed on."""
+    return session.read_output("coarse", "cameras") or {}
+
+
+def scene_cameras(session: Session, cams: dict[str, Camera] | None = None) -> list[tuple[str, Camera]]:
     """cameras.json's entries: every photo's camera in the tour's order, named as the user's
-    file was, then the anchors'."""
-    cams = session.read_output("coarse", "cameras") or {}
+    file was, then the anchors'. ``cams``: the coarse cameras when the caller has read them."""
+    cams = coarse_cameras(session) if cams is None else cams
     inputs = session.manifest["inputs"]
     names = {k: inputs[k]["original_name"] for k in session.photo_keys}
     order = sorted(cams, key=lambda k: (0, photo_index(k), "") if is_photo_key(k) else (1, 0, k))
     return [(names.get(k, f"{k}.png"), cams[k]) for k in order]
 
 
-def photo_cameras_of(session: Session) -> list[Camera] | None:
+def photo_cameras_of(session: Session, cams: dict[str, Camera] | None = None) -> list[Camera] | None:
     """The photos' cameras from the coarse stage, in the tour's order (None before it)."""
-    cams = session.read_output("coarse", "cameras") or {}
+    cams = coarse_cameras(session) if cams is None else cams
     keys = session.photo_keys
     return [cams[k] for k in keys] if set(keys) <= set(cams) else None
 
 
-def session_path(session: Session, per_link: int) -> TourPath:
+def session_path(session: Session, per_link: int, cams: dict[str, Camera] | None = None) -> TourPath:
     """The tour's path through every photo's camera, ``per_link`` poses per link."""
-    photos = photo_cameras_of(session)
+    photos = photo_cameras_of(session, cams)
     if photos is None:
         raise SessionError("the path through the photos needs the coarse stage's cameras")
     return tour_path(photos, per_link)
 
 
-def guarded(session: Session, gaussians: Gaussians) -> Gaussians:
+def guarded(session: Session, gaussians: Gaussians, cams: dict[str, Camera] | None = None) -> Gaussians:
     """The scene as exported: the photo guard once more (every stage applies it; a session
     written by an older GLADOS may not have), so no splat that is not a photo's own shows
     in any photo's view of the file."""
-    photos = photo_cameras_of(session)
+    photos = photo_cameras_of(session, cams)
     if photos is None:
         return gaussians
     cfg = session.config
@@ -87,37 +92,40 @@ def export_scene(session: Session, out_dir: str | os.PathLike, *, video: bool = 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     gaussians, stage = latest_gaussians(session)
-    gaussians = guarded(session, gaussians)
+    coarse = coarse_cameras(session)
+    gaussians = guarded(session, gaussians, coarse)
     paths = {
         "ply": write_ply(out / "scene.ply", gaussians),
         "splat": write_splat(out / "scene.splat", gaussians),
     }
-    cams = scene_cameras(session)
+    cams = scene_cameras(session, coarse)
     if cams:
         paths["cameras"] = write_cameras_json(out / "cameras.json", cams)
     if video:  # ``video_frames`` per link: the whole tour at the pace of a pair
         from .io.video import render_path_video
 
-        paths["video"] = render_path_video(gaussians, session_path(session, video_frames).cameras, out / "path.mp4")
+        paths["video"] = render_path_video(gaussians, session_path(session, video_frames, coarse).cameras,
+                                           out / "path.mp4")
     if formats:
         from .web.formats import FORMATS, convert
 
         for fmt in formats:
             paths[fmt] = convert(paths["ply"], out / f"scene{FORMATS[fmt]}", fmt)
     if web is not None:
-        page = write_web_page(session, web, paths["ply"], gaussians)
+        page = write_web_page(session, web, paths["ply"], gaussians, coarse)
         paths["web"], paths["web_scene"] = page.folder, page.scene
     paths["stage"] = Path(stage)
     return paths
 
 
-def write_web_page(session: Session, folder: str | os.PathLike, ply: Path, gaussians: Gaussians):
+def write_web_page(session: Session, folder: str | os.PathLike, ply: Path, gaussians: Gaussians,
+                   cameras: dict[str, Camera] | None = None):
     """The tour page of ``session``'s scene (the exported ``ply``) in ``folder``: it starts at
     the first photo, plays the path through every photo and orbits around what the first sees."""
     from .camera import median_depth
     from .web.tour import write_tour_page
 
-    cams = photo_cameras_of(session)
+    cams = photo_cameras_of(session, cameras)
     if cams is None:
         raise SessionError("a tour page needs the coarse stage's cameras")
     inputs = session.manifest["inputs"]

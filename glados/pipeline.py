@@ -80,10 +80,10 @@ class Pipeline:
         if state.links is not None:  # the user's prompt and anchor of each link
             links = []
             for l, link in enumerate(state.links):
-                prompt, anchor = s.link_choice(l, "prompt"), s.link_choice(l, "anchor")
+                prompt = s.link_choice(l, "prompt")
                 links.append(dataclasses.replace(
                     link, prompt=prompt if prompt is not None else link.prompt,
-                    anchor_index=int(anchor) if with_choices and anchor is not None else link.anchor_index))
+                    anchor_index=s.chosen_anchor(l, link.anchor_index) if with_choices else link.anchor_index))
             state.links = links
         state.user_masks = [UserMask(camera=cam, mask=mask, id=mid) for mid, cam, mask in self.session.user_masks()]
         return state

@@ -96,6 +96,11 @@ class Session:
         links = self.choices["links"]
         return links[link].get(key, default) if 0 <= link < len(links) else default
 
+    def chosen_anchor(self, link: int, judge_pick: int | None) -> int | None:
+        """Link ``link``'s anchor: the user's choice, else the judge's pick."""
+        chosen = self.link_choice(link, "anchor")
+        return int(chosen) if chosen is not None else judge_pick
+
     def stage(self, name: str) -> dict[str, Any]:
         if name not in self.manifest["stages"]:
             raise SessionError(f"unknown stage {name!r}; stages are {', '.join(STAGES)}")

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from .camera import Camera, trajectory
 
 __all__ = ["MIN_PHOTOS", "MAX_PHOTOS", "photo_key", "anchor_key", "photo_keys", "link_views", "view_order",
-           "is_photo_key", "photo_index", "LEGACY_KEYS", "legacy_key", "TourPath", "tour_path"]
+           "is_photo_key", "photo_index", "anchor_link", "LEGACY_KEYS", "legacy_key", "TourPath", "tour_path"]
 
 MIN_PHOTOS, MAX_PHOTOS = 2, 8
 
@@ -22,6 +22,7 @@ MIN_PHOTOS, MAX_PHOTOS = 2, 8
 LEGACY_KEYS = {"view_a": "view_0", "view_b": "view_1", "anchor": "anchor_0"}
 
 _PHOTO_RE = re.compile(r"^view_(\d+)$")
+_ANCHOR_RE = re.compile(r"^anchor_(\d+)$")
 
 
 def photo_key(i: int) -> str:
@@ -59,6 +60,14 @@ def photo_index(key: str) -> int:
     m = _PHOTO_RE.match(key)
     if m is None:
         raise ValueError(f"{key!r} names no photo (photos are view_0, view_1, ...)")
+    return int(m.group(1))
+
+
+def anchor_link(key: str) -> int:
+    """The link whose anchor ``key`` is (``anchor_2`` -> 2)."""
+    m = _ANCHOR_RE.match(key)
+    if m is None:
+        raise ValueError(f"{key!r} names no anchor (anchors are anchor_0, anchor_1, ...)")
     return int(m.group(1))
 
 

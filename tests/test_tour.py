@@ -7,7 +7,8 @@ import pytest
 
 from glados.camera import look_at, trajectory
 from glados.stages.common import nearest_link
-from glados.tour import (LEGACY_KEYS, link_views, photo_index, photo_key, tour_path, view_order)
+from glados.tour import (LEGACY_KEYS, anchor_key, anchor_link, link_views, photo_index, photo_key, tour_path,
+                         view_order)
 
 
 def _cams(n: int):
@@ -45,6 +46,9 @@ def test_names_along_the_tour():
     assert photo_index(photo_key(6)) == 6
     with pytest.raises(ValueError):
         photo_index("anchor_0")
+    assert anchor_link(anchor_key(5)) == 5
+    with pytest.raises(ValueError):
+        anchor_link("view_1")
     assert LEGACY_KEYS == {"view_a": "view_0", "view_b": "view_1", "anchor": "anchor_0"}
 
 

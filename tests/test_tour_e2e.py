@@ -62,7 +62,7 @@ def test_a_four_photo_tour_completes_with_every_photo_kept(tmp_path):
         with session.locked():
             session.set_choice("anchor", best, link=l)
     assert pipe.run_all() == ["coarse", "expand", "mcs", "refine"]
-    export_scene(session, out)
+    export_scene(session, out, video=True, video_frames=VIDEO_PER_LINK)
     state = pipe.final_state()
     assert all(ln.anchor is not None for ln in state.links)
     assert not state.reports["coarse"]["failed"], state.reports["coarse"]["failures"]
@@ -85,6 +85,27 @@ def test_a_four_photo_tour_completes_with_every_photo_kept(tmp_path):
     cams = json.loads((out / "cameras.json").read_text())
     assert [c["img_name"] for c in cams[:4]] == [p.name for p in photos]
     assert torch.isfinite(state.gaussians.means).all()
+    _the_video_walks_the_whole_tour(out, views)
+
+
+VIDEO_PER_LINK = 5
+
+
+def _the_video_walks_the_whole_tour(out, photo_views) -> None:
+    """path.mp4 as a player decodes it: one frame per pose of the whole tour, passing every
+    photo's view in order (photo i at frame i * (per link - 1): a shared pose is shown once)."""
+    import imageio_ffmpeg
+
+    frames = imageio_ffmpeg.read_frames(str(out / "path.mp4"))
+    meta = next(frames)
+    w, h = meta["size"]
+    decoded = [np.frombuffer(f, np.uint8).reshape(h, w, 3) for f in frames]
+    assert len(decoded) == 3 * (VIDEO_PER_LINK - 1) + 1
+    for i, (_, rgb) in enumerate(photo_views):
+        frame = torch.from_numpy(decoded[i * (VIDEO_PER_LINK - 1)][: rgb.shape[0], : rgb.shape[1]].copy()).float() / 255
+        assert M.psnr(frame, rgb) > 30.0, i  # H.264 of the export's own view of photo i
+        if i:  # and not the photo before it: the video moves on
+            assert M.psnr(frame, photo_views[i - 1][1]) < 20.0, i
 
 
 @pytest.mark.slow

@@ -30,7 +30,8 @@ from .contract import StageSpec
 from ..render import render
 from ..splats import Gaussians, Provenance
 from ..state import SceneState
-from ..tour import anchor_key, is_photo_key, link_views, photo_index, photo_key, photo_keys, tour_path, view_order
+from ..tour import (anchor_key, anchor_link, is_photo_key, link_views, photo_index, photo_key, photo_keys, tour_path,
+                    view_order)
 from .common import drop_hiding_photos, resize_image, scene_size, supervision
 
 
@@ -45,10 +46,6 @@ def _resize_map(arr: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     if arr.shape[1] == w and arr.shape[0] == h:
         return arr
     return cv2.resize(arr, (w, h), interpolation=cv2.INTER_NEAREST)
-
-
-def _link_of(view: str) -> int:
-    return int(view.rsplit("_", 1)[1])
 
 
 def _unmeasured_K(state: SceneState, photo: int, size: tuple[int, int], focal_guess: float) -> np.ndarray:
@@ -211,7 +208,7 @@ def _scaffold(images, cameras, depths, cfg: Config) -> tuple[Gaussians, dict]:
     parts: list[Gaussians] = []
     origins: list[str] = []
     photos = sorted((k for k in images if is_photo_key(k)), key=photo_index)
-    anchors = sorted((k for k in images if not is_photo_key(k)), key=_link_of)
+    anchors = sorted((k for k in images if not is_photo_key(k)), key=anchor_link)
     order = [(k, Provenance.observed(photo_index(k))) for k in photos] + \
         [(k, Provenance.anchor()) for k in anchors]
     observed_cams = [cameras[k] for k in photos]
@@ -270,6 +267,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
     anchored = _anchored(state, use_anchor)
     names = view_order(n_photos, with_anchors=anchored)
     t0 = time.perf_counter()
+    priors.pointmap.new_scene()  # this scene's pairs, not what a scene before left in the prior
     _first_look(state, priors, cfg, emit)
     pairs, K_work, size_work = _pointmaps(state, priors, emit, cfg.inputs.focal_guess, use_anchor)
     t_pairs = time.perf_counter() - t0
@@ -287,7 +285,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
         ))
     # focal lengths stay put when known or measured; dense models that imply one refine it
     # (an anchor's is free when its link's first photo's is)
-    free_focal = {k: state.Ks[photo_index(k) if is_photo_key(k) else _link_of(k)] is None for k in names}
+    free_focal = {k: state.Ks[photo_index(k) if is_photo_key(k) else anchor_link(k)] is None for k in names}
     dense = any(pp.info.get("estimates_focal") for pp in pairs.values())
     views = [AlignView(k, *size[k], K[k], fix_focal=not (dense and free_focal[k])) for k in names]
     sub = emit.sub(6, 4, 10)

@@ -63,8 +63,11 @@ def _photo_cells(state: SceneState, size: tuple[int, int], link: int) -> list[to
 
 
 def fill_two_views(state: SceneState, priors, cfg: Config, g: Gaussians, cams: list[Camera], holes: list[np.ndarray],
-              strength: float, seed: int, provenance: int, link: int = 0) -> list[Filled]:
-    """Grid-inpaint the holes of two views beside the photos of their link, upscale, lift to 3D."""
+              strength: float, seed: int, provenance: int, link: int = 0,
+              observed_depths: list[np.ndarray] | None = None) -> list[Filled]:
+    """Grid-inpaint the holes of two views beside the photos of their link, upscale, lift to 3D.
+    ``observed_depths``: the photos' depths in ``g`` when the caller has them (a cycle fills
+    all its views from one scene)."""
     rc = cfg.refine
     outs = []
     with torch.no_grad():
@@ -80,7 +83,8 @@ def fill_two_views(state: SceneState, priors, cfg: Config, g: Gaussians, cams: l
     masks += [torch.zeros(size[1], size[0], dtype=torch.bool)] * 2
     filled = priors.grid_inpaint.inpaint_grid(cells, masks, state.prompt_of(link), strength, seed)
     observed_cams = photo_cameras(state)
-    observed_depths = photo_depths(g, observed_cams, cfg.render_backend)
+    if observed_depths is None:
+        observed_depths = photo_depths(g, observed_cams, cfg.render_backend)
     for k, (cam, out, hole) in enumerate(zip(cams, renders, holes)):
         if not hole.any() or (k == 1 and cams[1] is cams[0]):
             continue
@@ -179,9 +183,11 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
             break
         with_holes = [i for i, h in enumerate(holes) if h.any()]
         filled: list[Filled] = []
+        depths = photo_depths(g, observed_cams, cfg.render_backend)  # the scene changes only after the fills
         for k, (i, j) in enumerate(grid_pairs(with_holes)):
             filled += fill_two_views(state, priors, cfg, g, [path[i], path[j]], [holes[i], holes[j]], strength,
-                                     state.seed + 101 * c + k, Provenance.generated("refine"), link=tour.links[i])
+                                     state.seed + 101 * c + k, Provenance.generated("refine"), link=tour.links[i],
+                                     observed_depths=depths)
         new = [f.gaussians for f in filled if len(f.gaussians)]
         if new:
             g = Gaussians.concat([g] + new)
