@@ -78,17 +78,24 @@ def bridge_link(view_a, view_b, K_a, K_b, request: Link, priors, cfg: Config, em
     return link, report
 
 
-def overlap_of(view_a, view_b, min_matches: int, min_inliers: float) -> dict | None:
+def overlap_of(view_a, view_b, min_matches: int, min_inliers: float, matcher=None) -> dict | None:
     """The two photos' verified matches when they overlap widely (at least ``min_matches``
     verified, ``min_inliers`` of all matches), else None: a weaker pair places them less
-    surely than an anchor's views do. Matched here, apart from the pointmap prior: its caches
-    keep each view's depth in the units of the first pair that made it, and that first pair
-    must stay the coarse stage's own."""
-    m = verified_matches(to_uint8(view_a), to_uint8(view_b), mutual=True)  # as the pointmap prior's first try
-    ratio = m.n_inliers / max(len(m.pts_a), 1)
-    if m.n_inliers < min_matches or ratio < min_inliers:
+    surely than an anchor's views do. ``matcher(a, b) -> (pts_a, pts_b, info)``: the pointmap
+    prior's own matching when it has one (the classical prior's: plain SIFT, then affine SIFT
+    for wide angles; its features and matches are then the coarse stage's too), else plain
+    SIFT here."""
+    a, b = to_uint8(view_a), to_uint8(view_b)
+    if matcher is not None:
+        _, _, info = matcher(a, b)
+        n, ratio, raw = int(info["verified"]), float(info["inlier_ratio"]), int(info["raw_matches"])
+    else:
+        m = verified_matches(a, b, mutual=True)  # as the classical prior's first try
+        n, raw = m.n_inliers, len(m.pts_a)
+        ratio = n / max(raw, 1)
+    if n < min_matches or ratio < min_inliers:
         return None
-    return {"verified": int(m.n_inliers), "inlier_ratio": round(float(ratio), 3), "matches": int(len(m.pts_a))}
+    return {"verified": n, "inlier_ratio": round(ratio, 3), "matches": raw}
 
 
 def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
@@ -99,7 +106,8 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         K_a, K_b = state.link_Ks(l)
         sub = emit.sub(100 * l, 100, 100 * len(requests)) if len(requests) > 1 else emit
         overlap = overlap_of(view_a, view_b, cfg.prior_settings.pointmap.pair_min_matches,
-                             cfg.bridge.overlap_min_inliers) if cfg.bridge.overlap_links else None
+                             cfg.bridge.overlap_min_inliers, getattr(priors.pointmap, "matches", None)) \
+            if cfg.bridge.overlap_links else None
         if overlap is not None:  # an anchor would only repeat what the photos show, less exactly
             sub.message(f"photos {l + 1} and {l + 2} overlap ({overlap.get('verified')} verified matches, "
                         f"{100 * overlap.get('inlier_ratio', 0):.0f} %): linked by their own geometry, no anchor")
