@@ -44,7 +44,7 @@ class BridgeConfig:
     m: int = setting(3, "anchor candidates generated (M)")
     overlap_links: bool = setting(True, "two photos that overlap widely (a trusted pair, overlap_min_inliers of "
                                         "its matches verified) are tied by their own geometry: no anchor for them")
-    # tnt_family's pair (36 degrees apart, 29 % verified) lands 11.6 degrees off without its anchor at
+    # tnt_family's pair (36 degrees apart, 28 % verified) lands 11.6 degrees off without its anchor at
     # 256 px; the shared tours' links (61-75 %) land within 1 degree and keep their photos 3-7 dB better
     overlap_min_inliers: float = setting(0.5, "share of a pair's matches that must be verified for overlap_links")
 

@@ -14,7 +14,8 @@ import torch
 
 from ..io.pixels import to_uint8
 
-__all__ = ["Features", "Matches", "sift", "match", "nearest_two", "same_draws", "verify", "verified_matches", "to_gray"]
+__all__ = ["Features", "Matches", "sift", "match", "nearest_two", "same_draws", "verify", "verified_matches",
+           "to_gray"]
 
 
 def to_gray(image: torch.Tensor | np.ndarray) -> np.ndarray:

@@ -10,7 +10,8 @@ aligned to them; with a rotation, depth carries over exactly where the views ove
 (same centre: same distance along the ray), the prior aligned to it elsewhere. Each
 view's depth is worked out once, by the first pair of the scene that sees it, and
 reused (rescaled) by the others, so all pairs agree on its shape and global alignment
-can reconcile them; ``new_scene`` starts the next scene afresh. Output in DUSt3R's shape: both pointmaps in i's camera frame.
+can reconcile them; ``new_scene`` starts the next scene afresh. Output in DUSt3R's
+shape: both pointmaps in i's camera frame.
 """
 
 from __future__ import annotations
