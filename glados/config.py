@@ -236,6 +236,8 @@ def _cpu() -> Config:
     cfg.mcs.fit_steps = 24
     cfg.refine.upscale = 1         # the views are already at the scene's size
     cfg.refine.stop_ratio = 0.0005  # as expansion: 0.05 % of the path, pinholes no viewer shows
+    # Spark's default convention draws the photos as ours does: 16.8 -> 37.9 dB at view A, 49 s
+    cfg.refine.both_conventions_steps = 20
     return cfg
 
 
@@ -248,7 +250,6 @@ def _quality() -> Config:
     cfg.fit.crop = 512
     cfg.expand.probe_scale = 0.25
     cfg.mcs.resolution = 512
-    cfg.refine.both_conventions_steps = 100  # one look in Spark's default too; no time target here
     return cfg
 
 

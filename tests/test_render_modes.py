@@ -80,14 +80,47 @@ def test_a_fit_in_both_conventions_makes_them_agree_and_keeps_the_photo():
     before, after = report["before"]["view_a"], report["after"]["view_a"]
     print(before, after)
     # splats of 0.6 px: dimmed to 0.55 in the antialiased convention, as our scenes' median one
-    assert before["classic_vs_antialiased"] < 30.0
-    assert after["classic_vs_antialiased"] >= max(35.0, before["classic_vs_antialiased"] + 6.0)
-    # both look like the photo: the worse of the two conventions is far closer to it (on this
-    # made-up picture the classic one gives up some to get there: 40.0 -> 33.4, with the
-    # antialiased one 26.8 -> 36.5; on the bundled pair's scene it gained 1.5 dB instead)
-    worst = lambda r: min(r["classic"], r["antialiased"])  # noqa: E731
-    assert worst(after) >= worst(before) + 6.0 and worst(after) >= 32.0, (before, after)
+    assert before["classic_vs_spark"] < 30.0
+    assert after["classic_vs_spark"] >= max(35.0, before["classic_vs_spark"] + 6.0)
+    # both look like the photo: the worse of the two is far closer to it (on this made-up
+    # picture 24.0 -> 40.3 dB, the classic render staying at 40.0 -> 40.3)
+    worst = lambda r: min(r["classic"], r["spark"])  # noqa: E731
+    assert worst(after) >= worst(before) + 9.0 and worst(after) >= 36.0, (before, after)
+    # (gsplat's antialiased mode, sorted by z, gains less on this grid: 27.1 -> 34.2 dB)
+    assert after["classic_vs_antialiased"] >= before["classic_vs_antialiased"] + 4.0
     with torch.no_grad():  # the report says what a render shows
-        assert abs(psnr(render(out, cam, mode="antialiased").rgb, render(out, cam).rgb)
-                   - after["classic_vs_antialiased"]) < 0.05
+        assert abs(psnr(render(out, cam, mode="spark").rgb, render(out, cam).rgb)
+                   - after["classic_vs_spark"]) < 0.05
     assert fit_both_conventions(g, frames, 0)[0] is g
+
+
+@pytest.mark.parametrize("backend", ["cpu", "reference"])
+def test_the_spark_mode_sorts_by_distance_from_the_camera(backend):
+    """Two opaque splats that overlap on the screen, where camera z and distance from the
+    camera disagree on which is in front: the classic and antialiased modes draw the nearer
+    in z over the other, "spark" (Spark's default sort) the nearer in distance."""
+    cam = _camera(64, 48, 40.0)
+    means = torch.tensor([[0.0, 0.0, 2.0],     # on the axis: z 2.0, distance 2.0
+                          [0.4, 0.0, 1.99]])   # off it: z 1.99 (in front by z), distance 2.03
+    scale = 12.0 * 2.0 / 40.0  # 12 px on the screen: they overlap around x = 36
+    g = Gaussians.from_params(means, torch.full((2, 3), scale), torch.tensor([[1.0, 0, 0], [0, 0, 1.0]]),
+                              torch.tensor([0.99, 0.99]))
+    x, y = 32 + 4, 24  # between the two centres (32 and 40 px), nearer the first
+    for mode, front in (("classic", 2), ("antialiased", 2), ("spark", 0)):
+        rgb = render(g, cam, backend=backend, mode=mode).rgb[y, x]
+        assert int(rgb.argmax()) == front, (mode, rgb)
+    with torch.no_grad():
+        a = render(g, cam, backend=backend, mode="spark")
+    assert torch.allclose(a.alpha, render(g, cam, backend=backend, mode="antialiased").alpha, atol=1e-5)
+
+
+def test_both_backends_agree_in_the_spark_mode_with_frozen_splats_too():
+    cam = _camera(64, 48, 50.0)
+    g = random_gaussians(300, seed=5)
+    frozen = random_gaussians(200, seed=6)
+    cpu = render(g, cam, backend="cpu", mode="spark", fixed=frozen).rgb
+    ref = render(Gaussians.concat([frozen, g]), cam, backend="reference", mode="spark").rgb
+    assert torch.allclose(cpu, ref, atol=2e-3), float((cpu - ref).abs().max())
+    assert not torch.allclose(cpu, render(g, cam, backend="cpu", mode="antialiased", fixed=frozen).rgb, atol=1e-3)
+    with pytest.raises(ValueError, match="spark"):
+        render(g, cam, mode="sparkle")

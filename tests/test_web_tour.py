@@ -30,7 +30,7 @@ NEEDS_CHROMIUM = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian'
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     """The bundled pair built at the test preset and exported: (export folder, session); its
-    photos fitted in both antialiasing conventions at the end, as the quality preset does."""
+    photos fitted in both antialiasing conventions at the end, as the cpu preset does."""
     from glados.config import preset
     from glados.export import export_scene
     from glados.pipeline import Pipeline
@@ -38,7 +38,7 @@ def exported(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("web")
     cfg = preset("test")
-    cfg.refine.both_conventions_steps = 150
+    cfg.refine.both_conventions_steps = 20  # as the cpu preset
     session = SessionStore(root / "sessions").create([EXAMPLE / "view_a.jpg", EXAMPLE / "view_b.jpg"], cfg, seed=0)
     Pipeline(session).run_all()
     export_scene(session, root / "export")
@@ -160,18 +160,20 @@ def test_the_vendored_renderer_draws_our_export_as_we_do(exported, browser, tmp_
             for i, (name, cam) in enumerate(cams[:2]):
                 page.evaluate(f"() => window.glados.view({i})")
                 seen = torch.from_numpy(canvas_pixels(page).astype(np.float32) / 255)
-                as_ours, look = psnr(seen, _ours(scene, cam, mode)), psnr(seen, _ours(scene, cam))
-                print(f"Spark ({mode}) at {name}: {as_ours:.1f} dB against our {mode} render, "
+                ours_mode = "spark" if mode == "antialiased" else mode  # Spark's default is our "spark" mode
+                as_ours, look = psnr(seen, _ours(scene, cam, ours_mode)), psnr(seen, _ours(scene, cam))
+                print(f"Spark ({mode}) at {name}: {as_ours:.1f} dB against our {ours_mode} render, "
                       f"{look:.1f} dB against our classic one")
                 if mode == "classic":  # the page's own settings: what a visitor of it sees
-                    assert as_ours >= 40.0, (name, as_ours)  # 47.1 and 46.0 dB measured
+                    assert as_ours >= 40.0, (name, as_ours)  # 47.4 and 46.7 dB measured
                 else:
-                    # Spark's default: our "antialiased" mode draws its convention (34.1 dB
-                    # and 31.6 dB measured; the rest is its radial sort and 2.83-sigma cut at 64 px),
-                    # and after 150 steps of the fit in both conventions the scene looks in it
-                    # as in ours within 29.8 and 28.3 dB (26.4 at A without; the issue asks 35, which the fit
-                    # reaches on 256-px scenes after 100 steps: docs/benchmarks.md)
-                    assert as_ours >= 30.0 and look >= 27.0, (name, as_ours, look)
+                    # Spark's default is our "spark" mode (antialiased, sorted by distance from
+                    # the camera): 46.4 and 45.7 dB measured; against our "antialiased" one (sorted
+                    # by z) it was 33.9 and 31.1. Against our classic render 30.0 and 28.3 dB on
+                    # these 64-px scenes after 20 steps of the fit in both (the cpu preset's 512-px
+                    # scenes reach 37.9 and 36.5 in the same 20: docs/benchmarks.md); the fit in both
+                    # conventions is limited here by how well either fits 64-px photos (~34 dB)
+                    assert as_ours >= 40.0 and look >= 27.0, (name, as_ours, look)
             page.close()
 
 

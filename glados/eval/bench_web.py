@@ -4,7 +4,8 @@ antialiasing conventions.
 A pair is built at a preset and exported; each web format is written by splat-transform and
 read back by it (its decoder, not our writer) into a .ply, which our renderer draws at view A
 and B against the exported .ply's own render. Then the .ply in the two conventions viewers
-use: classic against antialiased, and each against the photos.
+use: classic against antialiased (gsplat's, sorted by z) and against Spark's default
+(antialiased, sorted by distance), and each against the photos.
 """
 
 from __future__ import annotations
@@ -59,9 +60,10 @@ def run_web(a: Path | None = None, b: Path | None = None, preset: str = "cpu") -
         photos = [resize_image(photo, (c.width, c.height)) for photo, c in zip(state.photos, cams)]
         modes = []
         for name, cam, photo, classic in zip(("A", "B"), cams, photos, reference):
-            anti = _rgb(scene, cam, "antialiased")
-            modes.append(f"view {name}: classic vs antialiased {psnr(anti, classic):.1f} dB; against the photo "
-                         f"{psnr(classic, photo):.1f} dB classic, {psnr(anti, photo):.1f} dB antialiased")
+            anti, spark = _rgb(scene, cam, "antialiased"), _rgb(scene, cam, "spark")
+            modes.append(f"view {name}: classic vs antialiased {psnr(anti, classic):.1f} dB, vs Spark's default "
+                         f"{psnr(spark, classic):.1f} dB; against the photo {psnr(classic, photo):.1f} dB classic, "
+                         f"{psnr(anti, photo):.1f} dB antialiased, {psnr(spark, photo):.1f} dB Spark's default")
     notes = [f"- scene: {len(scene):,} splats at {cams[0].width} x {cams[0].height} ({preset} preset), "
              f"photos {a.name} / {b.name}",
              "- PSNR: our renderer on the file as splat-transform 2.7.1 decodes it, against the exported .ply's render",

@@ -348,11 +348,14 @@ def evaluate_scene(scene: SceneData, store: SessionStore, cfg: Config, *, seed: 
 def export_metrics(session, final: SceneState, cfg: Config) -> dict[str, Any]:
     """The exported scene as another program reads it (plyfile, cameras.json as written):
     PSNR at the photos' views against the photos at the scene's size, and how many splats
-    that are not a photo's own still show there over the photo guard's bound."""
+    that are not a photo's own still show there over the photo guard's bound; and how alike
+    the photos' views look in the classic convention and in Spark's default (antialiased,
+    sorted by distance), both drawn by our renderer from the file as GLADOS reads it."""
     from ..export import export_scene
     from ..stages.common import photo_cameras
     from ..stages.photo_guard import photo_intrusions
     from ..io.ply import read_ply
+    from ..render import render
     from .export_check import photo_views_as_others_see_them
 
     paths = export_scene(session, session.path / "exports")
@@ -362,8 +365,13 @@ def export_metrics(session, final: SceneState, cfg: Config) -> dict[str, Any]:
                                        photo_views_as_others_see_them(paths["ply"], paths["cameras"], len(keys))):
         cam = final.cameras[key]
         out[f"psnr_{key}"] = M.psnr(rgb, resize_image(photo, (cam.width, cam.height)))
+    g = read_ply(paths["ply"])
+    with torch.no_grad():
+        for key in keys:
+            cam = final.cameras[key]
+            out[f"conventions_{key}"] = M.psnr(render(g, cam, mode="spark").rgb.clamp(0, 1),
+                                               render(g, cam).rgb.clamp(0, 1))
     if cfg.photo_guard is not None:
-        g = read_ply(paths["ply"])
         out["intruding_splats"] = int(photo_intrusions(g, photo_cameras(final), cfg.photo_guard, cfg.render_backend).sum())
     return out
 

@@ -222,14 +222,18 @@ def write_report(results: list[dict[str, Any]], md: Path, *, header: dict[str, A
               "`scene.ply` read with plyfile, `cameras.json` as written (pixel centres at +0.5), rasterised "
               "with those numbers: PSNR at the photos' views against the photos at the scene's size; splats "
               "not of a photo that still show in view A or B over the photo guard's bound (0 is the goal); "
+              "the classic render of view A and B against Spark's default (antialiased, sorted by distance "
+              "from the camera), both by our renderer, of the same file; "
               "the expand stage's share of the wall time and its time over the coarse stage's.", "",
-              "| scene | PSNR A (export) | PSNR B (export) | intruding splats | expand / wall | expand / coarse |",
-              "|---|---|---|---|---|---|"]
+              "| scene | PSNR A (export) | PSNR B (export) | intruding splats | classic vs Spark A | "
+              "classic vs Spark B | expand / wall | expand / coarse |",
+              "|---|---|---|---|---|---|---|---|"]
     for r in results:
         e, share = r.get("export") or {}, r.get("expand_share") or {}
-        shown = per_photo(e) or [None]
+        shown, alike = per_photo(e) or [None], per_photo(e, "conventions") or [None]
         lines.append(f"| {r['scene']} | {_fmt(shown[0])} | {_fmt(shown[-1])} | "
-                     f"{e.get('intruding_splats', '—')} | {_fmt(share.get('of_wall'), 3)} | {_fmt(share.get('of_coarse'), 2)} |")
+                     f"{e.get('intruding_splats', '—')} | {_fmt(alike[0])} | {_fmt(alike[-1])} | "
+                     f"{_fmt(share.get('of_wall'), 3)} | {_fmt(share.get('of_coarse'), 2)} |")
     lines += [""] + layout_lines(results)
     timed = (*STAGES, "pipeline", "metrics")
     lines += ["", "## Time per stage (s)", "", "| scene | " + " | ".join(timed) + " |", "|---|" + "---|" * len(timed)]

@@ -80,7 +80,7 @@ def _opacities(gaussians: Gaussians, camera: Camera, mode: str) -> torch.Tensor:
     opacities = gaussians.opacities()
     if mode == "classic":
         return opacities
-    if mode != "antialiased":
+    if mode not in ("antialiased", "spark"):
         raise ValueError(f"unknown render mode {mode!r}; choose from {conventions.MODES}")
     from .projection import project
 
@@ -97,6 +97,9 @@ def _rasterize(gaussians: Gaussians, camera: Camera, colours: torch.Tensor, back
     ``fixed`` splats (no gradient) drawn with them."""
     viewmat, K = camera_tensors(camera, gaussians.device)
     opacities = _opacities(gaussians, camera, mode)
+    radial = {"radial_order": True} if mode in conventions.RADIAL_MODES else {}
+    if radial and backend == "gsplat":
+        raise ValueError("gsplat sorts splats by camera z; render mode 'spark' needs backend 'cpu' or 'reference'")
     if fixed is not None and len(fixed):
         with torch.no_grad():
             fixed_colours = view_colors(fixed, camera, sh_degree)
@@ -106,12 +109,12 @@ def _rasterize(gaussians: Gaussians, camera: Camera, colours: torch.Tensor, back
 
             return rasterize(gaussians.means, gaussians.quats, gaussians.scales(), opacities, colours,
                              viewmat, K, camera.width, camera.height, background,
-                             fixed=(fixed.means, fixed.quats, fixed.scales(), fixed_opacities, fixed_colours))
+                             fixed=(fixed.means, fixed.quats, fixed.scales(), fixed_opacities, fixed_colours), **radial)
         gaussians = Gaussians.concat([fixed.detach(), gaussians])
         colours = torch.cat([fixed_colours, colours])
         opacities = torch.cat([fixed_opacities, opacities])
     return _backend(backend)(gaussians.means, gaussians.quats, gaussians.scales(), opacities, colours,
-                             viewmat, K, camera.width, camera.height, background)
+                             viewmat, K, camera.width, camera.height, background, **radial)
 
 
 def footprints(gaussians: Gaussians, camera: Camera) -> tuple[torch.Tensor, torch.Tensor]:
@@ -169,8 +172,9 @@ def render(
     cpu backend projects them without autograd). ``meta`` holds ``means2d`` (whose
     ``.grad`` densification reads), ``radii``, ``width``, ``height`` and ``n_cameras`` in
     the layout gsplat's strategies expect; with ``fixed``, they list the fixed ones first.
-    ``mode``: "classic" (the conventions the scenes are fitted in) or "antialiased" (Spark's
-    default and gsplat's other mode; see :mod:`.conventions`).
+    ``mode``: "classic" (the conventions the scenes are fitted in), "antialiased" (gsplat's
+    other mode, Mip-Splatting's) or "spark" (that one sorted by distance from the camera, as
+    Spark draws by default; not on gsplat); see :mod:`.conventions`.
     """
     device = gaussians.device
     name = backend or default_backend()

@@ -81,9 +81,11 @@ def pack(gid, means2d, conics, opacities, colors, depths):
     return packed
 
 
-def bin_and_pack(means2d, conics, opacities, colors, depths, radii, tiles_x, tiles_y):
-    """Binning plus packing: tile_start [n_tiles+1], Gaussian ids [M], packed [M,10]."""
+def bin_and_pack(means2d, conics, opacities, colors, depths, radii, tiles_x, tiles_y, order_keys=None):
+    """Binning plus packing: tile_start [n_tiles+1], Gaussian ids [M], packed [M,10].
+    ``order_keys``: what sorts each tile front to back (default: the depths)."""
     visible = np.flatnonzero((radii[:, 0] > 0) & (radii[:, 1] > 0))
-    order = visible[np.argsort(depths[visible], kind="stable")]  # numpy's sort is ~7x numba's
+    keys = depths if order_keys is None else order_keys
+    order = visible[np.argsort(keys[visible], kind="stable")]  # numpy's sort is ~7x numba's
     tile_start, gid = bin_by_tile(means2d, radii, order, tiles_x, tiles_y)
     return tile_start, gid, pack(gid, means2d, conics, opacities, colors, depths)

@@ -4,6 +4,11 @@
 (gsplat's ``rasterize_mode="antialiased"``, Mip-Splatting, Spark's default): the same EPS2D
 added to the 2D covariance, and each splat's opacity scaled by
 sqrt(det(cov2d) / det(cov2d + EPS2D I)), which dims splats smaller than a pixel.
+``mode="spark"`` is that convention as Spark 2 draws it by default: splats sorted front to back
+by their distance from the camera (``sortRadial``) instead of their camera z. Measured on the
+bundled pair's export in headless Chromium: Spark's default against our "antialiased" render
+33.9 / 31.1 dB at views A / B, against "spark" 46.2 / 44.6 (Spark's classic settings against
+ours: 47.7 / 46.5).
 
 One place, so the CPU kernels, the pure-PyTorch reference and the CUDA path agree.
 """
@@ -15,5 +20,6 @@ EXTENT = 3.0         # binning extent in standard deviations (per axis)
 ALPHA_MIN = 1.0 / 255.0   # contributions below this alpha are skipped
 ALPHA_MAX = 0.99     # alpha clamp (INRIA)
 T_MIN = 1e-4         # a pixel stops when its transmittance would fall to this
-MODES = ("classic", "antialiased")
+MODES = ("classic", "antialiased", "spark")
+RADIAL_MODES = ("spark",)  # modes that sort by distance from the camera, not camera z
 PIXEL_OFFSET = 0.5   # pixel (i, j) is sampled at (j + 0.5, i + 0.5); OpenCV K is shifted by it

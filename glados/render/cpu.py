@@ -9,7 +9,7 @@ from . import _binning as binning
 from . import _kernels as kern
 from ._project_kernel import project_forward_only
 from . import conventions as cv
-from .projection import Projected, project
+from .projection import Projected, distances_from_camera, project
 from .types import RasterResult
 
 
@@ -21,12 +21,14 @@ class _Composite(torch.autograd.Function):
     """Screen-space Gaussians -> colour, accumulated depth and alpha."""
 
     @staticmethod
-    def forward(ctx, means2d, conics, opacities, colors, depths, background, radii, width, height):  # type: ignore[override]
+    def forward(ctx, means2d, conics, opacities, colors, depths, background, radii, width, height,  # type: ignore[override]
+                order_keys=None):
         tiles_x = (width + cv.TILE - 1) // cv.TILE
         tiles_y = (height + cv.TILE - 1) // cv.TILE
         tile_start, gid, packed = binning.bin_and_pack(
             _np32(means2d), _np32(conics), _np32(opacities), _np32(colors), _np32(depths),
             np.ascontiguousarray(radii.cpu().numpy().astype(np.int32)), tiles_x, tiles_y,
+            None if order_keys is None else _np32(order_keys),
         )
         bg = _np32(background).astype(np.float32)
         rgb = np.empty((height, width, 3), np.float32)
@@ -52,7 +54,7 @@ class _Composite(torch.autograd.Function):
         g = torch.from_numpy(kern.reduce_slots(slots, gid, n)).to(torch.float32)
         return (
             g[:, 0:2], g[:, 2:5], g[:, 5], g[:, 6:9], g[:, 9],
-            torch.from_numpy(v_bg_tiles.sum(axis=0)).to(torch.float32), None, None, None,
+            torch.from_numpy(v_bg_tiles.sum(axis=0)).to(torch.float32), None, None, None, None,
         )
 
 
@@ -77,9 +79,10 @@ def _join(a: Projected, b: Projected) -> Projected:
 
 
 def rasterize(means, quats, scales, opacities, colors, viewmat, K, width, height, background,
-              fixed=None) -> RasterResult:
+              fixed=None, radial_order: bool = False) -> RasterResult:
     """``fixed``: (means, quats, scales, opacities, colours) of more splats to draw that take no
-    gradient; they are projected without autograd, so frozen content costs only its pixels."""
+    gradient; they are projected without autograd, so frozen content costs only its pixels.
+    ``radial_order``: front to back by distance from the camera (Spark's default), not camera z."""
     needs_grad = torch.is_grad_enabled() and any(
         t.requires_grad for t in (means, quats, scales, opacities, colors, background)
     )
@@ -96,8 +99,12 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, width, height
         proj = _join(_project_no_grad(f_means, f_quats, f_scales, f_opacities, viewmat, K, width, height), proj)
         colors = torch.cat([f_colors, colors])
         means2d = proj.means2d[None]
+    keys = None
+    if radial_order:
+        everything = means if fixed is None else torch.cat([fixed[0], means])
+        keys = distances_from_camera(everything.detach(), viewmat)
     rgb, depth_acc, alpha = _Composite.apply(
-        means2d[0], proj.conics, proj.opacities, colors, proj.depths, background, proj.radii, width, height
+        means2d[0], proj.conics, proj.opacities, colors, proj.depths, background, proj.radii, width, height, keys
     )
     return RasterResult(rgb=rgb, alpha=alpha, depth_acc=depth_acc, means2d=means2d, radii=proj.radii[None])
 

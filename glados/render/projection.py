@@ -25,6 +25,11 @@ class Projected:
     compensation: torch.Tensor | None = None
 
 
+def distances_from_camera(means: torch.Tensor, viewmat: torch.Tensor) -> torch.Tensor:
+    """[N] each splat centre's distance from the camera centre: Spark's default sort key."""
+    return (means @ viewmat[:3, :3].T + viewmat[:3, 3]).norm(dim=-1)
+
+
 def quat_to_rotmat_elements(q: torch.Tensor) -> list[torch.Tensor]:
     """Row-major rotation matrix entries [9 x (N,)] of normalised wxyz quaternions."""
     q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 
 from . import conventions as cv
-from .projection import project
+from .projection import distances_from_camera, project
 from .types import RasterResult
 
 
@@ -39,10 +39,10 @@ def _bin(means2d: torch.Tensor, radii: torch.Tensor, depths: torch.Tensor, tiles
         return tiles_t[order], gauss_t[order]
 
 
-def composite(means2d, conics, opacities, colors, depths, radii, width, height, background):
+def composite(means2d, conics, opacities, colors, depths, radii, width, height, background, order_keys=None):
     tiles_x = (width + cv.TILE - 1) // cv.TILE
     tiles_y = (height + cv.TILE - 1) // cv.TILE
-    tile_ids, gauss_ids = _bin(means2d, radii, depths, tiles_x, tiles_y)
+    tile_ids, gauss_ids = _bin(means2d, radii, depths if order_keys is None else order_keys, tiles_x, tiles_y)
     feats = torch.cat([colors, depths[:, None]], dim=-1)  # [N,4]
     rows = []
     counts = torch.bincount(tile_ids, minlength=tiles_x * tiles_y).tolist()
@@ -95,9 +95,12 @@ def composite(means2d, conics, opacities, colors, depths, radii, width, height, 
     return rgb, out[..., 3], 1 - out_T
 
 
-def rasterize(means, quats, scales, opacities, colors, viewmat, K, width, height, background) -> RasterResult:
+def rasterize(means, quats, scales, opacities, colors, viewmat, K, width, height, background,
+              radial_order: bool = False) -> RasterResult:
+    """``radial_order``: front to back by distance from the camera (Spark's default), not camera z."""
     proj = project(means, quats, scales, opacities, viewmat, K, width, height)
+    keys = distances_from_camera(means.detach(), viewmat) if radial_order else None
     rgb, depth_acc, alpha = composite(
-        proj.means2d, proj.conics, opacities, colors, proj.depths, proj.radii, width, height, background
+        proj.means2d, proj.conics, opacities, colors, proj.depths, proj.radii, width, height, background, keys
     )
     return RasterResult(rgb=rgb, alpha=alpha, depth_acc=depth_acc, means2d=proj.means2d[None], radii=proj.radii[None])

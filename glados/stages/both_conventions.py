@@ -2,38 +2,60 @@
 
 Our scenes are about one splat per photo pixel, many smaller than a pixel. A viewer in the
 "antialiased" convention (Spark's default, Mip-Splatting, gsplat's antialiased mode) dims
-such a splat by sqrt(det(cov2d) / det(cov2d + 0.3 I)), about 0.6 for the median splat of a
-256-px scene, so the same file looks darker and softer there (27.8 and 28.1 dB against the
-classic render at views A and B of the bundled pair, fast preset). Fitting every splat the photos see against the photos in both
-conventions at once makes the two renders agree (37.6 and 37.4 dB after 100 steps, and the
-classic render a little closer to the photos too: 40.9 and 41.3 dB, from 39.4 and 40.3): the fit grows the
-splats whose dimming matters until both conventions draw them alike. A floor on each splat's
+such a splat by sqrt(det(cov2d) / det(cov2d + 0.3 I)), about 0.45 for the cpu preset's
+half-pixel photo splats, so the same file looks darker and softer there (16.8 and 16.4 dB
+against the classic render at views A and B of the bundled pair, 512 px). Fitting every
+splat the photos see against the photos in both conventions at once makes the two renders
+agree: the fit grows the splats whose dimming matters until both conventions draw them
+alike. The other convention is drawn as Spark draws it (sorted by distance from the camera,
+our "spark" mode), since that is the antialiased viewer our exports meet. The splats must
+grow by about e^1.2 (to ~3 px² from 0.25), so the rates of shape and opacity are bold and
+constant (a decay to a tenth lost 4-7 dB): 20 steps took the bundled pair's 512-px scene
+from 16.8 and 16.4 dB between the conventions to 37.9 and 36.5 (gsplat's antialiased mode,
+sorted by z: 39.1 and 38.3), the classic render to 39.3 and 38.8 dB against the photos
+(from 36.7 and 40.0), in 49 s. A floor on each splat's
 footprint does the same bluntly (it blurs what is sharp), and a format flag reaches only the
 viewers that read it (Spark reads none), which is why this fit is the remedy chosen.
 """
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from ..optim import Frame
-from ..render import render
+from ..render import default_backend, render
 from ..splats import Gaussians
 
-__all__ = ["fit_both_conventions", "LEARNING_RATES"]
+__all__ = ["fit_both_conventions", "other_convention", "LEARNING_RATES"]
 
-# per parameter: positions barely move (the photos placed them), shape and opacity do the work
-LEARNING_RATES = {"means": 1e-4, "log_scales": 5e-3, "quats": 1e-3, "opacity_logits": 2e-2, "sh": 5e-3}
+# per parameter: positions barely move (the photos placed them), shape and opacity do the work.
+# Measured on the bundled pair at 512 px, 20 steps, fitting against the antialiased mode
+# (classic vs antialiased at A / B): these 39.7 / 39.0 dB; log-scales 0.05, opacity 0.2,
+# colour 0.01: 38.3 / 37.5; the earlier rates (log-scales 5e-3): 18.3 / 18.0 after 10 steps
+LEARNING_RATES = {"means": 1e-4, "log_scales": 8e-2, "quats": 1e-3, "opacity_logits": 0.3, "sh": 1.5e-2}
+# opacity at most 0.995: the rasteriser clamps alpha at 0.99 anyway, and 8-bit formats round
+# 0.998 and above to 255, which splat-transform's SPZ reader turns into an infinite logit
+MAX_OPACITY_LOGIT = math.log(0.995 / 0.005)
+
+
+def other_convention(backend: str | None) -> str:
+    """The antialiased convention as Spark draws it (sorted by distance from the camera), where
+    the backend can; gsplat sorts by camera z, as gsplat's own antialiased mode does."""
+    return "antialiased" if (backend or default_backend()) == "gsplat" else "spark"
 
 
 def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backend: str | None = None,
                          progress=None) -> tuple[Gaussians, dict]:
     """``steps`` Adam steps on every splat (those no frame sees get no gradient) against
-    ``frames`` (the photos) rendered in the classic and the antialiased convention, the L1
-    losses summed; returns the scene and what each frame's two renders scored before and after."""
+    ``frames`` (the photos) rendered in the classic convention and in Spark's default (see
+    :func:`other_convention`), the L1 losses summed; returns the scene and what each frame's
+    renders scored before and after."""
     if steps <= 0 or not frames or len(g) == 0:
         return g, {"steps": 0}
     before = _agreement(g, frames, backend)
+    modes = ("classic", other_convention(backend))
     params = {k: v.detach().clone().requires_grad_(True) for k, v in g.tensors().items() if k != "provenance"}
     opt = torch.optim.Adam([{"params": [p], "lr": LEARNING_RATES.get(k, 1e-3)} for k, p in params.items()])
     loss_value = 0.0
@@ -42,12 +64,14 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
         loss = 0.0
         for f in frames:
             weight = f.mask[..., None].float() if f.mask is not None else 1.0
-            for mode in ("classic", "antialiased"):
+            for mode in modes:
                 rgb = render(current, f.camera, backend=backend, mode=mode).rgb
                 loss = loss + f.weight * ((rgb - f.image).abs() * weight).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
+        with torch.no_grad():  # the bold opacity rate would push some to 1.0 (see MAX_OPACITY_LOGIT)
+            params["opacity_logits"].clamp_(max=MAX_OPACITY_LOGIT)
         loss_value = float(loss.detach())
         if progress is not None:
             progress(step + 1, steps, loss_value)
@@ -57,15 +81,19 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
 
 
 def _agreement(g: Gaussians, frames: list[Frame], backend: str | None) -> dict[str, dict[str, float]]:
-    """Per frame: classic against antialiased, and each against the frame's image (dB)."""
+    """Per frame: the classic render against the other conventions', and each against the
+    frame's image (dB)."""
     from .common import psnr
 
     out = {}
+    modes = ("antialiased",) + (("spark",) if other_convention(backend) == "spark" else ())
     with torch.no_grad():
         for f in frames:
             classic = render(g, f.camera, backend=backend).rgb
-            anti = render(g, f.camera, backend=backend, mode="antialiased").rgb
-            out[f.name or str(len(out))] = {"classic_vs_antialiased": round(psnr(anti, classic), 2),
-                                            "classic": round(psnr(classic, f.image), 2),
-                                            "antialiased": round(psnr(anti, f.image), 2)}
+            row = {"classic": round(psnr(classic, f.image), 2)}
+            for mode in modes:
+                other = render(g, f.camera, backend=backend, mode=mode).rgb
+                row[f"classic_vs_{mode}"] = round(psnr(other, classic), 2)
+                row[mode] = round(psnr(other, f.image), 2)
+            out[f.name or str(len(out))] = row
     return out
