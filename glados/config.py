@@ -106,8 +106,9 @@ class RefineConfig:
     upscale: int = setting(2, "filled views are super-resolved by this factor before lifting")
     stop_ratio: float = setting(0.0, "no more cycles once the path's holes are at most this share "
                                      "(0: only when none are left)")
-    both_conventions_steps: int = setting(0, "last fit of the photos in the classic and the antialiased "
-                                             "convention at once, so viewers of either draw them alike (0: none)")
+    both_conventions_steps: int = setting(0, "most steps of a last fit of the photos in the classic and the "
+                                             "antialiased convention at once, so viewers of either draw them "
+                                             "alike; it stops once they agree (0: none)")
 
 
 @dataclass
@@ -236,8 +237,9 @@ def _cpu() -> Config:
     cfg.mcs.fit_steps = 24
     cfg.refine.upscale = 1         # the views are already at the scene's size
     cfg.refine.stop_ratio = 0.0005  # as expansion: 0.05 % of the path, pinholes no viewer shows
-    # Spark's default convention draws the photos as ours does: 16.8 -> 37.9 dB at view A, 49 s
-    cfg.refine.both_conventions_steps = 20
+    # Spark's default convention draws the photos as ours does: the bundled pair's view A 16.8 ->
+    # 37.9 dB in 20 steps (49 s); the shared kitchen needs 40 (12.4 -> 36.7 dB)
+    cfg.refine.both_conventions_steps = 50
     return cfg
 
 

@@ -78,15 +78,20 @@ def test_a_fit_in_both_conventions_makes_them_agree_and_keeps_the_photo():
     frames = [Frame(photo.clamp(0, 1), cam, name="view_a")]
     out, report = fit_both_conventions(g, frames, 120)
     before, after = report["before"]["view_a"], report["after"]["view_a"]
-    print(before, after)
+    print(before, after, report["steps"])
     # splats of 0.6 px: dimmed to 0.55 in the antialiased convention, as our scenes' median one
     assert before["classic_vs_spark"] < 30.0
     assert after["classic_vs_spark"] >= max(35.0, before["classic_vs_spark"] + 6.0)
     # both look like the photo: the worse of the two is far closer to it (on this made-up
-    # picture 24.0 -> 40.3 dB, the classic render staying at 40.0 -> 40.3)
+    # picture Spark's 24.0 -> 40.1 dB, the classic render 40.0 -> 36.8)
     worst = lambda r: min(r["classic"], r["spark"])  # noqa: E731
     assert worst(after) >= worst(before) + 9.0 and worst(after) >= 36.0, (before, after)
-    # (gsplat's antialiased mode, sorted by z, gains less on this grid: 27.1 -> 34.2 dB)
+    # it stopped once the two agreed and the classic render was back at 36 dB (40 of 120 steps)
+    from glados.stages import both_conventions as bc
+
+    assert report["steps"] < 120 and report["steps"] % bc.CHECK_EVERY == 0, report["steps"]
+    assert after["classic_vs_spark"] >= bc.AGREE_DB and after["classic"] >= bc.KEEP_DB
+    # (gsplat's antialiased mode, sorted by z, gains less on this grid: 27.1 -> 33.6 dB)
     assert after["classic_vs_antialiased"] >= before["classic_vs_antialiased"] + 4.0
     with torch.no_grad():  # the report says what a render shows
         assert abs(psnr(render(out, cam, mode="spark").rgb, render(out, cam).rgb)

@@ -30,7 +30,7 @@ NEEDS_CHROMIUM = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian'
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     """The bundled pair built at the test preset and exported: (export folder, session); its
-    photos fitted in both antialiasing conventions at the end, as the cpu preset does."""
+    photos fitted in both antialiasing conventions at the end, as the cpu preset does (fewer steps)."""
     from glados.config import preset
     from glados.export import export_scene
     from glados.pipeline import Pipeline
@@ -38,7 +38,7 @@ def exported(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("web")
     cfg = preset("test")
-    cfg.refine.both_conventions_steps = 20  # as the cpu preset
+    cfg.refine.both_conventions_steps = 20  # the cpu preset: at most 50
     session = SessionStore(root / "sessions").create([EXAMPLE / "view_a.jpg", EXAMPLE / "view_b.jpg"], cfg, seed=0)
     Pipeline(session).run_all()
     export_scene(session, root / "export")

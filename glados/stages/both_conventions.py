@@ -38,6 +38,14 @@ LEARNING_RATES = {"means": 1e-4, "log_scales": 8e-2, "quats": 1e-3, "opacity_log
 # opacity at most 0.995: the rasteriser clamps alpha at 0.99 anyway, and 8-bit formats round
 # 0.998 and above to 255, which splat-transform's SPZ reader turns into an infinite logit
 MAX_OPACITY_LOGIT = math.log(0.995 / 0.005)
+# When to stop before ``steps``: checked every CHECK_EVERY steps, done once every photo's
+# classic render is within AGREE_DB of the other convention's and at least
+# min(its start, KEEP_DB) from the photo. The fit passes through a dip: the kitchen of the
+# shared scenes (photo splats dimmed to 12.4 dB apart) had its classic render at 38.5 dB,
+# 33.5 after 20 steps, 37.0 after 40 and 38.2 after 50; the bundled pair is done after 20.
+CHECK_EVERY = 10
+AGREE_DB = 36.0
+KEEP_DB = 36.0
 
 
 def other_convention(backend: str | None) -> str:
@@ -48,18 +56,22 @@ def other_convention(backend: str | None) -> str:
 
 def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backend: str | None = None,
                          progress=None) -> tuple[Gaussians, dict]:
-    """``steps`` Adam steps on every splat (those no frame sees get no gradient) against
-    ``frames`` (the photos) rendered in the classic convention and in Spark's default (see
-    :func:`other_convention`), the L1 losses summed; returns the scene and what each frame's
-    renders scored before and after."""
+    """At most ``steps`` Adam steps on every splat (those no frame sees get no gradient)
+    against ``frames`` (the photos) rendered in the classic convention and in Spark's default
+    (see :func:`other_convention`), the L1 losses summed, stopped early once both agree (see
+    CHECK_EVERY); returns the scene and what each frame's renders scored before and after."""
     if steps <= 0 or not frames or len(g) == 0:
         return g, {"steps": 0}
     before = _agreement(g, frames, backend)
     modes = ("classic", other_convention(backend))
+    keep = {name: min(row["classic"], KEEP_DB) for name, row in before.items()}
     params = {k: v.detach().clone().requires_grad_(True) for k, v in g.tensors().items() if k != "provenance"}
     opt = torch.optim.Adam([{"params": [p], "lr": LEARNING_RATES.get(k, 1e-3)} for k, p in params.items()])
-    loss_value = 0.0
+    loss_value, done = 0.0, 0
     for step in range(steps):
+        if step and step % CHECK_EVERY == 0 and _agreed(_detached(params, g), frames, modes, keep, backend):
+            break
+        done = step + 1
         current = Gaussians(**params, provenance=g.provenance)
         loss = 0.0
         for f in frames:
@@ -75,9 +87,28 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
         loss_value = float(loss.detach())
         if progress is not None:
             progress(step + 1, steps, loss_value)
-    out = Gaussians(**{k: v.detach() for k, v in params.items()}, provenance=g.provenance)
-    return out, {"steps": steps, "before": before, "after": _agreement(out, frames, backend),
+    out = _detached(params, g)
+    return out, {"steps": done, "most_steps": steps, "before": before, "after": _agreement(out, frames, backend),
                  "loss": round(loss_value, 6)}
+
+
+def _detached(params: dict[str, torch.Tensor], g: Gaussians) -> Gaussians:
+    return Gaussians(**{k: v.detach() for k, v in params.items()}, provenance=g.provenance)
+
+
+def _agreed(g: Gaussians, frames: list[Frame], modes: tuple[str, str], keep: dict[str, float],
+            backend: str | None) -> bool:
+    """Every frame's classic render within AGREE_DB of the other mode's and at least its
+    ``keep`` dB from the frame's image."""
+    from .common import psnr
+
+    with torch.no_grad():
+        for i, f in enumerate(frames):
+            classic = render(g, f.camera, backend=backend, mode=modes[0]).rgb
+            other = render(g, f.camera, backend=backend, mode=modes[1]).rgb
+            if psnr(other, classic) < AGREE_DB or psnr(classic, f.image) < keep[f.name or str(i)]:
+                return False
+    return True
 
 
 def _agreement(g: Gaussians, frames: list[Frame], backend: str | None) -> dict[str, dict[str, float]]:
