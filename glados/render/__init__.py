@@ -80,7 +80,7 @@ def _opacities(gaussians: Gaussians, camera: Camera, mode: str) -> torch.Tensor:
     opacities = gaussians.opacities()
     if mode == "classic":
         return opacities
-    if mode not in ("antialiased", "spark"):
+    if mode not in conventions.MODES:  # every mode but classic dims as the antialiased one does
         raise ValueError(f"unknown render mode {mode!r}; choose from {conventions.MODES}")
     from .projection import project
 
