@@ -129,3 +129,37 @@ def test_both_backends_agree_in_the_spark_mode_with_frozen_splats_too():
     assert not torch.allclose(cpu, render(g, cam, backend="cpu", mode="antialiased", fixed=frozen).rgb, atol=1e-3)
     with pytest.raises(ValueError, match="spark"):
         render(g, cam, mode="sparkle")
+
+
+@pytest.mark.parametrize("backend", ["cpu", "reference"])
+def test_render_modes_draws_and_differentiates_each_mode_as_render_does(backend):
+    """One projection for several modes (the fit in both conventions) changes nothing that
+    a render per mode gives: pixels and every parameter's gradient."""
+    from glados.render import render_modes
+
+    cam = _camera(64, 48, 50.0)
+    modes = ("classic", "spark", "antialiased")
+    weights = {m: torch.rand(48, 64, 3, generator=torch.Generator().manual_seed(k)) for k, m in enumerate(modes)}
+
+    def grads(shared: bool):
+        g = random_gaussians(300, seed=7)
+        leaves = [g.means, g.log_scales, g.quats, g.opacity_logits, g.sh]
+        for t in leaves:
+            t.requires_grad_(True)
+        outs = render_modes(g, cam, modes, backend=backend) if shared else \
+            {m: render(g, cam, backend=backend, mode=m) for m in modes}
+        sum(((outs[m].rgb * weights[m]).sum() + outs[m].alpha.sum()) for m in modes).backward()
+        return {m: outs[m].rgb.detach() for m in modes}, [t.grad.clone() for t in leaves]
+
+    (shared, g_shared), (apart, g_apart) = grads(True), grads(False)
+    for m in modes:
+        assert torch.allclose(shared[m], apart[m], atol=1e-5), (m, float((shared[m] - apart[m]).abs().max()))
+    assert not torch.allclose(shared["classic"], shared["spark"], atol=1e-3)  # the modes differ
+    for a, b in zip(g_shared, g_apart):
+        assert torch.allclose(a, b, rtol=1e-3, atol=1e-4), float((a - b).abs().max())
+    with torch.no_grad():  # and without autograd
+        plain = render_modes(random_gaussians(300, seed=7), cam, modes, backend=backend)
+    for m in modes:
+        assert torch.allclose(plain[m].rgb, apart[m], atol=1e-4)
+    with pytest.raises(ValueError, match="spark"):
+        render_modes(random_gaussians(10), cam, ("classic", "sparkle"))

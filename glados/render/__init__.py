@@ -20,7 +20,7 @@ from . import conventions
 from .sh import eval_sh
 from .types import RasterResult, RenderOutput
 
-__all__ = ["render", "render_many", "visible", "footprints", "footprint_box", "blend_weights", "RenderOutput", "available_backends", "default_backend", "conventions"]
+__all__ = ["render", "render_modes", "render_many", "visible", "footprints", "footprint_box", "blend_weights", "RenderOutput", "available_backends", "default_backend", "conventions"]
 
 Backend = Callable[..., RasterResult]
 
@@ -190,6 +190,10 @@ def render(
         zero = torch.zeros(H, W, device=device)
         return RenderOutput(rgb, zero, zero.clone(), {"width": W, "height": H, "n_cameras": 1})
     res = _rasterize(gaussians, camera, view_colors(gaussians, camera, sh_degree), bg, name, fixed, sh_degree, mode)
+    return _output(res, W, H, name)
+
+
+def _output(res: RasterResult, W: int, H: int, backend: str) -> RenderOutput:
     alpha = res.alpha
     depth = torch.where(alpha > 1e-6, res.depth_acc / alpha.clamp_min(1e-6), torch.zeros_like(alpha))
     meta = {
@@ -199,9 +203,31 @@ def render(
         "height": H,
         "n_cameras": 1,
         "gaussian_ids": None,
-        "backend": name,
+        "backend": backend,
     }
     return RenderOutput(rgb=res.rgb, alpha=alpha, depth=depth, meta=meta)
+
+
+def render_modes(gaussians: Gaussians, camera: Camera, modes: tuple[str, ...], background=None, *,
+                 backend: str | None = None) -> dict[str, RenderOutput]:
+    """``render(gaussians, camera, mode=m)`` for each of ``modes``, differentiable as it is;
+    the cpu backend projects the splats once for all of them (a fit in two conventions pays
+    for one projection and its backward, not three: the antialiased modes' opacity factor
+    took a projection of its own)."""
+    for mode in modes:
+        if mode not in conventions.MODES:
+            raise ValueError(f"unknown render mode {mode!r}; choose from {conventions.MODES}")
+    name = backend or default_backend()
+    if name != "cpu" or len(gaussians) == 0:
+        return {m: render(gaussians, camera, background, backend=name, mode=m) for m in modes}
+    from .cpu import rasterize_modes
+
+    g = gaussians
+    bg = torch.zeros(3) if background is None else torch.as_tensor(background, dtype=torch.float32)
+    viewmat, K = camera_tensors(camera, g.device)
+    results = rasterize_modes(g.means, g.quats, g.scales(), g.opacities(), view_colors(g, camera), viewmat, K,
+                              camera.width, camera.height, bg, tuple(modes))
+    return {m: _output(r, camera.width, camera.height, name) for m, r in results.items()}
 
 
 @torch.no_grad()

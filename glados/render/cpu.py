@@ -109,6 +109,33 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, width, height
     return RasterResult(rgb=rgb, alpha=alpha, depth_acc=depth_acc, means2d=means2d, radii=proj.radii[None])
 
 
+def rasterize_modes(means, quats, scales, opacities, colors, viewmat, K, width, height, background,
+                    modes: tuple[str, ...]) -> dict[str, RasterResult]:
+    """The same splats composited in each of ``modes`` (see :mod:`.conventions`) from one
+    projection: a fit in several conventions pays for one projection and its backward, not one
+    per mode (and the antialiased modes' opacity factor is the projection's own)."""
+    needs_grad = torch.is_grad_enabled() and any(
+        t.requires_grad for t in (means, quats, scales, opacities, colors, background)
+    )
+    dimmed = any(m != "classic" for m in modes)
+    if needs_grad or dimmed:  # the torch projection is the one that gives the opacity factor
+        proj = project(means, quats, scales, opacities, viewmat, K, width, height)
+    else:
+        proj = _project_no_grad(means, quats, scales, opacities, viewmat, K, width, height)
+    means2d = proj.means2d[None]
+    if means2d.requires_grad:
+        means2d.retain_grad()
+    out = {}
+    for mode in modes:
+        op = proj.opacities if mode == "classic" else proj.opacities * proj.compensation
+        keys = distances_from_camera(means.detach(), viewmat) if mode in cv.RADIAL_MODES else None
+        rgb, depth_acc, alpha = _Composite.apply(
+            means2d[0], proj.conics, op, colors, proj.depths, background, proj.radii, width, height, keys
+        )
+        out[mode] = RasterResult(rgb=rgb, alpha=alpha, depth_acc=depth_acc, means2d=means2d, radii=proj.radii[None])
+    return out
+
+
 def footprints(means, quats, scales, opacities, viewmat, K, width, height) -> tuple[torch.Tensor, torch.Tensor]:
     """Screen centres [N,2] and the rasteriser's binning half-extents [N,2] (0: the splat does
     not reach the image)."""

@@ -16,6 +16,11 @@ sorted by z: 39.1 and 38.3), the classic render to 39.3 and 38.8 dB against the 
 (from 36.7 and 40.0), in 49 s. A floor on each splat's
 footprint does the same bluntly (it blurs what is sharp), and a format flag reaches only the
 viewers that read it (Spark reads none), which is why this fit is the remedy chosen.
+
+Each step draws, per photo, only the splats that reach it, and both conventions from one
+projection (:func:`glados.render.render_modes`): the refine stage of the bundled pair at the
+cpu preset went from 73.4 to 48.0 s (peak RSS 2.27 -> 1.14 GB) on the Intel Xeon 2.0 GHz VM,
+with the same 20 steps and the same PSNRs to the hundredth of a dB.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ import math
 import torch
 
 from ..optim import Frame
-from ..render import default_backend, render
+from ..render import default_backend, render_modes, visible
 from ..splats import Gaussians
 
 __all__ = ["fit_both_conventions", "other_convention", "LEARNING_RATES"]
@@ -68,17 +73,20 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
     params = {k: v.detach().clone().requires_grad_(True) for k, v in g.tensors().items() if k != "provenance"}
     opt = torch.optim.Adam([{"params": [p], "lr": LEARNING_RATES.get(k, 1e-3)} for k, p in params.items()])
     loss_value, done = 0.0, 0
+    seen = _seen_by_each(g, frames)
     for step in range(steps):
-        if step and step % CHECK_EVERY == 0 and _agreed(_detached(params, g), frames, modes, keep, backend):
-            break
+        if step and step % CHECK_EVERY == 0:
+            now = _detached(params, g)
+            if _agreed(now, frames, modes, keep, backend):
+                break
+            seen = _seen_by_each(now, frames)
         done = step + 1
         current = Gaussians(**params, provenance=g.provenance)
         loss = 0.0
-        for f in frames:
+        for f, idx in zip(frames, seen):
             weight = f.mask[..., None].float() if f.mask is not None else 1.0
-            for mode in modes:
-                rgb = render(current, f.camera, backend=backend, mode=mode).rgb
-                loss = loss + f.weight * ((rgb - f.image).abs() * weight).mean()
+            for out in render_modes(current.select(idx), f.camera, modes, backend=backend).values():
+                loss = loss + f.weight * ((out.rgb - f.image).abs() * weight).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -90,6 +98,15 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
     out = _detached(params, g)
     return out, {"steps": done, "most_steps": steps, "before": before, "after": _agreement(out, frames, backend),
                  "loss": round(loss_value, 6)}
+
+
+def _seen_by_each(g: Gaussians, frames: list[Frame]) -> list[torch.Tensor]:
+    """Per frame, the splats whose footprint reaches its image, with room to grow: a render of
+    those alone is the render of all (the fit's renders skip the rest of the scene, 60 % of the
+    bundled pair's), and the footprints are taken at twice each splat's size, as the fit grows
+    them (about e^1.2 in all) between two looks."""
+    grown = Gaussians(**{**g.detach().tensors(), "log_scales": g.log_scales.detach() + math.log(2.0)})
+    return [visible(grown, f.camera) for f in frames]
 
 
 def _detached(params: dict[str, torch.Tensor], g: Gaussians) -> Gaussians:
@@ -104,8 +121,8 @@ def _agreed(g: Gaussians, frames: list[Frame], modes: tuple[str, str], keep: dic
 
     with torch.no_grad():
         for i, f in enumerate(frames):
-            classic = render(g, f.camera, backend=backend, mode=modes[0]).rgb
-            other = render(g, f.camera, backend=backend, mode=modes[1]).rgb
+            outs = render_modes(g, f.camera, modes, backend=backend)
+            classic, other = outs[modes[0]].rgb, outs[modes[1]].rgb
             if psnr(other, classic) < AGREE_DB or psnr(classic, f.image) < keep[f.name or str(i)]:
                 return False
     return True
@@ -120,10 +137,11 @@ def _agreement(g: Gaussians, frames: list[Frame], backend: str | None) -> dict[s
     modes = ("antialiased",) + (("spark",) if other_convention(backend) == "spark" else ())
     with torch.no_grad():
         for f in frames:
-            classic = render(g, f.camera, backend=backend).rgb
+            outs = render_modes(g, f.camera, ("classic",) + modes, backend=backend)
+            classic = outs["classic"].rgb
             row = {"classic": round(psnr(classic, f.image), 2)}
             for mode in modes:
-                other = render(g, f.camera, backend=backend, mode=mode).rgb
+                other = outs[mode].rgb
                 row[f"classic_vs_{mode}"] = round(psnr(other, classic), 2)
                 row[mode] = round(psnr(other, f.image), 2)
             out[f.name or str(len(out))] = row
