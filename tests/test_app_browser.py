@@ -71,6 +71,13 @@ NO_VIEWER_JS = """document.addEventListener('DOMContentLoaded', () => { const s 
   s.textContent = '#viser-frame { display: none !important; }'; document.head.appendChild(s); });"""
 
 
+# A viewer on screen redraws by software WebGL, which takes about a core of a 2-core machine
+# (Chromium's GPU process: 0.85-1.45 cores measured) from the build a test waits for; hidden
+# (display: none) it stops drawing and keeps its scene and camera.
+HIDE_VIEWER_JS = "document.querySelector('#viser-frame').style.display='none'"
+SHOW_VIEWER_JS = "document.querySelector('#viser-frame').style.display=''"
+
+
 def _page(browser, url, viewer: bool = True, size: tuple[int, int] = (1400, 2600)):
     """A new visitor's page; ``viewer=False`` keeps its 3D view hidden (software WebGL takes
     the CPU that a build under test needs)."""
@@ -329,7 +336,7 @@ def test_the_whole_workflow_in_a_browser(browser, shared_app, tmp_path):
         _check_capture_is_the_view(page, SessionStore(app["sessions"]).open(sid))
         lap("capture checked")
         # paint on the capture, fill (one live WebGL view at a time: the viewer hidden)
-        page.evaluate("document.querySelector('#viser-frame').style.display='none'")
+        page.evaluate(HIDE_VIEWER_JS)
         page.set_viewport_size({"width": 1400, "height": 2600})
         page.locator("#status").filter(has_text="Paint over").wait_for(timeout=60_000)
         from glados.export import latest_gaussians_path
@@ -353,7 +360,7 @@ def test_the_whole_workflow_in_a_browser(browser, shared_app, tmp_path):
         lap("exported")
         # the viewer: at view A as cameras.json says, View B, the path, the frusta
         page.set_viewport_size({"width": 1280, "height": 800})
-        page.evaluate("document.querySelector('#viser-frame').style.display=''")
+        page.evaluate(SHOW_VIEWER_JS)
         _check_viewer_cameras_and_path(page, app, sid, lap)
         lap("viewer checked")
         # a reload with the session id resumes where it was
@@ -414,10 +421,12 @@ def test_a_three_photo_tour_in_a_browser(browser, shared_app, tmp_path):
             has_text="for photo 2 → photo 3").wait_for(timeout=30_000)
         session = SessionStore(app["sessions"]).open(sid)
         assert session.link_choice(1, "anchor") == pick and session.link_choice(0, "anchor") is None
+        page.evaluate(HIDE_VIEWER_JS)  # until the frusta are looked at (see HIDE_VIEWER_JS)
         page.click("#build")
         page.locator("#status").filter(has_text="refine: done").wait_for(timeout=480_000)
         page.click("#export")
         page.wait_for_selector("#download-ply:not([disabled])", timeout=60_000)
+        page.evaluate(SHOW_VIEWER_JS)
         cams = read_cameras_json(app["sessions"] / sid / "exports" / "cameras.json")
         assert [name for name, _ in cams[:3]] == ["room_0.png", "room_1.png", "room_2.png"]
         # three photos' frusta: "Next photo" flies to each in turn, where cameras.json puts it
@@ -514,7 +523,7 @@ def test_killing_the_server_mid_build_keeps_the_finished_stages_and_a_restart_en
                            "env": {"GLADOS_TEST_STAGE_GATES": ",".join(f"{k}={v}" for k, v in gates.items())}}
     release = tmp_path / "open-mcs"
     with running_app(sessions, BROWSER_SET, **gated({"expand": tmp_path / "never"})) as app:
-        ctx, page = _page(browser, app["url"])
+        ctx, page = _page(browser, app["url"], viewer=False)
         _upload(page, a, b)
         sid = _session_of(page)
         page.click("#generate")
@@ -727,9 +736,11 @@ def _build_watching_the_viewer(page) -> None:
     # 0.2 s of the build's own time (its first look); 8-14 s measured by screenshots alone,
     # 21.9 s once in a whole suite run: the issue's 20 s, with room for a loaded CI machine
     assert first is not None and first <= 20.0, first
+    page.evaluate(HIDE_VIEWER_JS)  # the rest of the build (see HIDE_VIEWER_JS)
     page.wait_for_function(
         "() => [...document.querySelectorAll('#progress progress')].every(p => p.value >= 0.999)", timeout=240_000)
     page.locator("#status").filter(has_text="refine: done").wait_for(timeout=60_000)
+    page.evaluate(SHOW_VIEWER_JS)
     # the build's own preview of the scene may still be on its way: the viewer shows the splats
     shot = None
     for _ in range(20):
@@ -783,15 +794,20 @@ def _check_viewer_cameras_and_path(page, app, sid, lap=lambda what: None) -> Non
     at_b = _capture_camera(page)
     assert np.linalg.norm(at_b.center - exported["view_1"].center) < 1e-3 and \
         _angle_deg(at_b.R, exported["view_1"].R) < 0.5
-    # the middle of the path, from the keyboard (a click's value depends on the panel's width)
-    thumb = frame.get_by_role("slider").first
-    thumb.focus()
-    thumb.press("Home")
-    for _ in range(50):
-        thumb.press("ArrowRight")  # steps of 0.01
+    # the middle of the path: a click at the middle of the slider (whatever the panel's width;
+    # 50 presses of the arrow key took 177 s, each one waiting on a software-WebGL frame)
+    track = frame.locator(".mantine-Slider-root").first
+    box = track.bounding_box()
+    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
     page.wait_for_timeout(1500)
-    t = float(frame.get_by_role("slider").first.get_attribute("aria-valuenow"))
-    assert abs(t - 0.5) <= 0.02, t
+    thumb = frame.get_by_role("slider").first
+    clicked = float(thumb.get_attribute("aria-valuenow"))
+    assert abs(clicked - 0.5) <= 0.05, clicked  # 0.48 measured: the track sits inside padding
+    for _ in range(round(abs(0.5 - clicked) / 0.01)):  # the rest from the keyboard (steps of 0.01)
+        thumb.press("ArrowRight" if clicked < 0.5 else "ArrowLeft")
+    page.wait_for_timeout(1500)
+    t = float(thumb.get_attribute("aria-valuenow"))
+    assert abs(t - 0.5) <= 0.005, (clicked, t)
     middle = _capture_camera(page)
     cams = SessionStore(app["sessions"]).open(sid).read_output("coarse", "cameras")
     pose = trajectory(cams["view_0"], cams["view_1"], 200)[int(round(t * 199))]
