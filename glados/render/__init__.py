@@ -80,14 +80,24 @@ def _opacities(gaussians: Gaussians, camera: Camera, mode: str) -> torch.Tensor:
     opacities = gaussians.opacities()
     if mode == "classic":
         return opacities
-    if mode not in conventions.MODES:  # every mode but classic dims as the antialiased one does
-        raise ValueError(f"unknown render mode {mode!r}; choose from {conventions.MODES}")
+    _check_mode(mode)  # every mode but classic dims as the antialiased one does
     from .projection import project
 
     viewmat, K = camera_tensors(camera, gaussians.device)
     proj = project(gaussians.means, gaussians.quats, gaussians.scales(), opacities, viewmat, K,
                    camera.width, camera.height)
     return opacities * proj.compensation
+
+
+def _check_mode(mode: str) -> None:
+    if mode not in conventions.MODES:
+        raise ValueError(f"unknown render mode {mode!r}; choose from {conventions.MODES}")
+
+
+def _background(background, device: torch.device) -> torch.Tensor:
+    if background is None:
+        return torch.zeros(3, device=device)
+    return torch.as_tensor(background, dtype=torch.float32, device=device)
 
 
 def _rasterize(gaussians: Gaussians, camera: Camera, colours: torch.Tensor, background: torch.Tensor,
@@ -178,10 +188,7 @@ def render(
     """
     device = gaussians.device
     name = backend or default_backend()
-    if background is None:
-        bg = torch.zeros(3, device=device)
-    else:
-        bg = torch.as_tensor(background, dtype=torch.float32, device=device)
+    bg = _background(background, device)
     W, H = camera.width, camera.height
     if len(gaussians) == 0 and fixed is not None and len(fixed):
         gaussians, fixed = fixed.detach(), None
@@ -215,15 +222,14 @@ def render_modes(gaussians: Gaussians, camera: Camera, modes: tuple[str, ...], b
     for one projection and its backward, not three: the antialiased modes' opacity factor
     took a projection of its own)."""
     for mode in modes:
-        if mode not in conventions.MODES:
-            raise ValueError(f"unknown render mode {mode!r}; choose from {conventions.MODES}")
+        _check_mode(mode)
     name = backend or default_backend()
     if name != "cpu" or len(gaussians) == 0:
         return {m: render(gaussians, camera, background, backend=name, mode=m) for m in modes}
     from .cpu import rasterize_modes
 
     g = gaussians
-    bg = torch.zeros(3) if background is None else torch.as_tensor(background, dtype=torch.float32)
+    bg = _background(background, g.device)
     viewmat, K = camera_tensors(camera, g.device)
     results = rasterize_modes(g.means, g.quats, g.scales(), g.opacities(), view_colors(g, camera), viewmat, K,
                               camera.width, camera.height, bg, tuple(modes))

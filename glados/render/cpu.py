@@ -58,6 +58,10 @@ class _Composite(torch.autograd.Function):
         )
 
 
+def _needs_grad(*tensors: torch.Tensor) -> bool:
+    return torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+
+
 def _project_no_grad(means, quats, scales, opacities, viewmat, K, width, height) -> Projected:
     n = means.shape[0]
     m2 = np.zeros((n, 2), np.float32)
@@ -83,9 +87,7 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, width, height
     """``fixed``: (means, quats, scales, opacities, colours) of more splats to draw that take no
     gradient; they are projected without autograd, so frozen content costs only its pixels.
     ``radial_order``: front to back by distance from the camera (Spark's default), not camera z."""
-    needs_grad = torch.is_grad_enabled() and any(
-        t.requires_grad for t in (means, quats, scales, opacities, colors, background)
-    )
+    needs_grad = _needs_grad(means, quats, scales, opacities, colors, background)
     if needs_grad:
         proj = project(means, quats, scales, opacities, viewmat, K, width, height)
         means2d = proj.means2d[None]  # [1,N,2]: the tensor densification reads .grad from
@@ -114,9 +116,7 @@ def rasterize_modes(means, quats, scales, opacities, colors, viewmat, K, width, 
     """The same splats composited in each of ``modes`` (see :mod:`.conventions`) from one
     projection: a fit in several conventions pays for one projection and its backward, not one
     per mode (and the antialiased modes' opacity factor is the projection's own)."""
-    needs_grad = torch.is_grad_enabled() and any(
-        t.requires_grad for t in (means, quats, scales, opacities, colors, background)
-    )
+    needs_grad = _needs_grad(means, quats, scales, opacities, colors, background)
     dimmed = any(m != "classic" for m in modes)
     if needs_grad or dimmed:  # the torch projection is the one that gives the opacity factor
         proj = project(means, quats, scales, opacities, viewmat, K, width, height)
