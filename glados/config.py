@@ -109,6 +109,9 @@ class RefineConfig:
     both_conventions_steps: int = setting(0, "most steps of a last fit of the photos in the classic and the "
                                              "antialiased convention at once, so viewers of either draw them "
                                              "alike; it stops once they agree (0: none)")
+    both_conventions_agreement: float = setting(0.0, "weight of the two conventions' difference in that fit, "
+                                                     "beside each one's difference from the photo: it buys "
+                                                     "agreement with fidelity (0: the photo terms alone)")
 
 
 @dataclass

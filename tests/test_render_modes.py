@@ -99,6 +99,28 @@ def test_a_fit_in_both_conventions_makes_them_agree_and_keeps_the_photo():
     assert fit_both_conventions(g, frames, 0)[0] is g
 
 
+def test_the_agreement_weight_buys_agreement_where_the_photo_cannot_be_met():
+    """Splats that cannot draw the photo (it is noise finer than they are): the photo terms
+    alone leave the two conventions apart, a weight on their difference brings them together."""
+    from glados.optim import Frame
+    from glados.stages.both_conventions import fit_both_conventions
+
+    cam = _camera(48, 32, 40.0)
+    gen = torch.Generator().manual_seed(5)
+    ys, xs = torch.meshgrid(torch.arange(0.0, 32.0, 2.0), torch.arange(0.0, 48.0, 2.0), indexing="ij")
+    depth = 2.0
+    pix = torch.stack([(xs.flatten() - 23.5) / 40 * depth, (ys.flatten() - 15.5) / 40 * depth,
+                       torch.full((xs.numel(),), depth)], -1)
+    g = Gaussians.from_params(pix, torch.full((len(pix), 3), 0.5 * depth / 40), torch.rand(len(pix), 3, generator=gen),
+                              torch.full((len(pix),), 0.9))
+    frames = [Frame(torch.rand(32, 48, 3, generator=gen), cam, name="view_a")]
+    plain = fit_both_conventions(g, frames, 10)[1]
+    weighed = fit_both_conventions(g, frames, 10, agreement_weight=4.0)[1]
+    print(plain["after"], weighed["after"])
+    assert plain["agreement_weight"] == 0.0 and weighed["agreement_weight"] == 4.0
+    assert weighed["after"]["view_a"]["classic_vs_spark"] >= plain["after"]["view_a"]["classic_vs_spark"] + 3.0
+
+
 @pytest.mark.parametrize("backend", ["cpu", "reference"])
 def test_the_spark_mode_sorts_by_distance_from_the_camera(backend):
     """Two opaque splats that overlap on the screen, where camera z and distance from the

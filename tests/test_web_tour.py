@@ -39,6 +39,9 @@ def exported(tmp_path_factory):
     root = tmp_path_factory.mktemp("web")
     cfg = preset("test")
     cfg.refine.both_conventions_steps = 20  # the cpu preset: at most 50
+    # 64-px scenes after 20 coarse steps sit ~25 dB from their photos, too far for the photo
+    # terms of that fit to make the conventions agree: the weight on their difference does
+    cfg.refine.both_conventions_agreement = 4.0
     session = SessionStore(root / "sessions").create([EXAMPLE / "view_a.jpg", EXAMPLE / "view_b.jpg"], cfg, seed=0)
     Pipeline(session).run_all()
     export_scene(session, root / "export")
@@ -99,7 +102,7 @@ def test_each_web_format_is_smaller_and_reads_back_close_to_the_ply(exported, tm
         assert len(got) == len(scene)
         assert out.stat().st_size < 0.5 * ply.stat().st_size
         scores[fmt] = score
-    # quantised formats: 32.8 (spz), 4x.x (sog), 4x.x dB (compressed-ply) measured on this
+    # quantised formats: 46.0 (spz), 57.5 (sog), 45.4 dB (compressed-ply) measured on this
     # 64-px scene; a turned axis or a misread field scores below 15
     assert min(scores.values()) >= 30.0, scores
 
@@ -165,15 +168,13 @@ def test_the_vendored_renderer_draws_our_export_as_we_do(exported, browser, tmp_
                 print(f"Spark ({mode}) at {name}: {as_ours:.1f} dB against our {ours_mode} render, "
                       f"{look:.1f} dB against our classic one")
                 if mode == "classic":  # the page's own settings: what a visitor of it sees
-                    assert as_ours >= 40.0, (name, as_ours)  # 47.4 and 46.7 dB measured
+                    assert as_ours >= 40.0, (name, as_ours)  # 48.0 and 47.6 dB measured
                 else:
                     # Spark's default is our "spark" mode (antialiased, sorted by distance from
-                    # the camera): 46.4 and 45.7 dB measured; against our "antialiased" one (sorted
-                    # by z) it was 33.9 and 31.1. Against our classic render 30.0 and 28.3 dB on
-                    # these 64-px scenes after 20 steps of the fit in both (the cpu preset's 512-px
-                    # scenes reach 37.9 and 36.5 in the same 20: docs/benchmarks.md); the fit in both
-                    # conventions is limited here by how well either fits 64-px photos (~34 dB)
-                    assert as_ours >= 40.0 and look >= 27.0, (name, as_ours, look)
+                    # the camera): 46.1 and 46.8 dB measured; against our classic render, what the
+                    # issue asks, 38.7 and 36.6 (30.0 and 28.3 before the fit weighed the two
+                    # conventions' difference: see the fixture)
+                    assert as_ours >= 40.0 and look >= 35.0, (name, as_ours, look)
             page.close()
 
 

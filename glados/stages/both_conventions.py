@@ -49,6 +49,13 @@ MAX_OPACITY_LOGIT = math.log(0.995 / 0.005)
 # shared scenes (photo splats dimmed to 12.4 dB apart) had its classic render at 38.5 dB,
 # 33.5 after 20 steps, 37.0 after 40 and 38.2 after 50; the bundled pair is done after 20.
 CHECK_EVERY = 10
+# The loss is each convention's L1 from the photo, plus this weight times their L1 from each
+# other. Where the photo terms can be met (the cpu preset's 512-px scenes) they bring the two
+# together by themselves, and a weight costs fidelity: on the bundled pair, 1.0 took the classic
+# render from 39.21 / 38.85 dB to 37.69 / 37.42 against the photos at A / B for agreement
+# 38.02 / 36.56 -> 39.79 / 38.30. Where they cannot (64-px scenes after 20 coarse steps, ~25 dB
+# from the photos) only the weight does: 4.0 took the agreement from 30.2 / 28.6 to 39.8 / 37.5 dB.
+AGREEMENT_WEIGHT = 0.0
 AGREE_DB = 36.0
 KEEP_DB = 36.0
 
@@ -60,10 +67,11 @@ def other_convention(backend: str | None) -> str:
 
 
 def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backend: str | None = None,
-                         progress=None) -> tuple[Gaussians, dict]:
+                         agreement_weight: float = AGREEMENT_WEIGHT, progress=None) -> tuple[Gaussians, dict]:
     """At most ``steps`` Adam steps on every splat (those no frame sees get no gradient)
     against ``frames`` (the photos) rendered in the classic convention and in Spark's default
-    (see :func:`other_convention`), the L1 losses summed, stopped early once both agree (see
+    (see :func:`other_convention`), the L1 losses summed with ``agreement_weight`` times the
+    two renders' L1 from each other (see AGREEMENT_WEIGHT), stopped early once both agree (see
     CHECK_EVERY); returns the scene and what each frame's renders scored before and after."""
     if steps <= 0 or not frames or len(g) == 0:
         return g, {"steps": 0}
@@ -85,8 +93,10 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
         loss = 0.0
         for f, idx in zip(frames, seen):
             weight = f.mask[..., None].float() if f.mask is not None else 1.0
-            for out in render_modes(current.select(idx), f.camera, modes, backend=backend).values():
-                loss = loss + f.weight * ((out.rgb - f.image).abs() * weight).mean()
+            outs = render_modes(current.select(idx), f.camera, modes, backend=backend)
+            classic, other = outs[modes[0]].rgb, outs[modes[1]].rgb
+            loss = loss + f.weight * (((classic - f.image).abs() + (other - f.image).abs()
+                                       + agreement_weight * (classic - other).abs()) * weight).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -96,8 +106,8 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
         if progress is not None:
             progress(step + 1, steps, loss_value)
     out = _detached(params, g)
-    return out, {"steps": done, "most_steps": steps, "before": before, "after": _agreement(out, frames, backend),
-                 "loss": round(loss_value, 6)}
+    return out, {"steps": done, "most_steps": steps, "agreement_weight": agreement_weight, "before": before,
+                 "after": _agreement(out, frames, backend), "loss": round(loss_value, 6)}
 
 
 def _seen_by_each(g: Gaussians, frames: list[Frame]) -> list[torch.Tensor]:

@@ -210,7 +210,8 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     if rc.both_conventions_steps > 0:
         emit.message(f"fitting the photos in both antialiasing conventions ({rc.both_conventions_steps} steps)")
         photos = [f for f in gt if is_photo_key(f.name)]
-        g, both = fit_both_conventions(g, photos, rc.both_conventions_steps, backend=cfg.render_backend)
+        g, both = fit_both_conventions(g, photos, rc.both_conventions_steps, backend=cfg.render_backend,
+                                      agreement_weight=rc.both_conventions_agreement)
         emit.preview_gaussians(g, "both conventions")
     final_holes = float(np.mean([h.mean() for h in _holes(g, path, rc.hole_alpha, cfg.render_backend)]))
     report = {"cycles": cycles, "schedule": schedule, "user_masks": user, "final_hole_ratio": round(final_holes, 6),
