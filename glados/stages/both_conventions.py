@@ -54,7 +54,9 @@ CHECK_EVERY = 10
 # together by themselves, and a weight costs fidelity: on the bundled pair, 1.0 took the classic
 # render from 39.21 / 38.85 dB to 37.69 / 37.42 against the photos at A / B for agreement
 # 38.02 / 36.56 -> 39.79 / 38.30. Where they cannot (64-px scenes after 20 coarse steps, ~25 dB
-# from the photos) only the weight does: 4.0 took the agreement from 30.2 / 28.6 to 39.8 / 37.5 dB.
+# from the photos) only the weight does: 4.0 took the agreement from 30.2 / 28.6 to 39.8 / 37.5 dB
+# in 20 steps (our renderer; in Chromium, Spark's default drew that export 38.7 / 36.6 dB from
+# our classic render: tests/test_web_tour.py).
 AGREEMENT_WEIGHT = 0.0
 AGREE_DB = 36.0
 KEEP_DB = 36.0
