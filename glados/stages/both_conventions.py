@@ -97,8 +97,10 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
             weight = f.mask[..., None].float() if f.mask is not None else 1.0
             outs = render_modes(current.select(idx), f.camera, modes, backend=backend)
             classic, other = outs[modes[0]].rgb, outs[modes[1]].rgb
-            loss = loss + f.weight * (((classic - f.image).abs() + (other - f.image).abs()
-                                       + agreement_weight * (classic - other).abs()) * weight).mean()
+            error = (classic - f.image).abs() + (other - f.image).abs()
+            if agreement_weight:  # (the cpu preset's 0 costs nothing on this hot loop)
+                error = error + agreement_weight * (classic - other).abs()
+            loss = loss + f.weight * (error * weight).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
