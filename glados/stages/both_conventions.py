@@ -44,9 +44,11 @@ LEARNING_RATES = {"means": 1e-4, "log_scales": 8e-2, "quats": 1e-3, "opacity_log
 # 0.998 and above to 255, which splat-transform's SPZ reader turns into an infinite logit
 MAX_OPACITY_LOGIT = math.log(0.995 / 0.005)
 # When to stop before ``steps``: checked every CHECK_EVERY steps, done once every photo's
-# classic render is within AGREE_DB of the other convention's and at least
-# min(its start, KEEP_DB) from the photo. The fit passes through a dip: the kitchen of the
-# shared scenes (photo splats dimmed to 12.4 dB apart) had its classic render at 38.5 dB,
+# classic render is within AGREE_DB of the other convention's and at least KEEP_DB from the
+# photo. (Not min(its start, KEEP_DB): a tour's overlapping photos come to this fit at
+# 20-24 dB, each photo's splats pulled by the others' views, and strecha_fountain's
+# three-photo tour stopped at step 40 with its last photo at 34.7 dB; ten steps more took it
+# to 36.1.) The fit passes through a dip: the kitchen of the shared scenes (photo splats dimmed to 12.4 dB apart) had its classic render at 38.5 dB,
 # 33.5 after 20 steps, 37.0 after 40 and 38.2 after 50; the bundled pair is done after 20.
 CHECK_EVERY = 10
 # The loss is each convention's L1 from the photo, plus this weight times their L1 from each
@@ -79,7 +81,6 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
         return g, {"steps": 0}
     before = _agreement(g, frames, backend)
     modes = ("classic", other_convention(backend))
-    keep = {name: min(row["classic"], KEEP_DB) for name, row in before.items()}
     params = {k: v.detach().clone().requires_grad_(True) for k, v in g.tensors().items() if k != "provenance"}
     opt = torch.optim.Adam([{"params": [p], "lr": LEARNING_RATES.get(k, 1e-3)} for k, p in params.items()])
     loss_value, done = 0.0, 0
@@ -87,7 +88,7 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
     for step in range(steps):
         if step and step % CHECK_EVERY == 0:
             now = _detached(params, g)
-            if _agreed(now, frames, modes, keep, backend):
+            if _agreed(now, frames, modes, backend):
                 break
             seen = _seen_by_each(now, frames)
         done = step + 1
@@ -127,17 +128,16 @@ def _detached(params: dict[str, torch.Tensor], g: Gaussians) -> Gaussians:
     return Gaussians(**{k: v.detach() for k, v in params.items()}, provenance=g.provenance)
 
 
-def _agreed(g: Gaussians, frames: list[Frame], modes: tuple[str, str], keep: dict[str, float],
-            backend: str | None) -> bool:
-    """Every frame's classic render within AGREE_DB of the other mode's and at least its
-    ``keep`` dB from the frame's image."""
+def _agreed(g: Gaussians, frames: list[Frame], modes: tuple[str, str], backend: str | None) -> bool:
+    """Every frame's classic render within AGREE_DB of the other mode's and at least KEEP_DB
+    from the frame's image."""
     from .common import psnr
 
     with torch.no_grad():
-        for i, f in enumerate(frames):
+        for f in frames:
             outs = render_modes(g, f.camera, modes, backend=backend)
             classic, other = outs[modes[0]].rgb, outs[modes[1]].rgb
-            if psnr(other, classic) < AGREE_DB or psnr(classic, f.image) < keep[f.name or str(i)]:
+            if psnr(other, classic) < AGREE_DB or psnr(classic, f.image) < KEEP_DB:
                 return False
     return True
 
