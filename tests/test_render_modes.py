@@ -99,6 +99,32 @@ def test_a_fit_in_both_conventions_makes_them_agree_and_keeps_the_photo():
     assert fit_both_conventions(g, frames, 0)[0] is g
 
 
+def test_the_fit_in_both_conventions_goes_on_while_a_photo_is_under_36_db():
+    """A photo the splats start 34 dB from (a tour's photos come to this fit at 20-24 dB): the
+    two conventions agree within 50 steps, and stopping there (the rule that kept a photo at
+    min(its start, 36 dB)) left it at 34.3 dB. The fit goes on to its most steps: 35.5 dB."""
+    from glados.optim import Frame
+    from glados.stages import both_conventions as bc
+    from glados.stages.both_conventions import fit_both_conventions
+
+    cam = _camera(48, 32, 40.0)
+    gen = torch.Generator().manual_seed(4)
+    ys, xs = torch.meshgrid(torch.arange(32.0), torch.arange(48.0), indexing="ij")
+    depth = 2.0
+    pix = torch.stack([(xs.flatten() - 23.5) / 40 * depth, (ys.flatten() - 15.5) / 40 * depth,
+                       torch.full((48 * 32,), depth)], -1)
+    colours = (0.5 + 0.4 * torch.sin(xs.flatten()[:, None] / 3 + torch.tensor([0.0, 1.0, 2.0]))).clamp(0, 1)
+    g = Gaussians.from_params(pix, torch.full((len(pix), 3), 0.6 * depth / 40), colours,
+                              torch.full((len(pix),), 0.95))
+    with torch.no_grad():
+        photo = (render(g, cam).rgb + 0.02 * torch.randn(32, 48, 3, generator=gen)).clamp(0, 1)
+    report = fit_both_conventions(g, [Frame(photo, cam, name="view_0")], 80)[1]
+    before, after = report["before"]["view_0"], report["after"]["view_0"]
+    assert before["classic"] < bc.KEEP_DB - 1.5 and after["classic_vs_spark"] >= bc.AGREE_DB  # they agree...
+    assert report["steps"] == 80  # ...but the photo is not met yet, so it does not stop
+    assert after["classic"] >= before["classic"] + 1.2, (before, after)
+
+
 def test_the_agreement_weight_buys_agreement_where_the_photo_cannot_be_met():
     """Splats that cannot draw the photo (it is noise finer than they are): the photo terms
     alone leave the two conventions apart, a weight on their difference brings them together."""
