@@ -164,8 +164,7 @@ class Config:
     cover_alpha: float = setting(0.7, "a pixel the scene covers has at least this alpha (holes are below it)")
     photo_guard: float | None = setting(
         0.25, "after every stage and at export, a splat not of a photo whose blending weights in view A or B "
-              "(the photos' own splats drawn with their cracks closed) sum to more than this many pixels is "
-              "removed (none: off)")
+              "sum to more than this many pixels is removed (none: off)")
     inputs: InputConfig = section(InputConfig, "the photos")
     bridge: BridgeConfig = section(BridgeConfig, "stage 1, generative bridging")
     coarse: CoarseConfig = section(CoarseConfig, "stage 2, coarse reconstruction")

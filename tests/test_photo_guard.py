@@ -16,7 +16,7 @@ from glados.render import blend_weights, render
 from glados.session import SessionStore
 from glados.splats import Gaussians, Provenance
 from glados.stages import default_stages
-from glados.stages.common import psnr, sealed
+from glados.stages.common import psnr
 from glados.stages.contract import StageSpec
 from glados.stages.photo_guard import guard_photos
 
@@ -56,14 +56,6 @@ def _session(tmp_path, guard):
     stages = [StageSpec("expand", "intruding expansion", _intruding_expansion, ("gaussians", "reports"))
               if s.name == "expand" else s for s in default_stages()]
     return session, Pipeline(session, stages=stages)
-
-
-def weighed_over_the_photo(g: Gaussians, cam, mine: torch.Tensor) -> torch.Tensor:
-    """[N] the ``mine`` splats' blending weights in ``cam`` by the independent pure-PyTorch
-    renderer, drawn with the rest of the scene sealed as the guard draws it (0 elsewhere)."""
-    w = torch.zeros(len(g))
-    w[mine] = blend_weights(g.select(mine), cam, backend="reference", fixed=sealed(g.select(~mine)))
-    return w
 
 
 def _photo_psnr(state):
@@ -107,7 +99,7 @@ def test_an_expansion_that_paints_over_a_photo_leaves_the_photo_as_it_was(tmp_pa
     assert [name for name, _ in photos] == ["a.png", "b.png"]
     generated = ~Provenance.is_observed(g.provenance)
     for name, cam in photos:
-        w = weighed_over_the_photo(g, cam, generated)
+        w = blend_weights(g, cam, backend="reference")
         assert float(w[generated].max()) <= BOUND + 1e-3, name
 
 
@@ -120,40 +112,12 @@ def test_the_guard_removes_what_shows_over_the_bound_until_nothing_does():
     g.provenance[::2] = int(Provenance.generated("expand"))
     cam = look_at((0.0, 0.0, 0.0), (0.0, 0.0, 4.0), width=64, height=48, fov_y_deg=40)
     mine = ~Provenance.is_observed(g.provenance)
-    w = weighed_over_the_photo(g, cam, mine)  # an independent renderer weighs the first round
+    w = blend_weights(g, cam, backend="reference")  # an independent renderer weighs the first round
     assert torch.equal(photo_intrusions(g, [cam], BOUND, "cpu"), mine & (w > BOUND))
     kept, removed = guard_photos(g, [cam], BOUND, "cpu")
     assert removed > int((mine & (w > BOUND)).sum()) > 20  # what the first round exposed went too
     assert len(kept) == len(g) - removed
     assert int(Provenance.is_observed(kept.provenance).sum()) == int((~mine).sum())  # the photo's own all stay
-    theirs = ~Provenance.is_observed(kept.provenance)
-    assert float(weighed_over_the_photo(kept, cam, theirs)[theirs].max()) <= BOUND
+    left = blend_weights(kept, cam, backend="reference")
+    assert float(left[~Provenance.is_observed(kept.provenance)].max()) <= BOUND
     assert guard_photos(g, [cam], None)[1] == 0
-
-
-def _cracked_photo_and_a_fill(fill_depth: float):
-    """A photo's own splats at half a pixel (the cpu preset's size) on a wall at depth 4,
-    with cracks between them, and one generated splat 12 px wide at ``fill_depth`` on the
-    photo's axis."""
-    from glados.camera import look_at
-
-    cam = look_at((0.0, 0.0, 0.0), (0.0, 0.0, 4.0), width=48, height=36, fov_y_deg=40)
-    wall = Gaussians.from_pixels(torch.full((36, 48, 3), 0.5), torch.full((36, 48), 4.0), cam,
-                                 int(Provenance.observed(0)), size=0.5, opacity=0.9)
-    width = 12 * fill_depth / cam.fx
-    fill = Gaussians.from_params(torch.tensor([[0.0, 0.0, fill_depth]]), torch.full((1, 3), width / 3),
-                                 torch.rand(1, 3), torch.full((1,), 0.9), provenance=int(Provenance.generated("refine")))
-    return Gaussians.concat([wall, fill]), cam
-
-
-def test_the_guard_weighs_what_paints_over_a_photo_not_what_shows_through_its_cracks():
-    from glados.stages.photo_guard import photo_intrusions
-
-    behind, cam = _cracked_photo_and_a_fill(6.0)
-    raw = blend_weights(behind, cam, backend="reference")[-1]
-    assert float(raw) > 4 * BOUND  # it shows through the cracks between the half-pixel splats...
-    assert not bool(photo_intrusions(behind, [cam], BOUND, "cpu")[-1])  # ...but paints over nothing
-
-    in_front, cam = _cracked_photo_and_a_fill(2.0)
-    assert float(blend_weights(in_front, cam, backend="reference")[-1]) > 20 * BOUND
-    assert bool(photo_intrusions(in_front, [cam], BOUND, "cpu")[-1])  # in front of the wall it is flagged

@@ -6,7 +6,7 @@ import torch
 from glados.camera import look_at
 from glados.render import blend_weights, camera_tensors, render
 from glados.render.projection import project
-from glados.splats import Gaussians, Provenance
+from glados.splats import Gaussians
 
 from conftest import random_gaussians
 
@@ -179,7 +179,6 @@ def test_blend_weights_of_some_splats_in_the_crop_they_reach_are_those_of_the_wh
     from glados.stages.common import seen_among, seen_by
 
     g = random_gaussians(2500, seed=9)
-    g.provenance[:] = int(Provenance.generated("expand"))  # none is a photo's: the weighing seals none
     cam = look_at((0.0, 0.0, 0.0), (0.0, 0.0, 4.0), width=80, height=60, fov_y_deg=50)
     which = torch.zeros(len(g), dtype=torch.bool)
     which[torch.nonzero(g.means[:, 0] > 0.6).squeeze(1)[:40]] = True  # a few, on one side

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import cv2
@@ -132,38 +131,14 @@ def seen_by(gaussians, cameras: list[Camera], threshold: float, backend=None) ->
     return seen
 
 
-# The photos' own splats, as the weighing draws them: this many times their size and at
-# least this opaque. At the cpu preset's half-pixel photo splats, 7-10 % of a photo's pixels
-# keep a transmittance over 0.05 between them (strecha_fountain's three-photo tour); drawn
-# twice their size 0.3-0.7 %, three times 0-0.1 %. What lies behind a photo's surface then
-# weighs nothing, and what lies in front of it (drawn first) weighs as much as before. The
-# tour's first refinement cycle: 6536 of its 7911 fills flagged unsealed, 3805 at x2, 1690 at x3.
-SEAL_SCALE = 3.0
-SEAL_OPACITY = 0.99
-
-
-def sealed(gaussians: Gaussians) -> Gaussians:
-    """``gaussians`` with the photos' own splats grown to close the cracks between them."""
-    own = Provenance.is_observed(gaussians.provenance)
-    if not bool(own.any()):
-        return gaussians
-    grow = torch.where(own, float(np.log(SEAL_SCALE)), 0.0).to(gaussians.log_scales)
-    floor = torch.full_like(gaussians.opacity_logits, float(np.log(SEAL_OPACITY / (1.0 - SEAL_OPACITY))))
-    return replace(gaussians, log_scales=gaussians.log_scales + grow[:, None],
-                   opacity_logits=torch.where(own, torch.maximum(gaussians.opacity_logits, floor),
-                                              gaussians.opacity_logits))
-
-
 def seen_among(gaussians, which: torch.Tensor, cameras: list[Camera], threshold: float, backend=None) -> torch.Tensor:
     """``seen_by`` for the Gaussians flagged in ``which`` only (the others hide them or not):
-    a camera none of them reaches costs nothing, and only the crop they reach is rendered.
-    The others are drawn :func:`sealed`: a splat is seen where it paints over a photo's
-    surface, not where it shows through the cracks between the photo's own splats."""
+    a camera none of them reaches costs nothing, and only the crop they reach is rendered."""
     seen = torch.zeros(len(gaussians), dtype=torch.bool)
     asked = torch.nonzero(which).squeeze(1)
     if len(asked) == 0:
         return seen
-    them, rest = gaussians.select(asked), sealed(gaussians.select(~which))
+    them, rest = gaussians.select(asked), gaussians.select(~which)
     for cam in cameras:
         box = footprint_box(them, cam)
         if box is None:

@@ -6,12 +6,6 @@ a user's painted fill) passes through ``guard_photos`` before it is saved, and s
 every export: a splat made by the anchor or generated whose blending weights in view A or
 view B sum to more than ``bound`` pixels is removed (not frozen: frozen, it would still
 paint over the photo).
-
-The weighing draws the photos' own splats sealed (:func:`.common.sealed`: grown to close
-the cracks between them), so it measures what paints over a photo's surface. Content
-that lies behind the surface and shows only through those cracks stays: there it stands
-where the background would show, and removing it reopened the tour's holes (strecha_fountain,
-three photos at the cpu preset: 6536 of 7911 refinement fills went, the photos' PSNR the same).
 """
 
 from __future__ import annotations
