@@ -57,15 +57,11 @@ def test_an_unknown_mode_is_refused():
         render(_one(1.0), _camera(), mode="mip")
 
 
-def test_a_fit_in_both_conventions_makes_them_agree_and_keeps_the_photo():
-    """A picture made of splats smaller than a pixel (as our scenes are): dimmed in the
-    antialiased convention until the fit in both grows what it must."""
-    from glados.optim import Frame
-    from glados.stages.both_conventions import fit_both_conventions
-    from glados.stages.common import psnr
-
+def _subpixel_picture(noise: float, seed: int):
+    """A picture made of splats smaller than a pixel (0.6 px, as our scenes' are), and its
+    render with ``noise`` added as the photo: (splats, camera, photo)."""
     cam = _camera(48, 32, 40.0)
-    gen = torch.Generator().manual_seed(3)
+    gen = torch.Generator().manual_seed(seed)
     ys, xs = torch.meshgrid(torch.arange(32.0), torch.arange(48.0), indexing="ij")
     depth = 2.0
     pix = torch.stack([(xs.flatten() - 23.5) / 40 * depth, (ys.flatten() - 15.5) / 40 * depth,
@@ -74,8 +70,19 @@ def test_a_fit_in_both_conventions_makes_them_agree_and_keeps_the_photo():
     g = Gaussians.from_params(pix, torch.full((len(pix), 3), 0.6 * depth / 40), colours,
                               torch.full((len(pix),), 0.95))
     with torch.no_grad():
-        photo = render(g, cam).rgb + 0.01 * torch.randn(32, 48, 3, generator=gen)
-    frames = [Frame(photo.clamp(0, 1), cam, name="view_a")]
+        photo = (render(g, cam).rgb + noise * torch.randn(32, 48, 3, generator=gen)).clamp(0, 1)
+    return g, cam, photo
+
+
+def test_a_fit_in_both_conventions_makes_them_agree_and_keeps_the_photo():
+    """A picture made of splats smaller than a pixel (as our scenes are): dimmed in the
+    antialiased convention until the fit in both grows what it must."""
+    from glados.optim import Frame
+    from glados.stages.both_conventions import fit_both_conventions
+    from glados.stages.common import psnr
+
+    g, cam, photo = _subpixel_picture(0.01, seed=3)
+    frames = [Frame(photo, cam, name="view_a")]
     out, report = fit_both_conventions(g, frames, 120)
     before, after = report["before"]["view_a"], report["after"]["view_a"]
     print(before, after, report["steps"])
@@ -107,17 +114,7 @@ def test_the_fit_in_both_conventions_goes_on_while_a_photo_is_under_36_db():
     from glados.stages import both_conventions as bc
     from glados.stages.both_conventions import fit_both_conventions
 
-    cam = _camera(48, 32, 40.0)
-    gen = torch.Generator().manual_seed(4)
-    ys, xs = torch.meshgrid(torch.arange(32.0), torch.arange(48.0), indexing="ij")
-    depth = 2.0
-    pix = torch.stack([(xs.flatten() - 23.5) / 40 * depth, (ys.flatten() - 15.5) / 40 * depth,
-                       torch.full((48 * 32,), depth)], -1)
-    colours = (0.5 + 0.4 * torch.sin(xs.flatten()[:, None] / 3 + torch.tensor([0.0, 1.0, 2.0]))).clamp(0, 1)
-    g = Gaussians.from_params(pix, torch.full((len(pix), 3), 0.6 * depth / 40), colours,
-                              torch.full((len(pix),), 0.95))
-    with torch.no_grad():
-        photo = (render(g, cam).rgb + 0.02 * torch.randn(32, 48, 3, generator=gen)).clamp(0, 1)
+    g, cam, photo = _subpixel_picture(0.02, seed=4)
     report = fit_both_conventions(g, [Frame(photo, cam, name="view_0")], 80)[1]
     before, after = report["before"]["view_0"], report["after"]["view_0"]
     assert before["classic"] < bc.KEEP_DB - 1.5 and after["classic_vs_spark"] >= bc.AGREE_DB  # they agree...
