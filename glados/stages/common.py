@@ -20,7 +20,7 @@ if TYPE_CHECKING:
 
 __all__ = ["scene_size", "resize_image", "occludes_views", "psnr", "seen_by", "prune_visible_in", "unobserved_mask",
            "supervision", "photo_cameras", "photo_depths", "drop_hiding_photos", "not_observed", "made_by",
-           "path_cameras", "state_path", "nearest_link", "seen_among"]
+           "path_cameras", "state_path", "nearest_link"]
 
 
 def scene_size(size: tuple[int, int], long_side: int) -> tuple[int, int]:
