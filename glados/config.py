@@ -241,8 +241,9 @@ def _cpu() -> Config:
     cfg.refine.upscale = 1         # the views are already at the scene's size
     cfg.refine.stop_ratio = 0.0005  # as expansion: 0.05 % of the path, pinholes no viewer shows
     # Spark's default convention draws the photos as ours does: the bundled pair's view A 16.8 ->
-    # 37.9 dB in 20 steps (49 s); the shared kitchen needs 40 (12.4 -> 36.7 dB)
-    cfg.refine.both_conventions_steps = 50
+    # 37.9 dB in 20 steps (49 s); the shared kitchen needs 40 (12.4 -> 36.7 dB); tnt_family's
+    # three-photo tour, its photos overlapping, 34.4 dB at its worst photo after 50, 36.4 after 70
+    cfg.refine.both_conventions_steps = 70
     return cfg
 
 

@@ -109,7 +109,8 @@ def test_a_fit_in_both_conventions_makes_them_agree_and_keeps_the_photo():
 def test_the_fit_in_both_conventions_goes_on_while_a_photo_is_under_36_db():
     """A photo the splats start 34 dB from (a tour's photos come to this fit at 20-24 dB): the
     two conventions agree within 50 steps, and stopping there (the rule that kept a photo at
-    min(its start, 36 dB)) left it at 34.3 dB. The fit goes on to its most steps: 35.5 dB."""
+    min(its start, 36 dB)) left it at 34.3 dB. The fit goes on to its most steps: 35.1 dB
+    (35.5 before the squared term, which chases the picture's noise too)."""
     from glados.optim import Frame
     from glados.stages import both_conventions as bc
     from glados.stages.both_conventions import fit_both_conventions
@@ -119,12 +120,13 @@ def test_the_fit_in_both_conventions_goes_on_while_a_photo_is_under_36_db():
     before, after = report["before"]["view_0"], report["after"]["view_0"]
     assert before["classic"] < bc.KEEP_DB - 1.5 and after["classic_vs_spark"] >= bc.AGREE_DB  # they agree...
     assert report["steps"] == 80  # ...but the photo is not met yet, so it does not stop
-    assert after["classic"] >= before["classic"] + 1.2, (before, after)
+    assert after["classic"] >= before["classic"] + 0.8, (before, after)
 
 
 def test_the_agreement_weight_buys_agreement_where_the_photo_cannot_be_met():
     """Splats that cannot draw the photo (it is noise finer than they are): the photo terms
-    alone leave the two conventions apart, a weight on their difference brings them together."""
+    alone leave the two conventions apart, a weight on their difference brings them together
+    (19.7 -> 21.9 dB in 10 steps; at least 3 dB before the squared terms weighed the photo more)."""
     from glados.optim import Frame
     from glados.stages.both_conventions import fit_both_conventions
 
@@ -141,7 +143,7 @@ def test_the_agreement_weight_buys_agreement_where_the_photo_cannot_be_met():
     weighed = fit_both_conventions(g, frames, 10, agreement_weight=4.0)[1]
     print(plain["after"], weighed["after"])
     assert plain["agreement_weight"] == 0.0 and weighed["agreement_weight"] == 4.0
-    assert weighed["after"]["view_a"]["classic_vs_spark"] >= plain["after"]["view_a"]["classic_vs_spark"] + 3.0
+    assert weighed["after"]["view_a"]["classic_vs_spark"] >= plain["after"]["view_a"]["classic_vs_spark"] + 1.5
 
 
 @pytest.mark.parametrize("backend", ["cpu", "reference"])
@@ -208,3 +210,59 @@ def test_render_modes_draws_and_differentiates_each_mode_as_render_does(backend)
         assert torch.allclose(plain[m].rgb, apart[m], atol=1e-4)
     with pytest.raises(ValueError, match="spark"):
         render_modes(random_gaussians(10), cam, ("classic", "sparkle"))
+
+
+def test_overlapping_photos_that_disagree_in_colour_are_both_met_with_view_dependent_colour():
+    """Two photos of the same splats from 20 degrees apart, the second a tint warmer (a tour's
+    overlapping photos disagree so, and in their depths): one colour per splat meets neither,
+    a colour per direction (degree-1 harmonics, ``view_dependent``) meets both."""
+    from glados.camera import look_at
+    from glados.optim import Frame
+    from glados.stages.both_conventions import fit_both_conventions
+
+    g, cam, photo = _subpixel_picture(0.0, seed=6)
+    side = look_at((2.0 * np.sin(np.radians(20)), 0.0, 2.0 - 2.0 * np.cos(np.radians(20))), (0.0, 0.0, 2.0),
+                   width=48, height=32, K=cam.K)
+    with torch.no_grad():
+        warmer = (render(g, side).rgb + torch.tensor([0.12, 0.04, -0.08])).clamp(0, 1)
+    frames = [Frame(photo, cam, name="view_0"), Frame(warmer, side, name="view_1")]
+    flat, flat_report = fit_both_conventions(g, frames, 80)
+    shaded, shaded_report = fit_both_conventions(g, frames, 80, view_dependent=True)
+    print(flat_report["after"], shaded_report["after"])
+    assert flat.sh_degree == 0 and flat_report["sh_degree"] == 0
+    assert shaded.sh_degree == 1 and shaded_report["sh_degree"] == 1
+    assert shaded.sh[:, 1:].abs().amax() > 0.1  # the colour does turn with the direction
+    for name in ("view_0", "view_1"):
+        flat_db, shaded_db = flat_report["after"][name]["classic"], shaded_report["after"][name]["classic"]
+        # measured: 30.6 / 31.8 dB with one colour, 38.7 / 38.8 with a colour per direction
+        assert shaded_db >= flat_db + 5.0 and shaded_db >= 36.0, (name, flat_db, shaded_db)
+
+
+def test_the_fit_in_both_conventions_moves_only_the_photos_splats_and_guards_them_as_it_goes():
+    """Generated splats behind the photo's show through its cracks: the fit leaves them as they
+    are (it fits the photos' own splats), and what the guard flags goes during the fit, so the
+    fit makes up for it (with its Adam moments carried over for the rest)."""
+    from glados.optim import Frame
+    from glados.splats import Provenance
+    from glados.stages.both_conventions import fit_both_conventions
+
+    g, cam, photo = _subpixel_picture(0.02, seed=7)  # (never 36 dB: it does not stop before the guard)
+    behind = Gaussians.from_params(g.means[::3] * 1.2, torch.full((len(g.means[::3]), 3), 0.05),
+                                   torch.rand(len(g.means[::3]), 3, generator=torch.Generator().manual_seed(1)),
+                                   torch.full((len(g.means[::3]),), 0.9), provenance=Provenance.generated("refine"))
+    scene = Gaussians.concat([g, behind])
+    generated = ~Provenance.is_observed(scene.provenance)
+    untouched, report = fit_both_conventions(scene, [Frame(photo, cam, name="view_0")], 30)
+    kept = ~Provenance.is_observed(untouched.provenance)
+    assert int(kept.sum()) == int(generated.sum()) and report["guarded"] == 0
+    for name in ("means", "log_scales", "opacity_logits", "sh"):
+        assert torch.equal(getattr(untouched, name)[kept], getattr(scene, name)[generated]), name
+    assert not torch.equal(untouched.log_scales[~kept], scene.log_scales[~generated])  # the photo's did move
+
+    flagged = lambda s: ~Provenance.is_observed(s.provenance) & (torch.arange(len(s)) % 2 == 0)  # noqa: E731
+    guarded, report = fit_both_conventions(scene, [Frame(photo, cam, name="view_0")], 50, guard=flagged)
+    left = int((~Provenance.is_observed(guarded.provenance)).sum())
+    assert report["guarded"] == int(generated.sum()) - left > 0
+    assert len(guarded) == len(scene) - report["guarded"]
+    # the fit goes on with the rest (past its dip: 33.9 dB at the start, 33.4 after 30 steps)
+    assert report["after"]["view_0"]["classic"] >= report["before"]["view_0"]["classic"] + 0.4, report

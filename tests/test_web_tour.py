@@ -181,6 +181,41 @@ def test_the_vendored_renderer_draws_our_export_as_we_do(exported, browser, tmp_
 @NEEDS_CHROMIUM
 @pytest.mark.slow
 @pytest.mark.browser
+def test_the_vendored_renderer_turns_degree_1_colour_with_the_direction_as_we_do(exported, browser, tmp_path):
+    """A tour whose photos overlap is exported with degree-1 colour (the last photo fit gives
+    each splat a colour per direction): Spark must turn it as our renderer does. The same
+    export with a colour that shifts along each axis of the view direction (a flipped or
+    swapped axis in either renderer shows as a wrong tint), classic conventions."""
+    from glados.camera import trajectory
+    from glados.io.ply import write_ply
+    from glados.web.tour import write_tour_page
+
+    folder, _ = exported
+    flat = read_ply(folder / "scene.ply")
+    scene = flat.with_sh_degree(1)
+    scene.sh[:, 1:] = 0.0
+    scene.sh[:, 1, 0], scene.sh[:, 2, 1], scene.sh[:, 3, 2] = 0.5, -0.5, 0.5  # (y, z, x) of the direction
+    write_ply(tmp_path / "shaded.ply", scene)
+    cams = read_cameras_json(folder / "cameras.json")[:2]
+    page_dir = write_tour_page(tmp_path / "page", tmp_path / "shaded.ply", cams,
+                               trajectory(cams[0][1], cams[1][1], 10), compress=False).folder
+    with static_server(page_dir) as url:
+        w, h = cams[0][1].width, cams[0][1].height
+        page = _open(browser, f"{url}index.html?mode=classic&width={w}&height={h}")
+        for i, (name, cam) in enumerate(cams):
+            page.evaluate(f"() => window.glados.view({i})")
+            seen = torch.from_numpy(canvas_pixels(page).astype(np.float32) / 255)
+            as_ours, as_flat = psnr(seen, _ours(scene, cam)), psnr(seen, _ours(flat, cam))
+            print(f"Spark at {name}: {as_ours:.1f} dB against our render with the turning colour, "
+                  f"{as_flat:.1f} dB against ours without it")
+            assert as_flat < 30.0, (name, as_flat)  # the colour does turn visibly...
+            assert as_ours >= 40.0, (name, as_ours)  # ...and Spark turns it as we do
+        page.close()
+
+
+@NEEDS_CHROMIUM
+@pytest.mark.slow
+@pytest.mark.browser
 def test_the_tour_page_starts_at_view_a_and_plays_the_path_to_view_b(exported, browser, tmp_path):
     folder, _ = exported
     tour = _tour(folder, tmp_path / "site", compress=find_splat_transform() is not None)

@@ -21,17 +21,25 @@ Each step draws, per photo, only the splats that reach it, and both conventions 
 projection (:func:`glados.render.render_modes`): the refine stage of the bundled pair at the
 cpu preset went from 73.4 to 48.0 s (peak RSS 2.27 -> 1.14 GB) on the Intel Xeon 2.0 GHz VM,
 with the same 20 steps and the same PSNRs to the hundredth of a dB.
+
+A tour's photos overlap, and one splat then draws a pixel of two photos that disagree (in
+their depths and colours). For them the fit gives every splat a colour per direction
+(degree-1 harmonics), weighs squared errors as well as absolute ones, and runs the photo guard
+as it goes: on tnt_family's three-photo tour at the cpu preset (the refine stage re-run on one
+session) the photos went from 31.0 / 30.3 / 31.7 dB to 37.8 / 36.4 / 39.2 in 70 steps.
+Only the photos' own splats are fitted.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import torch
 
 from ..optim import Frame
 from ..render import default_backend, render_modes, visible
-from ..splats import Gaussians
+from ..splats import Gaussians, Provenance
 
 __all__ = ["fit_both_conventions", "other_convention", "LEARNING_RATES"]
 
@@ -39,7 +47,14 @@ __all__ = ["fit_both_conventions", "other_convention", "LEARNING_RATES"]
 # Measured on the bundled pair at 512 px, 20 steps, fitting against the antialiased mode
 # (classic vs antialiased at A / B): these 39.7 / 39.0 dB; log-scales 0.05, opacity 0.2,
 # colour 0.01: 38.3 / 37.5; the earlier rates (log-scales 5e-3): 18.3 / 18.0 after 10 steps
-LEARNING_RATES = {"means": 1e-4, "log_scales": 8e-2, "quats": 1e-3, "opacity_logits": 0.3, "sh": 1.5e-2}
+LEARNING_RATES = {"means": 1e-4, "log_scales": 8e-2, "quats": 1e-3, "opacity_logits": 0.3, "sh": 1.5e-2,
+                  "sh_rest": 5e-2}
+# Where photos overlap (a tour's links measured by their matches), one splat draws a pixel of
+# each, and the photos' depths and colours disagree there: a splat of one colour cannot be
+# right in both. Degree-1 harmonics give it a colour per direction. Measured on tnt_family's
+# three-photo tour (cpu preset, 20 steps on from 50 with the squared term), degree 0:
+# 33.9 / 33.1 / 34.9 dB; degree 1, its coefficients at 5e-2: 35.2 / 34.1 / 36.2 (with the L1
+# loss alone and the DC term's 1.5e-2, 0.7-1.1 dB over degree 0 in 40 steps; at 0.15: 33.7 / 32.8 / 34.1).
 # opacity at most 0.995: the rasteriser clamps alpha at 0.99 anyway, and 8-bit formats round
 # 0.998 and above to 255, which splat-transform's SPZ reader turns into an infinite logit
 MAX_OPACITY_LOGIT = math.log(0.995 / 0.005)
@@ -53,7 +68,7 @@ MAX_OPACITY_LOGIT = math.log(0.995 / 0.005)
 # after 40 and 38.2 after 50; the bundled pair is done after 20.
 CHECK_EVERY = 10
 # The loss is each convention's L1 from the photo, plus this weight times their L1 from each
-# other. Where the photo terms can be met (the cpu preset's 512-px scenes) they bring the two
+# other (measured so before the squared terms, SQUARED_WEIGHT, joined both). Where the photo terms can be met (the cpu preset's 512-px scenes) they bring the two
 # together by themselves, and a weight costs fidelity: on the bundled pair, 1.0 took the classic
 # render from 39.21 / 38.85 dB to 37.69 / 37.42 against the photos at A / B for agreement
 # 38.02 / 36.56 -> 39.79 / 38.30. Where they cannot (64-px scenes after 20 coarse steps, ~25 dB
@@ -61,8 +76,22 @@ CHECK_EVERY = 10
 # in 20 steps (our renderer; in Chromium, Spark's default drew that export 38.7 / 36.6 dB from
 # our classic render: tests/test_web_tour.py).
 AGREEMENT_WEIGHT = 0.0
+# PSNR counts squared errors, and where overlapping photos disagree (a tour's) a few pixels
+# carry them: in tnt_family's three-photo tour after 50 steps, 5 % of each photo's pixels held
+# 71-77 % of its squared error (far walls and trees, where the photos' depths disagree). An
+# L1 loss pulls those pixels no harder than the rest; this weight times the squared error,
+# added to it, does (0.1 of error weighs as much again; 0.01, a tenth more). Measured there,
+# 20 steps on from those 50: L1 31.0 / 30.3 / 31.7 -> 32.2 / 31.5 / 33.5 dB, with this term
+# -> 33.5 / 32.5 / 34.6 (squared error alone: 33.7 / 32.5 / 34.7, the conventions further apart).
+SQUARED_WEIGHT = 10.0
 AGREE_DB = 36.0
 KEEP_DB = 36.0
+# As the photos' splats sharpen, generated ones behind them show through their cracks and
+# the fit leans on them; the photo guard after the stage then removes them, and what the
+# photos leaned on goes with them (tnt_family's tour: 842 removed, its photos 0.1-0.6 dB
+# down). So the guard runs within the fit too, every this many steps, and the fit makes up for
+# what it removed.
+GUARD_EVERY = 20
 
 
 def other_convention(backend: str | None) -> str:
@@ -72,48 +101,88 @@ def other_convention(backend: str | None) -> str:
 
 
 def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backend: str | None = None,
-                         agreement_weight: float = AGREEMENT_WEIGHT, progress=None) -> tuple[Gaussians, dict]:
-    """At most ``steps`` Adam steps on every splat (those no frame sees get no gradient)
-    against ``frames`` (the photos) rendered in the classic convention and in Spark's default
-    (see :func:`other_convention`), the L1 losses summed with ``agreement_weight`` times the
-    two renders' L1 from each other (see AGREEMENT_WEIGHT), stopped early once both agree (see
-    CHECK_EVERY); returns the scene and what each frame's renders scored before and after."""
+                         agreement_weight: float = AGREEMENT_WEIGHT, view_dependent: bool = False,
+                         guard: Callable[[Gaussians], torch.Tensor] | None = None,
+                         progress=None) -> tuple[Gaussians, dict]:
+    """At most ``steps`` Adam steps on the photos' own splats (those no frame sees get no
+    gradient; the rest of the scene is drawn as it is) against ``frames`` (the photos)
+    rendered in the classic convention and in Spark's default (see :func:`other_convention`),
+    the losses of :func:`_penalty` summed with ``agreement_weight`` times the same of the
+    two renders' difference (see AGREEMENT_WEIGHT), stopped early once both agree (see
+    CHECK_EVERY); returns the scene and what each frame's renders scored before and after.
+    ``view_dependent``: the photos overlap, so the scene gets degree-1 spherical harmonics if
+    it has none (see LEARNING_RATES). ``guard``: which splats of a scene the photo guard
+    removes ([N] bool), every GUARD_EVERY steps (see there)."""
     if steps <= 0 or not frames or len(g) == 0:
         return g, {"steps": 0}
     before = _agreement(g, frames, backend)
+    if view_dependent and g.sh_degree < 1:
+        g = g.with_sh_degree(1)
     modes = ("classic", other_convention(backend))
-    params = {k: v.detach().clone().requires_grad_(True) for k, v in g.tensors().items() if k != "provenance"}
+    params = _parameters(g)
+    own = Provenance.is_observed(g.provenance)
     opt = torch.optim.Adam([{"params": [p], "lr": LEARNING_RATES.get(k, 1e-3)} for k, p in params.items()])
-    loss_value, done = 0.0, 0
+    loss_value, done, guarded = 0.0, 0, 0
     seen = _seen_by_each(g, frames)
     for step in range(steps):
         if step and step % CHECK_EVERY == 0:
             now = _detached(params, g)
             if _agreed(now, frames, modes, backend):
-                break
+                break  # (what the guard would remove now, the stage's guard does)
+            if guard is not None and step % GUARD_EVERY == 0:
+                keep = ~guard(now)
+                if not bool(keep.all()):
+                    params, g, own, now = _without(params, opt, keep), g.select(keep), own[keep], now.select(keep)
+                    guarded += int((~keep).sum())
             seen = _seen_by_each(now, frames)
         done = step + 1
-        current = Gaussians(**params, provenance=g.provenance)
+        current = _scene(params, g)
         loss = 0.0
         for f, idx in zip(frames, seen):
             weight = f.mask[..., None].float() if f.mask is not None else 1.0
             outs = render_modes(current.select(idx), f.camera, modes, backend=backend)
             classic, other = outs[modes[0]].rgb, outs[modes[1]].rgb
-            error = (classic - f.image).abs() + (other - f.image).abs()
+            error = _penalty(classic - f.image) + _penalty(other - f.image)
             if agreement_weight:  # (the cpu preset's 0 costs nothing on this hot loop)
-                error = error + agreement_weight * (classic - other).abs()
+                error = error + agreement_weight * _penalty(classic - other)
             loss = loss + f.weight * (error * weight).mean()
         opt.zero_grad()
         loss.backward()
+        for p in params.values():  # the photos' own splats only (from a zero gradient at the start,
+            p.grad[~own] = 0.0     # Adam leaves the rest as they are)
         opt.step()
         with torch.no_grad():  # the bold opacity rate would push some to 1.0 (see MAX_OPACITY_LOGIT)
-            params["opacity_logits"].clamp_(max=MAX_OPACITY_LOGIT)
+            logits = params["opacity_logits"]
+            logits[own] = logits[own].clamp(max=MAX_OPACITY_LOGIT)
         loss_value = float(loss.detach())
         if progress is not None:
             progress(step + 1, steps, loss_value)
     out = _detached(params, g)
-    return out, {"steps": done, "most_steps": steps, "agreement_weight": agreement_weight, "before": before,
-                 "after": _agreement(out, frames, backend), "loss": round(loss_value, 6)}
+    return out, {"steps": done, "most_steps": steps, "agreement_weight": agreement_weight,
+                 "sh_degree": out.sh_degree, "guarded": guarded, "before": before, "after": _agreement(out, frames, backend),
+                 "loss": round(loss_value, 6)}
+
+
+def _penalty(difference: torch.Tensor) -> torch.Tensor:
+    """Per pixel: the absolute difference and SQUARED_WEIGHT times its square."""
+    return difference.abs() + SQUARED_WEIGHT * difference.square()
+
+
+def _parameters(g: Gaussians) -> dict[str, torch.Tensor]:
+    """The fit's tensors: the scene's, with the colour's higher-order coefficients apart from
+    its DC term (they take their own rate, see LEARNING_RATES)."""
+    params = {k: v.detach().clone() for k, v in g.tensors().items() if k not in ("provenance", "sh")}
+    params["sh"] = g.sh[:, :1].detach().clone()
+    if g.sh.shape[1] > 1:
+        params["sh_rest"] = g.sh[:, 1:].detach().clone()
+    return {k: v.requires_grad_(True) for k, v in params.items()}
+
+
+def _scene(params: dict[str, torch.Tensor], g: Gaussians) -> Gaussians:
+    tensors = {k: v for k, v in params.items() if k != "sh_rest"}
+    if "sh_rest" in params:
+        tensors["sh"] = torch.cat([params["sh"], params["sh_rest"]], dim=1)
+    return Gaussians(**tensors, provenance=g.provenance)
 
 
 def _seen_by_each(g: Gaussians, frames: list[Frame]) -> list[torch.Tensor]:
@@ -125,8 +194,24 @@ def _seen_by_each(g: Gaussians, frames: list[Frame]) -> list[torch.Tensor]:
     return [visible(grown, f.camera) for f in frames]
 
 
+def _without(params: dict[str, torch.Tensor], opt: torch.optim.Adam, keep: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The fit's tensors with only the ``keep`` rows, their Adam moments with them."""
+    out = {}
+    for group, (k, p) in zip(opt.param_groups, params.items()):
+        state = opt.state.pop(p, {})
+        q = p.detach()[keep].clone().requires_grad_(True)
+        for name in ("exp_avg", "exp_avg_sq"):
+            if name in state:
+                state[name] = state[name][keep]
+        group["params"] = [q]
+        if state:
+            opt.state[q] = state
+        out[k] = q
+    return out
+
+
 def _detached(params: dict[str, torch.Tensor], g: Gaussians) -> Gaussians:
-    return Gaussians(**{k: v.detach() for k, v in params.items()}, provenance=g.provenance)
+    return _scene({k: v.detach() for k, v in params.items()}, g)
 
 
 def _agreed(g: Gaussians, frames: list[Frame], modes: tuple[str, str], backend: str | None) -> bool:

@@ -30,6 +30,7 @@ from ..tour import is_photo_key
 from .common import (drop_hiding_photos, made_by, nearest_link, state_path, photo_cameras, photo_depths, prune_visible_in,
                      resize_image, seen_by, supervision)
 from .both_conventions import fit_both_conventions
+from .photo_guard import photo_intrusions
 from .contract import StageSpec
 
 __all__ = ["run", "noise_schedule", "grid_pairs", "fill_two_views", "apply_user_mask", "user_mask_seed", "SPEC"]
@@ -211,12 +212,25 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         emit.message(f"fitting the photos in both antialiasing conventions ({rc.both_conventions_steps} steps)")
         photos = [f for f in gt if is_photo_key(f.name)]
         g, both = fit_both_conventions(g, photos, rc.both_conventions_steps, backend=cfg.render_backend,
-                                      agreement_weight=rc.both_conventions_agreement)
+                                      agreement_weight=rc.both_conventions_agreement,
+                                      view_dependent=photos_overlap(state), guard=_photo_guard(cfg, observed_cams))
         emit.preview_gaussians(g, "both conventions")
     final_holes = float(np.mean([h.mean() for h in _holes(g, path, rc.hole_alpha, cfg.render_backend)]))
     report = {"cycles": cycles, "schedule": schedule, "user_masks": user, "final_hole_ratio": round(final_holes, 6),
               "both_conventions": both, "gaussians": len(g), "seconds": round(time.perf_counter() - t0, 2)}
     return dataclasses.replace(state, gaussians=g, reports={**state.reports, "refine": report})
+
+
+def _photo_guard(cfg: Config, cameras: list[Camera]):
+    """What the photo guard after the stage would remove from a scene (one look), or None when it is off."""
+    if cfg.photo_guard is None:
+        return None
+    return lambda g: photo_intrusions(g, cameras, cfg.photo_guard, cfg.render_backend)
+
+
+def photos_overlap(state: SceneState) -> bool:
+    """Whether two of the photos show the same content: a link measured by its matches."""
+    return any(link.overlap is not None for link in state.links or [])
 
 
 def fill_painted_mask(state: SceneState, priors, cfg: Config, emit: Emitter, mask: UserMask, index: int) -> SceneState:
