@@ -65,7 +65,7 @@ MAX_OPACITY_LOGIT = math.log(0.995 / 0.005)
 # three-photo tour stopped at step 40 with its last photo at 34.7 dB; ten steps more took it
 # to 36.1.) The fit passes through a dip: the kitchen of the shared scenes (photo splats
 # dimmed to 12.4 dB apart) had its classic render at 38.5 dB, 33.5 after 20 steps, 37.0
-# after 40 and 38.2 after 50; the bundled pair is done after 20.
+# after 40 and 38.2 after 50; the bundled pair was done after 20 (30 with the squared terms).
 CHECK_EVERY = 10
 # The loss is each convention's L1 from the photo, plus this weight times their L1 from each
 # other (measured so before the squared terms, SQUARED_WEIGHT, joined both). Where the photo terms can be met (the cpu preset's 512-px scenes) they bring the two
