@@ -149,7 +149,8 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
         opt.zero_grad()
         loss.backward()
         for p in params.values():  # the photos' own splats only (from a zero gradient at the start,
-            p.grad[~own] = 0.0     # Adam leaves the rest as they are)
+            if p.grad is not None:  # Adam leaves the rest as they are)
+                p.grad[~own] = 0.0
         opt.step()
         with torch.no_grad():  # the bold opacity rate would push some to 1.0 (see MAX_OPACITY_LOGIT)
             logits = params["opacity_logits"]
