@@ -247,9 +247,10 @@ def test_the_fit_in_both_conventions_moves_only_the_photos_splats_and_guards_the
     from glados.stages.both_conventions import fit_both_conventions
 
     g, cam, photo = _subpixel_picture(0.02, seed=7)  # (never 36 dB: it does not stop before the guard)
-    behind = Gaussians.from_params(g.means[::3] * 1.2, torch.full((len(g.means[::3]), 3), 0.05),
-                                   torch.rand(len(g.means[::3]), 3, generator=torch.Generator().manual_seed(1)),
-                                   torch.full((len(g.means[::3]),), 0.9), provenance=Provenance.generated("refine"))
+    at = g.means[::3] * 1.2
+    behind = Gaussians.from_params(at, torch.full((len(at), 3), 0.05),
+                                   torch.rand(len(at), 3, generator=torch.Generator().manual_seed(1)),
+                                   torch.full((len(at),), 0.9), provenance=Provenance.generated("refine"))
     scene = Gaussians.concat([g, behind])
     generated = ~Provenance.is_observed(scene.provenance)
     untouched, report = fit_both_conventions(scene, [Frame(photo, cam, name="view_0")], 30)

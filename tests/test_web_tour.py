@@ -138,6 +138,20 @@ def _open(browser, url: str, size: tuple[int, int] = (480, 420)):
     return page
 
 
+def _spark_at_views(browser, page_dir: Path, cams, mode: str) -> list[torch.Tensor]:
+    """What Spark draws at each of ``cams`` on the tour page in ``page_dir``, its canvas at the
+    first camera's size, in ``mode`` (the page's convention)."""
+    w, h = cams[0][1].width, cams[0][1].height
+    with static_server(page_dir) as url:
+        page = _open(browser, f"{url}index.html?mode={mode}&width={w}&height={h}")
+        seen = []
+        for i in range(len(cams)):
+            page.evaluate(f"() => window.glados.view({i})")
+            seen.append(torch.from_numpy(canvas_pixels(page).astype(np.float32) / 255))
+        page.close()
+    return seen
+
+
 def _tour(folder: Path, out: Path, compress: bool):
     from glados.camera import trajectory
     from glados.web.tour import write_tour_page
@@ -155,27 +169,21 @@ def test_the_vendored_renderer_draws_our_export_as_we_do(exported, browser, tmp_
     folder, _ = exported
     page_dir = _tour(folder, tmp_path / "page", compress=False).folder
     scene = read_ply(folder / "scene.ply")
-    cams = read_cameras_json(folder / "cameras.json")
-    with static_server(page_dir) as url:
-        for mode in ("classic", "antialiased"):
-            w, h = cams[0][1].width, cams[0][1].height
-            page = _open(browser, f"{url}index.html?mode={mode}&width={w}&height={h}")
-            for i, (name, cam) in enumerate(cams[:2]):
-                page.evaluate(f"() => window.glados.view({i})")
-                seen = torch.from_numpy(canvas_pixels(page).astype(np.float32) / 255)
-                ours_mode = "spark" if mode == "antialiased" else mode  # Spark's default is our "spark" mode
-                as_ours, look = psnr(seen, _ours(scene, cam, ours_mode)), psnr(seen, _ours(scene, cam))
-                print(f"Spark ({mode}) at {name}: {as_ours:.1f} dB against our {ours_mode} render, "
-                      f"{look:.1f} dB against our classic one")
-                if mode == "classic":  # the page's own settings: what a visitor of it sees
-                    assert as_ours >= 40.0, (name, as_ours)  # 48.0 and 47.6 dB measured
-                else:
-                    # Spark's default is our "spark" mode (antialiased, sorted by distance from
-                    # the camera): 46.1 and 46.8 dB measured; against our classic render, what the
-                    # issue asks, 38.7 and 36.6 (30.0 and 28.3 before the fit weighed the two
-                    # conventions' difference: see the fixture)
-                    assert as_ours >= 40.0 and look >= 35.0, (name, as_ours, look)
-            page.close()
+    cams = read_cameras_json(folder / "cameras.json")[:2]
+    for mode in ("classic", "antialiased"):
+        for (name, cam), seen in zip(cams, _spark_at_views(browser, page_dir, cams, mode)):
+            ours_mode = "spark" if mode == "antialiased" else mode  # Spark's default is our "spark" mode
+            as_ours, look = psnr(seen, _ours(scene, cam, ours_mode)), psnr(seen, _ours(scene, cam))
+            print(f"Spark ({mode}) at {name}: {as_ours:.1f} dB against our {ours_mode} render, "
+                  f"{look:.1f} dB against our classic one")
+            if mode == "classic":  # the page's own settings: what a visitor of it sees
+                assert as_ours >= 40.0, (name, as_ours)  # 48.0 and 47.6 dB measured
+            else:
+                # Spark's default is our "spark" mode (antialiased, sorted by distance from
+                # the camera): 46.1 and 46.8 dB measured; against our classic render, what the
+                # issue asks, 38.7 and 36.6, 37.1 and 35.3 since the fit weighs squared errors too
+                # (30.0 and 28.3 before it weighed the two conventions' difference: see the fixture)
+                assert as_ours >= 40.0 and look >= 35.0, (name, as_ours, look)
 
 
 @NEEDS_CHROMIUM
@@ -199,18 +207,12 @@ def test_the_vendored_renderer_turns_degree_1_colour_with_the_direction_as_we_do
     cams = read_cameras_json(folder / "cameras.json")[:2]
     page_dir = write_tour_page(tmp_path / "page", tmp_path / "shaded.ply", cams,
                                trajectory(cams[0][1], cams[1][1], 10), compress=False).folder
-    with static_server(page_dir) as url:
-        w, h = cams[0][1].width, cams[0][1].height
-        page = _open(browser, f"{url}index.html?mode=classic&width={w}&height={h}")
-        for i, (name, cam) in enumerate(cams):
-            page.evaluate(f"() => window.glados.view({i})")
-            seen = torch.from_numpy(canvas_pixels(page).astype(np.float32) / 255)
-            as_ours, as_flat = psnr(seen, _ours(scene, cam)), psnr(seen, _ours(flat, cam))
-            print(f"Spark at {name}: {as_ours:.1f} dB against our render with the turning colour, "
-                  f"{as_flat:.1f} dB against ours without it")
-            assert as_flat < 30.0, (name, as_flat)  # the colour does turn visibly...
-            assert as_ours >= 40.0, (name, as_ours)  # ...and Spark turns it as we do
-        page.close()
+    for (name, cam), seen in zip(cams, _spark_at_views(browser, page_dir, cams, "classic")):
+        as_ours, as_flat = psnr(seen, _ours(scene, cam)), psnr(seen, _ours(flat, cam))
+        print(f"Spark at {name}: {as_ours:.1f} dB against our render with the turning colour, "
+              f"{as_flat:.1f} dB against ours without it")
+        assert as_flat < 30.0, (name, as_flat)  # the colour does turn visibly...
+        assert as_ours >= 40.0, (name, as_ours)  # ...and Spark turns it as we do
 
 
 @NEEDS_CHROMIUM

@@ -26,7 +26,8 @@ A tour's photos overlap, and one splat then draws a pixel of two photos that dis
 their depths and colours). For them the fit gives every splat a colour per direction
 (degree-1 harmonics), weighs squared errors as well as absolute ones, and runs the photo guard
 as it goes: on tnt_family's three-photo tour at the cpu preset (the refine stage re-run on one
-session) the photos went from 31.0 / 30.3 / 31.7 dB to 37.8 / 36.4 / 39.2 in 70 steps.
+session) the photos went from 31.0 / 30.1 / 31.6 dB (50 steps of the fit before) to
+37.8 / 36.4 / 39.2 in 70 steps.
 Only the photos' own splats are fitted.
 """
 
@@ -68,10 +69,11 @@ MAX_OPACITY_LOGIT = math.log(0.995 / 0.005)
 # after 40 and 38.2 after 50; the bundled pair was done after 20 (30 with the squared terms).
 CHECK_EVERY = 10
 # The loss is each convention's L1 from the photo, plus this weight times their L1 from each
-# other (measured so before the squared terms, SQUARED_WEIGHT, joined both). Where the photo terms can be met (the cpu preset's 512-px scenes) they bring the two
-# together by themselves, and a weight costs fidelity: on the bundled pair, 1.0 took the classic
-# render from 39.21 / 38.85 dB to 37.69 / 37.42 against the photos at A / B for agreement
-# 38.02 / 36.56 -> 39.79 / 38.30. Where they cannot (64-px scenes after 20 coarse steps, ~25 dB
+# other (measured so before the squared terms, SQUARED_WEIGHT, joined both). Where the photo
+# terms can be met (the cpu preset's 512-px scenes) they bring the two together by themselves,
+# and a weight costs fidelity: on the bundled pair, 1.0 took the classic render from 39.21 /
+# 38.85 dB to 37.69 / 37.42 against the photos at A / B for agreement 38.02 / 36.56 -> 39.79 /
+# 38.30. Where they cannot (64-px scenes after 20 coarse steps, ~25 dB
 # from the photos) only the weight does: 4.0 took the agreement from 30.2 / 28.6 to 39.8 / 37.5 dB
 # in 20 steps (our renderer; in Chromium, Spark's default drew that export 38.7 / 36.6 dB from
 # our classic render: tests/test_web_tour.py).
@@ -132,7 +134,8 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
             if guard is not None and step % GUARD_EVERY == 0:
                 keep = ~guard(now)
                 if not bool(keep.all()):
-                    params, g, own, now = _without(params, opt, keep), g.select(keep), own[keep], now.select(keep)
+                    params, g, now = _without(params, opt, keep), g.select(keep), now.select(keep)
+                    own = Provenance.is_observed(g.provenance)
                     guarded += int((~keep).sum())
             seen = _seen_by_each(now, frames)
         done = step + 1
@@ -160,8 +163,8 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
             progress(step + 1, steps, loss_value)
     out = _detached(params, g)
     return out, {"steps": done, "most_steps": steps, "agreement_weight": agreement_weight,
-                 "sh_degree": out.sh_degree, "guarded": guarded, "before": before, "after": _agreement(out, frames, backend),
-                 "loss": round(loss_value, 6)}
+                 "sh_degree": out.sh_degree, "guarded": guarded, "before": before,
+                 "after": _agreement(out, frames, backend), "loss": round(loss_value, 6)}
 
 
 def _penalty(difference: torch.Tensor) -> torch.Tensor:
