@@ -21,6 +21,9 @@ class Adam:
         self.steps = torch.zeros((), dtype=torch.float32)
 
     def step(self, grad: torch.Tensor) -> None:
+        # the fused kernel reads a strided gradient (a slice of a concatenation's) as if it
+        # were dense: made dense first (free when it is)
+        grad = grad.contiguous()
         self.steps += 1
         b1, b2 = self.betas
         fused = getattr(torch, "_fused_adam_", None)

@@ -130,3 +130,19 @@ def test_the_fits_adam_steps_as_torchs(fused, monkeypatch):
         reference.step()
     assert not torch.equal(ours, start)
     assert torch.allclose(ours, theirs.detach(), atol=1e-6)
+
+
+def test_the_fits_adam_reads_a_strided_gradient_as_it_is():
+    """A gradient that is a slice of a bigger one (the backward of a concatenation gives such):
+    torch's fused kernel alone reads its memory as if it were dense."""
+    from glados.adam import Adam
+
+    gen = torch.Generator().manual_seed(6)
+    whole = torch.randn(40, 4, 3, generator=gen)
+    grad = whole[:, 1]  # every fourth row of the buffer
+    assert not grad.is_contiguous()
+    ours, theirs = torch.zeros(40, 3), torch.nn.Parameter(torch.zeros(40, 3))
+    Adam(ours, lr=0.1).step(grad)
+    theirs.grad = grad.clone()
+    torch.optim.Adam([theirs], lr=0.1).step()
+    assert torch.allclose(ours, theirs.detach(), atol=1e-6)

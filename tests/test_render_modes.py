@@ -109,8 +109,9 @@ def test_a_fit_in_both_conventions_makes_them_agree_and_keeps_the_photo():
 def test_the_fit_in_both_conventions_goes_on_while_a_photo_is_under_36_db():
     """A photo the splats start 34 dB from (a tour's photos come to this fit at 20-24 dB): the
     two conventions agree within 50 steps, and stopping there (the rule that kept a photo at
-    min(its start, 36 dB)) left it at 34.3 dB. The fit goes on to its most steps: 35.1 dB
-    (35.5 before the squared term, which chases the picture's noise too)."""
+    min(its start, 36 dB)) left it at 34.3 dB. The fit goes on to its most steps: 35.5 dB
+    (35.1 with the squared term, which chases the picture's noise too: it weighs overlapping
+    photos only)."""
     from glados.optim import Frame
     from glados.stages import both_conventions as bc
     from glados.stages.both_conventions import fit_both_conventions
@@ -120,13 +121,14 @@ def test_the_fit_in_both_conventions_goes_on_while_a_photo_is_under_36_db():
     before, after = report["before"]["view_0"], report["after"]["view_0"]
     assert before["classic"] < bc.KEEP_DB - 1.5 and after["classic_vs_spark"] >= bc.AGREE_DB  # they agree...
     assert report["steps"] == 80  # ...but the photo is not met yet, so it does not stop
-    assert after["classic"] >= before["classic"] + 0.8, (before, after)
+    assert after["classic"] >= before["classic"] + 1.2, (before, after)
 
 
 def test_the_agreement_weight_buys_agreement_where_the_photo_cannot_be_met():
     """Splats that cannot draw the photo (it is noise finer than they are): the photo terms
     alone leave the two conventions apart, a weight on their difference brings them together
-    (19.7 -> 21.9 dB in 10 steps; at least 3 dB before the squared terms weighed the photo more)."""
+    (at least 3 dB in 10 steps; 2.2 where the squared terms weigh the photo more, which they do
+    for overlapping photos only)."""
     from glados.optim import Frame
     from glados.stages.both_conventions import fit_both_conventions
 
@@ -143,7 +145,7 @@ def test_the_agreement_weight_buys_agreement_where_the_photo_cannot_be_met():
     weighed = fit_both_conventions(g, frames, 10, agreement_weight=4.0)[1]
     print(plain["after"], weighed["after"])
     assert plain["agreement_weight"] == 0.0 and weighed["agreement_weight"] == 4.0
-    assert weighed["after"]["view_a"]["classic_vs_spark"] >= plain["after"]["view_a"]["classic_vs_spark"] + 1.5
+    assert weighed["after"]["view_a"]["classic_vs_spark"] >= plain["after"]["view_a"]["classic_vs_spark"] + 3.0
 
 
 @pytest.mark.parametrize("backend", ["cpu", "reference"])

@@ -25,7 +25,7 @@ with the same 20 steps and the same PSNRs to the hundredth of a dB.
 A tour's photos overlap, and one splat then draws a pixel of two photos that disagree (in
 their depths and colours). For them the fit gives every splat a colour per direction
 (degree-1 harmonics), weighs squared errors as well as absolute ones, and runs the photo guard
-as it goes: on tnt_family's three-photo tour at the cpu preset (the refine stage re-run on one
+as it goes (disjoint photos keep the absolute errors alone and one colour): on tnt_family's three-photo tour at the cpu preset (the refine stage re-run on one
 session) the photos went from 31.0 / 30.1 / 31.6 dB (50 steps of the fit before) to
 37.8 / 36.4 / 39.2 in 70 steps.
 Only the photos' own splats are fitted.
@@ -38,6 +38,7 @@ from typing import Callable
 
 import torch
 
+from ..adam import Adam
 from ..optim import Frame
 from ..render import default_backend, render_modes, visible
 from ..splats import Gaussians, Provenance
@@ -85,6 +86,8 @@ AGREEMENT_WEIGHT = 0.0
 # added to it, does (0.1 of error weighs as much again; 0.01, a tenth more). Measured there,
 # 20 steps on from those 50: L1 31.0 / 30.3 / 31.7 -> 32.2 / 31.5 / 33.5 dB, with this term
 # -> 33.5 / 32.5 / 34.6 (squared error alone: 33.7 / 32.5 / 34.7, the conventions further apart).
+# Only where the photos overlap: disjoint photos have no such pixels, and there the term slows
+# the conventions' agreement (the bundled pair's fit took 30 steps with it, 20 without).
 SQUARED_WEIGHT = 10.0
 AGREE_DB = 36.0
 KEEP_DB = 36.0
@@ -123,7 +126,8 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
     modes = ("classic", other_convention(backend))
     params = _parameters(g)
     own = Provenance.is_observed(g.provenance)
-    opt = torch.optim.Adam([{"params": [p], "lr": LEARNING_RATES.get(k, 1e-3)} for k, p in params.items()])
+    opt = {k: Adam(p, LEARNING_RATES.get(k, 1e-3)) for k, p in params.items()}
+    squared = SQUARED_WEIGHT if view_dependent else 0.0
     loss_value, done, guarded = 0.0, 0, 0
     seen = _seen_by_each(g, frames)
     for step in range(steps):
@@ -145,17 +149,17 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
             weight = f.mask[..., None].float() if f.mask is not None else 1.0
             outs = render_modes(current.select(idx), f.camera, modes, backend=backend)
             classic, other = outs[modes[0]].rgb, outs[modes[1]].rgb
-            error = _penalty(classic - f.image) + _penalty(other - f.image)
+            error = _penalty(classic - f.image, squared) + _penalty(other - f.image, squared)
             if agreement_weight:  # (the cpu preset's 0 costs nothing on this hot loop)
-                error = error + agreement_weight * _penalty(classic - other)
+                error = error + agreement_weight * _penalty(classic - other, squared)
             loss = loss + f.weight * (error * weight).mean()
-        opt.zero_grad()
-        loss.backward()
-        for p in params.values():  # the photos' own splats only (from a zero gradient at the start,
-            if p.grad is not None:  # Adam leaves the rest as they are)
-                p.grad[~own] = 0.0
-        opt.step()
-        with torch.no_grad():  # the bold opacity rate would push some to 1.0 (see MAX_OPACITY_LOGIT)
+        grads = torch.autograd.grad(loss, list(params.values()), allow_unused=True)
+        with torch.no_grad():
+            for (k, p), grad in zip(params.items(), grads):
+                if grad is not None:  # the photos' own splats only (from a zero gradient at the
+                    grad[~own] = 0.0  # start, Adam leaves the rest as they are)
+                    opt[k].step(grad)
+            # the bold opacity rate would push some to 1.0 (see MAX_OPACITY_LOGIT)
             logits = params["opacity_logits"]
             logits[own] = logits[own].clamp(max=MAX_OPACITY_LOGIT)
         loss_value = float(loss.detach())
@@ -167,9 +171,11 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
                  "after": _agreement(out, frames, backend), "loss": round(loss_value, 6)}
 
 
-def _penalty(difference: torch.Tensor) -> torch.Tensor:
-    """Per pixel: the absolute difference and SQUARED_WEIGHT times its square."""
-    return difference.abs() + SQUARED_WEIGHT * difference.square()
+def _penalty(difference: torch.Tensor, squared: float) -> torch.Tensor:
+    """Per pixel: the absolute difference and ``squared`` times its square."""
+    if not squared:
+        return difference.abs()
+    return difference.abs() + squared * difference.square()
 
 
 def _parameters(g: Gaussians) -> dict[str, torch.Tensor]:
@@ -198,18 +204,14 @@ def _seen_by_each(g: Gaussians, frames: list[Frame]) -> list[torch.Tensor]:
     return [visible(grown, f.camera) for f in frames]
 
 
-def _without(params: dict[str, torch.Tensor], opt: torch.optim.Adam, keep: torch.Tensor) -> dict[str, torch.Tensor]:
-    """The fit's tensors with only the ``keep`` rows, their Adam moments with them."""
+def _without(params: dict[str, torch.Tensor], opt: dict[str, Adam], keep: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The fit's tensors with only the ``keep`` rows, their Adam moments with them (``opt``
+    is updated to step the new tensors)."""
     out = {}
-    for group, (k, p) in zip(opt.param_groups, params.items()):
-        state = opt.state.pop(p, {})
+    for k, p in params.items():
         q = p.detach()[keep].clone().requires_grad_(True)
-        for name in ("exp_avg", "exp_avg_sq"):
-            if name in state:
-                state[name] = state[name][keep]
-        group["params"] = [q]
-        if state:
-            opt.state[q] = state
+        adam = opt[k]
+        adam.value, adam.m, adam.v = q, adam.m[keep].clone(), adam.v[keep].clone()
         out[k] = q
     return out
 
