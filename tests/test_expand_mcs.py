@@ -204,3 +204,35 @@ def test_generated_splats_reaching_into_a_photo_are_pruned_even_from_outside_it(
     kept, dropped = prune_visible_in(g, [photo], flagged)
     assert dropped == 2
     assert torch.equal(kept.means, means[[2, 3]])
+
+
+def test_fill_splats_in_front_of_a_photos_surface_move_back_along_their_rays_behind_it():
+    """A hole seen from aside is most often a crack in a surface a photo sees; its fill, given
+    a depth that stops short, would hide that photo. It moves back along its own ray (so its
+    view still sees it on the same pixel, as large) until it is no longer in front of the
+    surface; what cannot get there is dropped, and what the photo does not see stays where it was."""
+    from glados.camera import look_at
+    from glados.splats import Gaussians
+    from glados.stages.common import behind_photos, occludes_views
+
+    photo = look_at((0, 0, 0), (0, 0, 1), width=40, height=30, fov_y_deg=50)
+    wall = np.full((30, 40), 3.0)  # what the photo sees: a wall 3 m away
+    side = look_at((0.2, 0, 0.5), (0.2, 0, 1.5), width=40, height=30, fov_y_deg=50)  # a path pose
+    # in front of the wall: two, and one a hair from the side camera (three moves of at most 10x
+    # cannot take it behind); one the photo does not see (x = 6 at z = 1.5 is off its picture)
+    means = torch.tensor([[0.4, 0.1, 1.5], [0.0, -0.2, 2.0], [0.2, 0.0, 0.502], [6.0, 0.0, 1.5]])
+    g = Gaussians.from_params(means, torch.full((4, 3), 0.01), torch.full((4, 3), 0.5), torch.full((4,), 0.9))
+    assert occludes_views(means.numpy(), [photo], [wall]).tolist() == [True, True, True, False]
+
+    out, counts = behind_photos(g, side, [photo], [wall])
+    assert counts == {"pushed_behind_photos": 3, "dropped_hiding_photos": 1}
+    assert len(out) == 3 and not occludes_views(out.means.numpy(), [photo], [wall]).any()
+    kept = [0, 1, 3]
+    before_uv, before_z = side.project(means[kept].numpy().astype(np.float64))
+    after_uv, after_z = side.project(out.means.numpy().astype(np.float64))
+    assert np.allclose(after_uv, before_uv, atol=1e-3)  # the side view sees them where it did
+    z = out.means[:2, 2].numpy()
+    assert np.all(z >= 3.0 * 0.97) and np.all(z <= 3.0 * 1.031)  # at the wall, no longer in front
+    grown = (out.log_scales - g.log_scales[kept]).exp()[:, 0].numpy()
+    assert np.allclose(grown, after_z / before_z, rtol=1e-4)  # as large from the side view
+    assert torch.equal(out.means[2], means[3])

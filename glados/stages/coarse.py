@@ -32,7 +32,7 @@ from ..splats import Gaussians, Provenance
 from ..state import SceneState
 from ..tour import (anchor_key, anchor_link, is_photo_key, link_views, photo_index, photo_key, photo_keys, tour_path,
                     view_order)
-from .common import drop_hiding_photos, resize_image, scene_size, supervision
+from .common import drop_hiding_photos, push_behind, resize_image, scene_size, supervision
 
 
 def _scale_K(K: np.ndarray, src: tuple[int, int], dst: tuple[int, int]) -> np.ndarray:
@@ -168,40 +168,6 @@ def _explained(scene: Gaussians, cam: Camera, image: torch.Tensor, cfg: Config) 
     return covered & ((colour - image).abs().mean(-1) < COLOUR_TOL)
 
 
-def push_behind(g: Gaussians, origin: Camera, cam: Camera, depth: np.ndarray, image: torch.Tensor,
-                margin: float = 0.05) -> tuple[Gaussians, int]:
-    """Move splats seen from ``origin`` that hide ``cam``'s photo (in front of its surface,
-    with other colours) back along their ``origin`` rays until they are behind it. From
-    ``origin`` they cover the same pixels (the scale grows with the distance), so both
-    photos stay explained: a remedy for depth that is wrong where the two views overlap."""
-    means = g.means.detach().numpy().astype(np.float64)
-    centre = origin.center
-    img = image.numpy()
-    rgb = g.rgb().detach().numpy()
-    factor = np.ones(len(g))
-    moved = np.zeros(len(g), bool)
-    for _ in range(3):
-        pts = centre + (means - centre) * factor[:, None]
-        uv, z = cam.project(pts)
-        u, v = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
-        inside = (z > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
-        d = np.full(len(g), np.inf)
-        d[inside] = depth[v[inside], u[inside]]
-        wrong = np.zeros(len(g), bool)
-        wrong[inside] = np.abs(rgb[inside] - img[v[inside], u[inside]]).mean(-1) > COLOUR_TOL
-        hides = inside & wrong & (z < d * (1 - margin))
-        if not hides.any():
-            break
-        factor[hides] *= np.clip(d[hides] * (1 + margin) / np.maximum(z[hides], 1e-9), 1.0, 10.0)
-        moved |= hides
-    if not moved.any():
-        return g, 0
-    out = g.clone()
-    out.means = torch.from_numpy((centre + (means - centre) * factor[:, None]).astype(np.float32))
-    out.log_scales = out.log_scales + torch.from_numpy(np.log(factor).astype(np.float32))[:, None]
-    return out, int(moved.sum())
-
-
 def _scaffold(images, cameras, depths, cfg: Config) -> tuple[Gaussians, dict]:
     """The first photo's pixels, then each later photo's and each anchor's where the scene
     does not show them yet."""
@@ -225,9 +191,9 @@ def _scaffold(images, cameras, depths, cfg: Config) -> tuple[Gaussians, dict]:
                                   opacity=opacity)
         if observed and parts:  # observed splats that hide another observed photo go behind it
             for k, (part, origin) in enumerate(zip(parts, origins)):
-                parts[k], n_moved = push_behind(part, cameras[origin], cam, depths[name], rgb)
+                parts[k], n_moved = push_behind(part, cameras[origin], cam, depths[name], (rgb, COLOUR_TOL))
                 stats[f"{origin}_pushed_behind_{name}"] = n_moved
-                g, n_back = push_behind(g, cam, cameras[origin], depths[origin], images[origin])
+                g, n_back = push_behind(g, cam, cameras[origin], depths[origin], (images[origin], COLOUR_TOL))
                 stats[f"{name}_pushed_behind_{origin}"] = n_back
         if not observed and len(g):
             g, stats[f"{name}_dropped_occluders"] = drop_hiding_photos(g, observed_cams, observed_depths)

@@ -19,7 +19,8 @@ if TYPE_CHECKING:
     from ..state import SceneState
 
 __all__ = ["scene_size", "resize_image", "occludes_views", "psnr", "seen_by", "prune_visible_in", "unobserved_mask",
-           "supervision", "photo_cameras", "photo_depths", "drop_hiding_photos", "not_observed", "made_by",
+           "supervision", "photo_cameras", "photo_depths", "drop_hiding_photos", "push_behind", "behind_photos",
+           "not_observed", "made_by",
            "path_cameras", "state_path", "nearest_link"]
 
 
@@ -71,6 +72,60 @@ def drop_hiding_photos(new: Gaussians, cameras: list[Camera], depths: list[np.nd
         return new, 0
     hide = occludes_views(new.means.numpy(), cameras, depths)
     return new.select(torch.from_numpy(~hide)), int(hide.sum())
+
+
+def push_behind(g: Gaussians, origin: Camera, cam: Camera, depth: np.ndarray,
+                unless_like: tuple[torch.Tensor, float] | None = None, margin: float = 0.05) -> tuple[Gaussians, int]:
+    """Move splats seen from ``origin`` that hide ``cam``'s surface (in front of its ``depth``
+    by more than ``margin``) back along their ``origin`` rays until they are behind it. From
+    ``origin`` they cover the same pixels (the scale grows with the distance). ``unless_like``
+    (the photo, a tolerance): splats of about the photo's colour where they land stay (the
+    coarse stage's remedy for depths that disagree where two photos overlap)."""
+    means = g.means.detach().numpy().astype(np.float64)
+    centre = origin.center
+    rgb = g.rgb().detach().numpy() if unless_like is not None else None
+    factor = np.ones(len(g))
+    moved = np.zeros(len(g), bool)
+    for _ in range(3):
+        pts = centre + (means - centre) * factor[:, None]
+        uv, z = cam.project(pts)
+        u, v = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+        inside = (z > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+        d = np.full(len(g), np.inf)
+        d[inside] = depth[v[inside], u[inside]]
+        hides = inside & (z < d * (1 - margin))
+        if unless_like is not None:
+            image, tol = unless_like
+            wrong = np.zeros(len(g), bool)
+            wrong[inside] = np.abs(rgb[inside] - image.numpy()[v[inside], u[inside]]).mean(-1) > tol
+            hides &= wrong
+        if not hides.any():
+            break
+        factor[hides] *= np.clip(d[hides] * (1 + margin) / np.maximum(z[hides], 1e-9), 1.0, 10.0)
+        moved |= hides
+    if not moved.any():
+        return g, 0
+    out = g.clone()
+    out.means = torch.from_numpy((centre + (means - centre) * factor[:, None]).astype(np.float32))
+    out.log_scales = out.log_scales + torch.from_numpy(np.log(factor).astype(np.float32))[:, None]
+    return out, int(moved.sum())
+
+
+def behind_photos(new: Gaussians, origin: Camera, cameras: list[Camera],
+                  depths: list[np.ndarray]) -> tuple[Gaussians, dict[str, int]]:
+    """Generated splats lifted from ``origin``'s view, with those that would sit in front of a
+    photo's surface moved back along their rays behind it, and those that still would dropped.
+    A hole in a view off the photos is most often a crack in a surface a photo sees (its splats,
+    about a pixel each from the photo, part when seen from aside): the ray through it goes on to
+    that surface, so the fill belongs there; the depth given to it stops short (strecha_fountain's
+    tour, one expansion view: 16,505 of 23,964 fill splats were in front of a photo's surface)."""
+    margin = 0.03  # as occludes_views's
+    pushed = 0
+    for cam, depth in zip(cameras, depths):
+        new, n = push_behind(new, origin, cam, depth, margin=margin)
+        pushed += n
+    new, dropped = drop_hiding_photos(new, cameras, depths)
+    return new, {"pushed_behind_photos": pushed, "dropped_hiding_photos": dropped}
 
 
 def not_observed(g: Gaussians) -> torch.Tensor:

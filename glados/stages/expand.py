@@ -6,9 +6,10 @@ with the most holes, skipping poses that are mostly holes (> 60 %, nothing to an
 inpainting) and the neighbours of poses already taken; inpaint its holes with the
 stage-1 prompt; estimate the depth of the result and align it to the rendered depth
 (least-squares scale and shift on the known pixels, the residual propagated into the
-hole); drop depth-edge pixels and points that would hide a ground-truth view; add one
-Gaussian per remaining hole pixel and fit the new ones alone, in the crops they fill,
-the scene frozen around them (a fill costs what it adds). Coverage is
+hole); drop depth-edge pixels; lift one Gaussian per remaining hole pixel, move those that
+would sit in front of a photo's surface back along their rays behind it (a hole is most often
+a crack in a surface a photo sees) and drop any that still would; fit the new ones alone, in
+the crops they fill, the scene frozen around them (a fill costs what it adds). Coverage is
 1 - prod(1 - alpha) whatever the depth order, so the probes are updated by rendering
 the new splats alone. Stop when the worst pose has fewer holes than the threshold or
 the view budget is spent; then one fit of every expansion splat over all the views.
@@ -32,7 +33,7 @@ from ..optim import Frame, fit, scene_extent
 from ..render import render, render_many
 from ..splats import Gaussians, Provenance
 from ..state import SceneState
-from .common import (drop_hiding_photos, made_by, state_path, photo_cameras, photo_depths, prune_visible_in,
+from .common import (behind_photos, made_by, state_path, photo_cameras, photo_depths, prune_visible_in,
                      supervision)
 from .contract import StageSpec
 from .local_fit import fit_in_crop
@@ -136,7 +137,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         add = open_ & (~depth_edges(depth, ec.depth_edge) | (alpha < cfg.cover_alpha))
         new = Gaussians.from_pixels(painted, torch.from_numpy(depth), cam, Provenance.generated("expand"),
                                     mask=torch.from_numpy(add))
-        new, _ = drop_hiding_photos(new, observed_cams, observed_depths)
+        new, placed = behind_photos(new, cam, observed_cams, observed_depths)
         chosen.append(idx)
         # a generated view supervises only what it filled, never what the photos show
         generated.append(Frame(painted, cam, mask=torch.from_numpy(open_), weight=1.0, name=f"path{idx}"))
@@ -165,7 +166,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         ratios = ratios_of(alphas, cfg.cover_alpha, ec.erode)
         history.append({"pose": idx, "hole_ratio_before": round(float(hole.mean()), 5),
                         "probe_hole_ratio": {"before": round(probe_before, 5), "after": round(float(ratios[idx]), 5)},
-                        "added": len(new),
+                        "added": len(new), **placed,
                         "pruned_over_photos": n_pruned, "depth_alignment": align,
                         "path_hole_ratio_after": round(float(ratios.mean()), 5),
                         "seconds": round(time.perf_counter() - t_view, 2)})

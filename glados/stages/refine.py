@@ -27,7 +27,7 @@ from ..render import render
 from ..splats import Gaussians, Provenance
 from ..state import SceneState, UserMask
 from ..tour import is_photo_key
-from .common import (drop_hiding_photos, made_by, nearest_link, state_path, photo_cameras, photo_depths, prune_visible_in,
+from .common import (behind_photos, made_by, nearest_link, state_path, photo_cameras, photo_depths, prune_visible_in,
                      resize_image, seen_by, supervision)
 from .both_conventions import fit_both_conventions
 from .photo_guard import photo_intrusions
@@ -100,7 +100,7 @@ def fill_two_views(state: SceneState, priors, cfg: Config, g: Gaussians, cams: l
         known = ~big_hole & (big_render.alpha.numpy() >= cfg.cover_alpha)
         depth, _ = aligned_depth(pred, big_render.depth.numpy(), known, cfg.expand.propagate_iters)
         new = Gaussians.from_pixels(big, torch.from_numpy(depth), big_cam, provenance, mask=torch.from_numpy(big_hole))
-        new, _ = drop_hiding_photos(new, observed_cams, observed_depths)
+        new, _ = behind_photos(new, big_cam, observed_cams, observed_depths)
         outs.append(Filled(cam, image, hole, new))
     return outs
 
