@@ -196,3 +196,28 @@ def test_cameras_json_read_as_gsplat_reads_it_renders_view_a(tmp_path):
     mse = float(((theirs - ours) ** 2).mean())
     assert ours.std() > 0.05
     assert mse == 0 or -10 * math.log10(mse) >= 40, -10 * math.log10(mse)
+
+
+def test_the_export_check_draws_degree_one_colour_as_our_renderer_does(tmp_path):
+    """A tour whose photos overlap exports degree-1 colour. The export check reads f_rest as
+    other viewers do (channel-major, the first-order basis along the direction from the camera):
+    its render of the file must be ours, and far from the DC colour alone (which it drew before:
+    the three-photo tours' photos came out at 24-26 dB there against 37-41 in our renderer)."""
+    from glados.eval.export_check import photo_views_as_others_see_them
+
+    g = random_gaussians(3000, seed=23).with_sh_degree(1)
+    gen = torch.Generator().manual_seed(24)
+    g.sh[:, 1:] = 0.6 * torch.randn(len(g), 3, 3, generator=gen)  # a different turn per channel
+    cams = [look_at((0.6, 0.1, 0.0), (0, 0, 4), width=128, height=96),
+            look_at((-0.5, -0.3, 0.5), (0, 0, 4), width=128, height=96)]
+    ply = write_ply(tmp_path / "scene.ply", g)
+    cameras = write_cameras_json(tmp_path / "cameras.json", [("view_0.png", cams[0]), ("view_1.png", cams[1])])
+    views = photo_views_as_others_see_them(ply, cameras, 2)
+    assert [name for name, _ in views] == ["view_0.png", "view_1.png"]
+    flat = g.with_sh_degree(0)
+    for cam, (_, theirs) in zip(cams, views):
+        with torch.no_grad():
+            ours, dc_only = render(g, cam).rgb.clamp(0, 1), render(flat, cam).rgb.clamp(0, 1)
+        db = lambda a, b: -10 * math.log10(max(float(((a - b) ** 2).mean()), 1e-12))  # noqa: E731
+        assert db(theirs, ours) >= 40, db(theirs, ours)
+        assert db(dc_only, ours) < 30, db(dc_only, ours)  # the turn shows (measured 25.3 dB at view 0)

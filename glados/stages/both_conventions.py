@@ -25,9 +25,9 @@ with the same 20 steps and the same PSNRs to the hundredth of a dB.
 A tour's photos overlap, and one splat then draws a pixel of two photos that disagree (in
 their depths and colours). For them the fit gives every splat a colour per direction
 (degree-1 harmonics), weighs squared errors as well as absolute ones, and runs the photo guard
-as it goes (disjoint photos keep the absolute errors alone and one colour): on tnt_family's three-photo tour at the cpu preset (the refine stage re-run on one
-session) the photos went from 31.0 / 30.1 / 31.6 dB (50 steps of the fit before) to
-37.8 / 36.4 / 39.2 in 70 steps.
+as it goes (disjoint photos keep one colour and the absolute errors alone): on tnt_family's
+three-photo tour at the cpu preset (the refine stage re-run on one session) the photos went
+from 31.0 / 30.1 / 31.6 dB (50 steps of the fit before) to 37.8 / 36.4 / 39.2 in 70 steps.
 Only the photos' own splats are fitted.
 """
 
