@@ -40,7 +40,11 @@ def resize_image(image: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return torch.from_numpy(np.clip(cv2.resize(arr, (w, h), interpolation=interp), 0.0, 1.0))
 
 
-def occludes_views(points: np.ndarray, cameras: list[Camera], depths: list[np.ndarray], margin: float = 0.03) -> np.ndarray:
+IN_FRONT_MARGIN = 0.03  # a point this much nearer than a photo's surface hides it
+
+
+def occludes_views(points: np.ndarray, cameras: list[Camera], depths: list[np.ndarray],
+                   margin: float = IN_FRONT_MARGIN) -> np.ndarray:
     """Points that would sit in front of what a ground-truth view sees (and so hide it)."""
     hide = np.zeros(len(points), bool)
     for cam, depth in zip(cameras, depths):
@@ -119,10 +123,9 @@ def behind_photos(new: Gaussians, origin: Camera, cameras: list[Camera],
     about a pixel each from the photo, part when seen from aside): the ray through it goes on to
     that surface, so the fill belongs there; the depth given to it stops short (strecha_fountain's
     tour, one expansion view: 16,505 of 23,964 fill splats were in front of a photo's surface)."""
-    margin = 0.03  # as occludes_views's
     pushed = 0
     for cam, depth in zip(cameras, depths):
-        new, n = push_behind(new, origin, cam, depth, margin=margin)
+        new, n = push_behind(new, origin, cam, depth, margin=IN_FRONT_MARGIN)
         pushed += n
     new, dropped = drop_hiding_photos(new, cameras, depths)
     return new, {"pushed_behind_photos": pushed, "dropped_hiding_photos": dropped}
