@@ -192,3 +192,42 @@ def test_blend_weights_of_some_splats_in_the_crop_they_reach_are_those_of_the_wh
     behind = look_at((0.0, 0.0, 8.0), (0.0, 0.0, 12.0), width=80, height=60, fov_y_deg=50)  # sees none of them
     assert footprint_box(g.select(which), behind) is None
     assert not seen_among(g, which, [behind], 0.05, "cpu").any()
+
+
+def test_the_cpu_backends_projection_and_its_gradients_are_the_torch_projections():
+    """The numba projection against the torch one, output by output (the antialiased opacity
+    factor included), on all the splats it keeps and on those whose Jacobian is clamped."""
+    from glados.render._project_grad import project_differentiable
+
+    g = random_gaussians(3000, seed=5, spread=2.5)
+    cam = look_at((0.6, -0.3, 0.5), (0.0, 0.0, 4.0), width=96, height=72, fov_y_deg=30)
+    viewmat, K = camera_tensors(cam, torch.device("cpu"))
+
+    def projected(fn):
+        params = [t.detach().clone().requires_grad_(True) for t in (g.means, g.quats, g.scales())]
+        return fn(*params, g.opacities().detach(), viewmat, K, 96, 72), params
+
+    torch_p, _ = projected(project)
+    kept = (torch_p.radii > 0).any(-1)
+    off = (torch_p.means2d - torch.tensor(cam.K[:2, 2], dtype=torch.float32)).abs()
+    clamped = kept & ((off[:, 0] > 0.65 * 96) | (off[:, 1] > 0.65 * 72))  # beyond the Jacobian's bound
+    assert 500 < kept.sum() < 3000 and clamped.sum() >= 5
+    rng = torch.Generator().manual_seed(3)
+    for field in ("means2d", "conics", "depths", "compensation"):
+        # the rasteriser gives the culled splats no gradient
+        upstream = torch.randn(getattr(torch_p, field).shape, generator=rng) * kept.view(-1, *[1] * (getattr(torch_p, field).dim() - 1))
+        grads = []
+        for fn in (project, project_differentiable):
+            p, params = projected(fn)
+            assert torch.equal((p.radii > 0).any(-1), kept)
+            assert torch.allclose(getattr(p, field)[kept], getattr(torch_p, field)[kept], rtol=1e-4, atol=1e-4), field
+            (getattr(p, field) * upstream).sum().backward()
+            grads.append(params)
+        for name, t, n in zip(("means", "quats", "scales"), *grads):
+            t_grad = t.grad if t.grad is not None else torch.zeros_like(t)  # depths reach the means alone
+            for rows in (kept, clamped):
+                if t_grad[rows].norm() == 0:
+                    assert n.grad[rows].norm() == 0, (field, name)
+                    continue
+                rel = ((n.grad[rows] - t_grad[rows]).norm() / t_grad[rows].norm()).item()
+                assert rel < 1e-4, f"{field} -> {name}: relative gradient error {rel:.2e}"

@@ -81,7 +81,10 @@ def _opacities(gaussians: Gaussians, camera: Camera, mode: str) -> torch.Tensor:
     if mode == "classic":
         return opacities
     _check_mode(mode)  # every mode but classic dims as the antialiased one does
-    from .projection import project
+    if gaussians.device.type == "cpu":  # the numba projection: one pass, culled splats get 0
+        from ._project_grad import project_differentiable as project
+    else:
+        from .projection import project
 
     viewmat, K = camera_tensors(camera, gaussians.device)
     proj = project(gaussians.means, gaussians.quats, gaussians.scales(), opacities, viewmat, K,

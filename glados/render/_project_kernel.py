@@ -1,5 +1,6 @@
 """The projection of ``projection.project`` as one numba kernel, without autograd: the
-viewer and other no-grad renders use it."""
+viewer and other no-grad renders use it, and the CPU backend's autograd projection
+(:mod:`._project_grad`) runs it forward."""
 
 from __future__ import annotations
 
@@ -13,8 +14,9 @@ from .conventions import ALPHA_MIN
 
 @njit(parallel=True, cache=True)
 def project_forward_only(means, quats, scales, opacities, viewmat, fx, fy, cx, cy, width, height, eps2d, near, extent,
-                         out_means2d, out_conics, out_depths, out_radii):
-    """The projection of ``projection.project`` without autograd, for the viewer path."""
+                         out_means2d, out_conics, out_depths, out_radii, out_comp):
+    """The projection of ``projection.project`` without autograd. Splats it culls keep zero
+    conics, radii and ``out_comp`` (the antialiased convention's opacity factor)."""
     n = means.shape[0]
     tan_x = 0.5 * width / fx
     tan_y = 0.5 * height / fy
@@ -25,6 +27,7 @@ def project_forward_only(means, quats, scales, opacities, viewmat, fx, fy, cx, c
     for g in prange(n):
         out_radii[g, 0] = 0
         out_radii[g, 1] = 0
+        out_comp[g] = 0.0
         px, py, pz = means[g, 0], means[g, 1], means[g, 2]
         x = viewmat[0, 0] * px + viewmat[0, 1] * py + viewmat[0, 2] * pz + viewmat[0, 3]
         y = viewmat[1, 0] * px + viewmat[1, 1] * py + viewmat[1, 2] * pz + viewmat[1, 3]
@@ -87,3 +90,5 @@ def project_forward_only(means, quats, scales, opacities, viewmat, fx, fy, cx, c
         out_conics[g, 2] = a / det
         out_radii[g, 0] = int(rx)
         out_radii[g, 1] = int(ry)
+        unblurred = (a - eps2d) * (c - eps2d) - b * b
+        out_comp[g] = math.sqrt(unblurred / det) if unblurred > 0 else 0.0

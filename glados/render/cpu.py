@@ -1,4 +1,4 @@
-"""The CPU backend: torch projection + numba compositing with a hand-written backward."""
+"""The CPU backend: numba projection and compositing, each with a hand-written backward."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ from . import _binning as binning
 from . import _kernels as kern
 from ._project_kernel import project_forward_only
 from . import conventions as cv
-from .projection import Projected, distances_from_camera, project
+from ._project_grad import project_differentiable
+from .projection import Projected, distances_from_camera
 from .types import RasterResult
 
 
@@ -72,7 +73,7 @@ def _project_no_grad(means, quats, scales, opacities, viewmat, K, width, height)
     project_forward_only(
         _np32(means), _np32(quats), _np32(scales), _np32(opacities),
         viewmat.detach().double().cpu().numpy(), Kn[0, 0], Kn[1, 1], Kn[0, 2], Kn[1, 2],
-        width, height, cv.EPS2D, cv.NEAR, cv.EXTENT, m2, con, dep, rad,
+        width, height, cv.EPS2D, cv.NEAR, cv.EXTENT, m2, con, dep, rad, np.zeros(n, np.float32),
     )
     return Projected(torch.from_numpy(m2), torch.from_numpy(con), torch.from_numpy(dep), torch.from_numpy(rad), opacities)
 
@@ -89,7 +90,7 @@ def rasterize(means, quats, scales, opacities, colors, viewmat, K, width, height
     ``radial_order``: front to back by distance from the camera (Spark's default), not camera z."""
     needs_grad = _needs_grad(means, quats, scales, opacities, colors, background)
     if needs_grad:
-        proj = project(means, quats, scales, opacities, viewmat, K, width, height)
+        proj = project_differentiable(means, quats, scales, opacities, viewmat, K, width, height)
         means2d = proj.means2d[None]  # [1,N,2]: the tensor densification reads .grad from
         if means2d.requires_grad:
             means2d.retain_grad()
@@ -118,8 +119,8 @@ def rasterize_modes(means, quats, scales, opacities, colors, viewmat, K, width, 
     per mode (and the antialiased modes' opacity factor is the projection's own)."""
     needs_grad = _needs_grad(means, quats, scales, opacities, colors, background)
     dimmed = any(m != "classic" for m in modes)
-    if needs_grad or dimmed:  # the torch projection is the one that gives the opacity factor
-        proj = project(means, quats, scales, opacities, viewmat, K, width, height)
+    if needs_grad or dimmed:  # the differentiable projection is the one that gives the opacity factor
+        proj = project_differentiable(means, quats, scales, opacities, viewmat, K, width, height)
     else:
         proj = _project_no_grad(means, quats, scales, opacities, viewmat, K, width, height)
     means2d = proj.means2d[None]
