@@ -231,3 +231,17 @@ def test_the_cpu_backends_projection_and_its_gradients_are_the_torch_projections
                     continue
                 rel = ((n.grad[rows] - t_grad[rows]).norm() / t_grad[rows].norm()).item()
                 assert rel < 1e-4, f"{field} -> {name}: relative gradient error {rel:.2e}"
+
+
+def test_the_cpu_backends_blend_weights_are_the_gradient_of_the_image_by_a_colour_per_splat():
+    """The weights the CPU rasteriser sums as it composites are those read off the reference
+    backend's gradient, with the rest of the scene drawn as fixed splats that hide some."""
+    g = random_gaussians(1200, seed=6)
+    cam = look_at((0.0, 0.0, 0.0), (0.0, 0.0, 4.0), width=64, height=48, fov_y_deg=50)
+    front, back = g.select(torch.arange(0, 400)), g.select(torch.arange(400, 1200))
+    front.means[:, 2] -= 1.0  # in front of the weighed ones: they hide some of them
+    ours = blend_weights(back, cam, backend="cpu", fixed=front)
+    theirs = blend_weights(back, cam, backend="reference", fixed=front)
+    alone = blend_weights(back, cam, backend="cpu")
+    assert theirs.sum() > 50 and (alone - ours).sum() > 0.2 * alone.sum()  # the fixed ones hide
+    assert torch.allclose(ours, theirs, atol=2e-3, rtol=1e-3)

@@ -252,14 +252,25 @@ def blend_weights(gaussians: Gaussians, camera: Camera, *, backend: str | None =
     over pixels of its blending weight alpha * T (they add up to the render's alpha sum).
     ``fixed``: the rest of the scene, drawn with them (it hides them or not), not weighed.
 
-    Read off the gradient of the image with respect to a per-Gaussian colour, so it is exact
-    whatever the Gaussians' own colours are (and uses the same backend as the render).
+    The CPU backend sums them as it composites; the others read them off the gradient of the
+    image with respect to a per-Gaussian colour (exact whatever the Gaussians' own colours).
     """
     if len(gaussians) == 0:
         return torch.zeros(0)
+    backend = backend or default_backend()
+    if backend == "cpu":  # the rasteriser sums the weights as it composites
+        from .cpu import blend_weights as cpu_blend_weights
+
+        with torch.no_grad():
+            g = gaussians.detach()
+            viewmat, K = camera_tensors(camera, g.device)
+            rest = None if fixed is None or len(fixed) == 0 else (fixed.means, fixed.quats, fixed.scales(),
+                                                                   fixed.opacities())
+            return cpu_blend_weights(g.means, g.quats, g.scales(), g.opacities(), viewmat, K, camera.width,
+                                     camera.height, fixed=rest)
     device = gaussians.device
     weighed = gaussians.detach()  # only the colours get a gradient
     colours = torch.zeros(len(gaussians), 3, device=device, requires_grad=True)
-    res = _rasterize(weighed, camera, colours, torch.zeros(3, device=device), backend or default_backend(), fixed)
+    res = _rasterize(weighed, camera, colours, torch.zeros(3, device=device), backend, fixed)
     (grad,) = torch.autograd.grad(res.rgb[..., 0].sum(), colours)
     return grad[:, 0]

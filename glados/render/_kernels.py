@@ -58,10 +58,14 @@ def _col_range(mx, ca, cb, dy, q, det, x0, x1):
 
 
 @njit(parallel=True, cache=True)
-def raster_forward(packed, tile_start, width, height, tiles_x, background, out_rgb, out_depth, out_T, out_last):
+def raster_forward(packed, tile_start, width, height, tiles_x, background, out_rgb, out_depth, out_T, out_last,
+                   out_weights):
     """Front-to-back compositing. Writes colour (with background), accumulated depth,
-    final transmittance and the last contributing intersection of each pixel."""
+    final transmittance and the last contributing intersection of each pixel; and, where
+    ``out_weights`` has one entry per intersection (not none), each intersection's sum of
+    blending weights alpha * T over its tile's pixels."""
     n_tiles = tile_start.shape[0] - 1
+    weigh = out_weights.shape[0] > 0
     for tile in prange(n_tiles):
         ty = tile // tiles_x
         tx = tile - ty * tiles_x
@@ -115,6 +119,8 @@ def raster_forward(packed, tile_start, width, height, tiles_x, background, out_r
                         n_done += 1
                         continue
                     w = alpha * t_cur
+                    if weigh:
+                        out_weights[k] += w
                     acc[pix, 0] += w * cr
                     acc[pix, 1] += w * cg
                     acc[pix, 2] += w * cbl

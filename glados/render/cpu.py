@@ -14,6 +14,9 @@ from .projection import Projected, distances_from_camera
 from .types import RasterResult
 
 
+_NO_WEIGHTS = np.zeros(0, np.float32)
+
+
 def _np32(t: torch.Tensor) -> np.ndarray:
     return np.ascontiguousarray(t.detach().to(torch.float32).cpu().numpy())
 
@@ -36,7 +39,7 @@ class _Composite(torch.autograd.Function):
         depth = np.empty((height, width), np.float32)
         T = np.empty((height, width), np.float32)
         last = np.empty((height, width), np.int64)
-        kern.raster_forward(packed, tile_start, width, height, tiles_x, bg, rgb, depth, T, last)
+        kern.raster_forward(packed, tile_start, width, height, tiles_x, bg, rgb, depth, T, last, _NO_WEIGHTS)
         ctx.raster = (tile_start, gid, packed, bg, T, last, tiles_x, width, height, means2d.shape[0])
         ctx.n_isects = int(packed.shape[0])
         return torch.from_numpy(rgb), torch.from_numpy(depth), torch.from_numpy(1.0 - T)
@@ -142,3 +145,27 @@ def footprints(means, quats, scales, opacities, viewmat, K, width, height) -> tu
     not reach the image)."""
     proj = _project_no_grad(means, quats, scales, opacities, viewmat, K, width, height)
     return proj.means2d, proj.radii
+
+
+def blend_weights(means, quats, scales, opacities, viewmat, K, width, height, fixed=None) -> torch.Tensor:
+    """[N] each splat's sum of blending weights alpha * T over the image, ``fixed`` splats
+    (means, quats, scales, opacities) drawn with them and not weighed: one forward pass (the
+    gradient of the image with respect to a colour per splat is the same, at three times the cost)."""
+    proj = _project_no_grad(means, quats, scales, opacities, viewmat, K, width, height)
+    n_fixed = 0
+    if fixed is not None:
+        proj = _join(_project_no_grad(*(t.detach() for t in fixed), viewmat, K, width, height), proj)
+        n_fixed = fixed[0].shape[0]
+    n = proj.means2d.shape[0]
+    tiles_x = (width + cv.TILE - 1) // cv.TILE
+    tiles_y = (height + cv.TILE - 1) // cv.TILE
+    tile_start, gid, packed = binning.bin_and_pack(
+        _np32(proj.means2d), _np32(proj.conics), _np32(proj.opacities), np.zeros((n, 3), np.float32),
+        _np32(proj.depths), np.ascontiguousarray(proj.radii.numpy().astype(np.int32)), tiles_x, tiles_y)
+    weights = np.zeros(packed.shape[0], np.float32)
+    rgb = np.empty((height, width, 3), np.float32)
+    kern.raster_forward(packed, tile_start, width, height, tiles_x, np.zeros(3, np.float32), rgb,
+                        np.empty((height, width), np.float32), np.empty((height, width), np.float32),
+                        np.empty((height, width), np.int64), weights)
+    per_splat = np.bincount(gid, weights=weights.astype(np.float64), minlength=n)
+    return torch.from_numpy(per_splat[n_fixed:]).to(torch.float32)
