@@ -106,6 +106,8 @@ class RefineConfig:
     upscale: int = setting(2, "filled views are super-resolved by this factor before lifting")
     stop_ratio: float = setting(0.0, "no more cycles once the path's holes are at most this share "
                                      "(0: only when none are left)")
+    min_gain: float = setting(0.0, "no more cycles once the last one took the path's holes down by less "
+                                   "than this share of them (0: no such stop)")
     both_conventions_steps: int = setting(0, "most steps of a last fit of the photos in the classic and the "
                                              "antialiased convention at once, so viewers of either draw them "
                                              "alike; it stops once they agree (0: none)")
@@ -219,6 +221,9 @@ def _fast() -> Config:
     cfg.mcs.fit_steps = 32
     cfg.mcs.gt_weight = 1.0  # the observed splats are frozen: the photos only guard their own pixels
     cfg.refine.cycles = 3
+    # the three-photo tours' third cycle took the path's holes 0.203 -> 0.195 % (tum_office_desk)
+    # and 0.222 -> 0.226 % (strecha_fountain), each after a second that halved them
+    cfg.refine.min_gain = 0.25
     cfg.refine.fit_steps = 40
     cfg.refine.n_views = 6
     return cfg
@@ -236,8 +241,13 @@ def _cpu() -> Config:
     cfg.coarse.photo_splat_opacity = 0.95
     cfg.expand.probe_scale = 0.5   # 256-px probes, as the fast preset's
     cfg.expand.max_views = 6       # the bundled pair: views 7 and 8 took the path's holes 0.05 % -> 0.03 %
-    cfg.mcs.start_step = 3         # three denoising steps of 24 fit steps (the fast preset: 4 of 32)
-    cfg.mcs.fit_steps = 24
+    # The photos' splats start on their pixels and the last photo fit sharpens them again: on
+    # the bundled pair (stages re-run on one session), 100 scaffold steps and MCS steps of 16
+    # (from 150 and 24) took coarse to 62.5 s and MCS to 37.0 (from about 72 and 45), the photos
+    # 39.18 / 38.80 -> 38.87 / 38.70 dB, the path's holes 0.010 -> 0.009 %
+    cfg.coarse.fit_steps = 100
+    cfg.mcs.start_step = 3         # three denoising steps of 16 fit steps (the fast preset: 4 of 32)
+    cfg.mcs.fit_steps = 16
     cfg.refine.upscale = 1         # the views are already at the scene's size
     cfg.refine.stop_ratio = 0.0005  # as expansion: 0.05 % of the path, pinholes no viewer shows
     # Spark's default convention draws the photos as ours does: the bundled pair's view A 16.8 ->

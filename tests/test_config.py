@@ -20,7 +20,7 @@ def test_presets_differ_where_they_should():
     assert (fast.inputs.scene_long_side, cpu.inputs.scene_long_side, quality.inputs.scene_long_side) == (256, 512, 1024)
     assert cpu.inputs.scene_long_side == paper.inputs.scene_long_side and paper.fit.crop is None
     assert (fast.fit.crop, cpu.fit.crop) == (None, 256) and quality.inputs.working_long_side >= 1024
-    assert cpu.coarse.fit_steps == fast.coarse.fit_steps  # the same schedule, at four times the pixels
+    assert cpu.coarse.fit_steps < fast.coarse.fit_steps  # fewer steps at four times the pixels
 
 
 def test_toml_then_overrides_then_priors(tmp_path):

@@ -211,3 +211,13 @@ def test_refine_leaves_observed_content_alone_and_user_masks_stay_local(tmp_path
     cfg.refine.stop_ratio = 0.0
     ran = refine.run(holed, pipe.priors, cfg, Emitter("refine")).reports["refine"]["cycles"]
     assert ran[0]["holes_before"] > 0 and not ran[0].get("stopped") and ran[0]["added"] > 0
+    # a cycle that took the holes down by less than refine.min_gain of them is the last: here
+    # the path's holes stay as they were, whatever the fills
+    same_holes = refine._holes(holed.gaussians, refine.state_path(holed, max(cfg.refine.n_views, 2) + 2).interior().cameras,
+                               cfg.refine.hole_alpha, cfg.render_backend)
+    cfg.refine.cycles, cfg.refine.min_gain = 3, 0.25
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(refine, "_holes", lambda *args: same_holes)
+        ran = refine.run(holed, pipe.priors, cfg, Emitter("refine")).reports["refine"]["cycles"]
+    assert len(ran) == 2 and ran[0]["added"] > 0 and ran[1]["stopped"] and ran[1]["added"] == 0
+    assert ran[1]["holes_before"] == ran[0]["holes_before"] > 0 and "25%" in ran[1]["reason"]

@@ -182,6 +182,12 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
             cycles.append({"cycle": c + 1, "strength": strength, "holes_before": round(ratio, 6), "added": 0,
                            "stopped": True})
             break
+        if rc.min_gain > 0 and cycles and ratio > (1.0 - rc.min_gain) * cycles[-1]["holes_before"]:
+            # the last cycle's fills were pruned over the photos or fell where the holes were not:
+            # another at a lower strength does the same (the last photo fit closes pinholes)
+            cycles.append({"cycle": c + 1, "strength": strength, "holes_before": round(ratio, 6), "added": 0,
+                           "stopped": True, "reason": f"the last cycle took less than {rc.min_gain:.0%} of the holes"})
+            break
         with_holes = [i for i, h in enumerate(holes) if h.any()]
         filled: list[Filled] = []
         depths = photo_depths(g, observed_cams, cfg.render_backend)  # the scene changes only after the fills
