@@ -17,7 +17,7 @@ import torch
 from numba import njit, prange
 
 from . import conventions as cv
-from ._project_kernel import project_forward_only
+from ._project_kernel import project_forward_only, rotation_of
 from .projection import Projected
 
 
@@ -48,15 +48,7 @@ def project_backward(means, quats, scales, viewmat, fx, fy, cx, cy, width, heigh
             qn = 1e-12
         qw, qx, qy, qz = quats[g, 0] / qn, quats[g, 1] / qn, quats[g, 2] / qn, quats[g, 3] / qn
         r = np.empty(9)
-        r[0] = 1 - 2 * (qy * qy + qz * qz)
-        r[1] = 2 * (qx * qy - qw * qz)
-        r[2] = 2 * (qx * qz + qw * qy)
-        r[3] = 2 * (qx * qy + qw * qz)
-        r[4] = 1 - 2 * (qx * qx + qz * qz)
-        r[5] = 2 * (qy * qz - qw * qx)
-        r[6] = 2 * (qx * qz - qw * qy)
-        r[7] = 2 * (qy * qz + qw * qx)
-        r[8] = 1 - 2 * (qx * qx + qy * qy)
+        rotation_of(qw, qx, qy, qz, r)
         # B = R_view @ R_quat; A = B diag(s)
         B = np.empty((3, 3))
         A = np.empty((3, 3))

@@ -12,6 +12,20 @@ from numba import njit, prange
 from .conventions import ALPHA_MIN
 
 
+@njit(cache=True, inline="always")
+def rotation_of(qw, qx, qy, qz, r):
+    """The row-major entries of the rotation of the unit quaternion (w, x, y, z), into ``r`` [9]."""
+    r[0] = 1 - 2 * (qy * qy + qz * qz)
+    r[1] = 2 * (qx * qy - qw * qz)
+    r[2] = 2 * (qx * qz + qw * qy)
+    r[3] = 2 * (qx * qy + qw * qz)
+    r[4] = 1 - 2 * (qx * qx + qz * qz)
+    r[5] = 2 * (qy * qz - qw * qx)
+    r[6] = 2 * (qx * qz - qw * qy)
+    r[7] = 2 * (qy * qz + qw * qx)
+    r[8] = 1 - 2 * (qx * qx + qy * qy)
+
+
 @njit(parallel=True, cache=True)
 def project_forward_only(means, quats, scales, opacities, viewmat, fx, fy, cx, cy, width, height, eps2d, near, extent,
                          out_means2d, out_conics, out_depths, out_radii, out_comp):
@@ -44,15 +58,7 @@ def project_forward_only(means, quats, scales, opacities, viewmat, fx, fy, cx, c
         qy /= qn
         qz /= qn
         r = np.empty(9)
-        r[0] = 1 - 2 * (qy * qy + qz * qz)
-        r[1] = 2 * (qx * qy - qw * qz)
-        r[2] = 2 * (qx * qz + qw * qy)
-        r[3] = 2 * (qx * qy + qw * qz)
-        r[4] = 1 - 2 * (qx * qx + qz * qz)
-        r[5] = 2 * (qy * qz - qw * qx)
-        r[6] = 2 * (qx * qz - qw * qy)
-        r[7] = 2 * (qy * qz + qw * qx)
-        r[8] = 1 - 2 * (qx * qx + qy * qy)
+        rotation_of(qw, qx, qy, qz, r)
         s = (scales[g, 0], scales[g, 1], scales[g, 2])
         A = np.empty((3, 3))
         for i in range(3):
