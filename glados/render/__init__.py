@@ -1,7 +1,7 @@
 """One entry point, ``render(gaussians, camera)``, over swappable rasteriser backends.
 
 Backends (all with the conventions in :mod:`glados.render.conventions`):
-- ``cpu``: torch projection + numba tile compositor with a hand-written backward;
+- ``cpu``: numba projection and tile compositor, each with a hand-written backward;
 - ``gsplat``: gsplat's CUDA rasteriser, chosen automatically when CUDA is available;
 - ``reference``: pure PyTorch, for tests and benchmarks.
 ``GLADOS_RENDER_BACKEND`` (or the ``backend`` argument) overrides the choice.

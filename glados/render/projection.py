@@ -1,7 +1,8 @@
 """EWA projection of 3D Gaussians to screen space, differentiable, in plain torch.
 
 Written element-wise on [N] tensors (measured ~1.7x faster on the CPU than batched 3x3
-matrix products) and shared by the CPU backend and the pure-PyTorch reference.
+matrix products): the pure-PyTorch reference backend's, and what the CPU backend's numba projection
+is tested against (:mod:`._project_grad`).
 """
 
 from __future__ import annotations
