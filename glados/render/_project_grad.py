@@ -164,19 +164,27 @@ def _camera(viewmat: torch.Tensor, K: torch.Tensor) -> tuple[np.ndarray, float, 
     return viewmat.detach().double().cpu().numpy(), k[0, 0], k[1, 1], k[0, 2], k[1, 2]
 
 
+def project_arrays(means, quats, scales, opacities, viewmat, K, width, height):
+    """The numba projection's outputs as arrays: means2d, conics, depths, radii, opacity
+    factor; and the float32 (means, quats, scales) and camera it read."""
+    n = means.shape[0]
+    arrays = _np32(means), _np32(quats), _np32(scales)
+    cam = _camera(viewmat, K)
+    m2 = np.zeros((n, 2), np.float32)
+    con = np.zeros((n, 3), np.float32)
+    dep = np.zeros(n, np.float32)
+    rad = np.zeros((n, 2), np.int32)
+    comp = np.zeros(n, np.float32)
+    project_forward_only(*arrays, _np32(opacities), *cam, width, height, cv.EPS2D, cv.NEAR, cv.EXTENT,
+                         m2, con, dep, rad, comp)
+    return (m2, con, dep, rad, comp), arrays, cam
+
+
 class _Project(torch.autograd.Function):
     @staticmethod
     def forward(ctx, means, quats, scales, opacities, viewmat, K, width, height):  # type: ignore[override]
-        n = means.shape[0]
-        arrays = _np32(means), _np32(quats), _np32(scales)
-        cam = _camera(viewmat, K)
-        m2 = np.zeros((n, 2), np.float32)
-        con = np.zeros((n, 3), np.float32)
-        dep = np.zeros(n, np.float32)
-        rad = np.zeros((n, 2), np.int32)
-        comp = np.zeros(n, np.float32)
-        project_forward_only(*arrays, _np32(opacities), *cam, width, height, cv.EPS2D, cv.NEAR, cv.EXTENT,
-                             m2, con, dep, rad, comp)
+        (m2, con, dep, rad, comp), arrays, cam = project_arrays(means, quats, scales, opacities, viewmat, K,
+                                                                width, height)
         ctx.saved = (arrays, cam, width, height, rad)
         ctx.mark_non_differentiable(radii := torch.from_numpy(rad))
         return torch.from_numpy(m2), torch.from_numpy(con), torch.from_numpy(dep), torch.from_numpy(comp), radii

@@ -7,9 +7,8 @@ import torch
 
 from . import _binning as binning
 from . import _kernels as kern
-from ._project_kernel import project_forward_only
 from . import conventions as cv
-from ._project_grad import project_differentiable
+from ._project_grad import project_arrays, project_differentiable
 from .projection import Projected, distances_from_camera
 from .types import RasterResult
 
@@ -67,17 +66,7 @@ def _needs_grad(*tensors: torch.Tensor) -> bool:
 
 
 def _project_no_grad(means, quats, scales, opacities, viewmat, K, width, height) -> Projected:
-    n = means.shape[0]
-    m2 = np.zeros((n, 2), np.float32)
-    con = np.zeros((n, 3), np.float32)
-    dep = np.zeros(n, np.float32)
-    rad = np.zeros((n, 2), np.int32)
-    Kn = K.detach().double().cpu().numpy()
-    project_forward_only(
-        _np32(means), _np32(quats), _np32(scales), _np32(opacities),
-        viewmat.detach().double().cpu().numpy(), Kn[0, 0], Kn[1, 1], Kn[0, 2], Kn[1, 2],
-        width, height, cv.EPS2D, cv.NEAR, cv.EXTENT, m2, con, dep, rad, np.zeros(n, np.float32),
-    )
+    (m2, con, dep, rad, _), _, _ = project_arrays(means, quats, scales, opacities, viewmat, K, width, height)
     return Projected(torch.from_numpy(m2), torch.from_numpy(con), torch.from_numpy(dep), torch.from_numpy(rad), opacities)
 
 
