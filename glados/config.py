@@ -141,6 +141,9 @@ class PointmapPriorConfig:
     affine_features: bool = setting(
         True, "also match affine-simulated SIFT (ASIFT) when plain SIFT finds few matches: wide-baseline pairs "
               "register, at several seconds a pair")
+    vanishing_points: bool = setting(
+        True, "check a photo pair's rotation against the photos' vanishing points (taking theirs where the "
+              "essential matrix is degenerate) and find an unknown focal where the two agree")
 
 
 @dataclass

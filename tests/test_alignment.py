@@ -33,7 +33,9 @@ def test_three_views_of_a_synthetic_room_are_recovered():
     cams = three_cameras()
     with torch.no_grad():
         images = [render(scene, c).rgb.clamp(0, 1) for c in cams]
-    pm = ClassicalPointmaps(affine_features=False)  # a rendered room: plain SIFT matches it
+    # a rendered room: plain SIFT matches it; the focal self-calibrated from the matches (the
+    # vanishing points' search, 5 % short here, is test_manhattan_pose's)
+    pm = ClassicalPointmaps(affine_features=False, vanishing_points=False)
     K0, K2, how = pm.intrinsics(images[0], images[2], None, None)  # focal unknown: estimated
     assert how.startswith("estimated")
     pairs = []

@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from .panorama import warp_rotation
 
-__all__ = ["RotationLayout", "anchor_view", "optical_axis_angle_deg", "MAX_ANCHOR_HALF_FOV_DEG"]
+__all__ = ["RotationLayout", "anchor_view", "best_frame", "optical_axis_angle_deg", "MAX_ANCHOR_HALF_FOV_DEG"]
 
 MAX_ANCHOR_HALF_FOV_DEG = 72.0   # wider pinholes need too many pixels at their edges
 MIN_OVERLAP_DEG = 18.0           # of each photo's field of view inside the anchor
@@ -111,12 +111,15 @@ def _frame_summary(frame) -> dict[str, Any]:
 FRAME_TRIES = 3  # RANSAC restarts per photo: the most confident frame is kept
 
 
-def _best_frame(image: np.ndarray, K: np.ndarray | None, seed: int):
+def best_frame(image: np.ndarray, K: np.ndarray | None, seed: int, segments: np.ndarray | None = None):
     """The most confident of a few seeded frame searches (a single search sometimes settles
-    on a weaker set of lines in a cluttered photo)."""
-    from .vanishing import frame_from_image
+    on a weaker set of lines in a cluttered photo); ``segments``: the photo's line segments
+    when already found."""
+    from .vanishing import line_segments, manhattan_frame
 
-    frames = [f for s in range(FRAME_TRIES) if (f := frame_from_image(image, K, seed=seed + s)) is not None]
+    segs = line_segments(image) if segments is None else segments
+    size = (image.shape[1], image.shape[0])
+    frames = [f for s in range(FRAME_TRIES) if (f := manhattan_frame(segs, K, size, seed=seed + s)) is not None]
     return max(frames, key=lambda f: f.confidence) if frames else None
 
 
@@ -130,7 +133,7 @@ def manhattan_layouts(image_a: np.ndarray, image_b: np.ndarray, K_a: np.ndarray 
     both photos (B nearly behind A) has no layout here, and the report says so."""
     from .layout import gravity_shared, relative_rotations
 
-    frames = [_best_frame(image_a, K_a, seed), _best_frame(image_b, K_b, seed)]
+    frames = [best_frame(image_a, K_a, seed), best_frame(image_b, K_b, seed)]
     report: dict[str, Any] = {"frames": {"view_a": _frame_summary(frames[0]), "view_b": _frame_summary(frames[1])}}
     confident = all(f is not None and f.confidence >= FRAME_CONFIDENT for f in frames)
     report["frame_confident"] = bool(confident)

@@ -16,7 +16,7 @@ import numpy as np
 from .matching import same_draws
 from .panorama import rotation_from_rays
 
-__all__ = ["TwoView", "relative_geometry", "rays", "pixel_rays", "estimate_shared_focal"]
+__all__ = ["TwoView", "relative_geometry", "essential_view", "rays", "pixel_rays", "estimate_shared_focal"]
 
 
 @dataclass
@@ -82,6 +82,19 @@ def _triangulate(pts_i, pts_j, K_i, K_j, R, t) -> np.ndarray:
     return (X[:3] / X[3]).T
 
 
+def essential_view(pts_i: np.ndarray, pts_j: np.ndarray, K_i: np.ndarray, K_j: np.ndarray,
+                   R: np.ndarray, t: np.ndarray) -> TwoView:
+    """The "essential" model of inlier matches under a known rotation and unit baseline: the
+    matches triangulated, their median reprojection error and triangulation angle."""
+    X = _triangulate(pts_i, pts_j, K_i, K_j, R, t)
+    ray_j = X - (-R.T @ t)  # from j's centre, in i's frame
+    cosang = (X * ray_j).sum(1) / (np.linalg.norm(X, axis=1) * np.linalg.norm(ray_j, axis=1))
+    parallax = float(np.degrees(np.median(np.arccos(np.clip(cosang, -1, 1)))))
+    Xj = X @ R.T + t
+    res = np.r_[np.linalg.norm(_project(X, K_i) - pts_i, axis=1), np.linalg.norm(_project(Xj, K_j) - pts_j, axis=1)]
+    return TwoView("essential", R, t, pts_i, pts_j, X, float(np.median(res)), parallax)
+
+
 def relative_geometry(
     pts_i: np.ndarray, pts_j: np.ndarray, K_i: np.ndarray, K_j: np.ndarray, *,
     threshold_px: float = 2.0, rotation_px: float = 1.5, min_parallax_deg: float = 1.0,
@@ -108,16 +121,7 @@ def relative_geometry(
         _, R_e, t_e, mpose = cv2.recoverPose(E, ni, nj, np.eye(3), mask=mask.copy())
         m = mpose.ravel() > 0
         if m.sum() >= 8:
-            t_e = t_e.ravel() / np.linalg.norm(t_e)
-            X = _triangulate(pts_i[m], pts_j[m], K_i, K_j, R_e, t_e)
-            ray_i = X
-            ray_j = X - (-R_e.T @ t_e)  # from j's centre, in i's frame
-            cosang = (ray_i * ray_j).sum(1) / (np.linalg.norm(ray_i, axis=1) * np.linalg.norm(ray_j, axis=1))
-            parallax = float(np.degrees(np.median(np.arccos(np.clip(cosang, -1, 1)))))
-            Xj = X @ R_e.T + t_e
-            res = np.r_[np.linalg.norm(_project(X, K_i) - pts_i[m], axis=1),
-                        np.linalg.norm(_project(Xj, K_j) - pts_j[m], axis=1)]
-            ess = TwoView("essential", R_e, t_e, pts_i[m], pts_j[m], X, float(np.median(res)), parallax)
+            ess = essential_view(pts_i[m], pts_j[m], K_i, K_j, R_e, t_e.ravel() / np.linalg.norm(t_e))
 
     rotation = TwoView("rotation", R_rot, np.zeros(3), pts_i[rot_mask], pts_j[rot_mask], None, rot_res, 0.0)
     if ess is None:

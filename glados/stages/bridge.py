@@ -78,13 +78,16 @@ def bridge_link(view_a, view_b, K_a, K_b, request: Link, priors, cfg: Config, em
     return link, report
 
 
-def overlap_of(view_a, view_b, min_matches: int, min_inliers: float, matcher=None) -> dict | None:
+def overlap_of(view_a, view_b, min_matches: int, min_inliers: float, matcher=None, confirmed=None) -> dict | None:
     """The two photos' verified matches when they overlap widely (at least ``min_matches``
-    verified, ``min_inliers`` of all matches), else None: a weaker pair places them less
-    surely than an anchor's views do. ``matcher(a, b) -> (pts_a, pts_b, info)``: the pointmap
-    prior's own matching when it has one (the classical prior's: plain SIFT, then affine SIFT
-    for wide angles; its features and matches are then the coarse stage's too), else plain
-    SIFT here."""
+    verified, and ``min_inliers`` of all matches or a rotation the photos' vanishing points
+    confirm), else None: a weaker pair places them less surely than an anchor's views do.
+    ``matcher(a, b) -> (pts_a, pts_b, info)``: the pointmap prior's own matching when it has
+    one (the classical prior's: plain SIFT, then affine SIFT for wide angles; its features
+    and matches are then the coarse stage's too), else plain SIFT here. ``confirmed(a, b) ->
+    bool``: the prior's check of the pair's rotation against the vanishing points (indoor
+    pairs matched on one plane verify a small share of their matches: 25-31 % on the
+    bundled tour, placed within 0.5 degrees once the frames give the rotation)."""
     a, b = to_uint8(view_a), to_uint8(view_b)
     if matcher is not None:
         _, _, info = matcher(a, b)
@@ -93,9 +96,21 @@ def overlap_of(view_a, view_b, min_matches: int, min_inliers: float, matcher=Non
         m = verified_matches(a, b, mutual=True)  # as the classical prior's first try
         n, raw = m.n_inliers, len(m.pts_a)
         ratio = n / max(raw, 1)
-    if n < min_matches or ratio < min_inliers:
+    if n < min_matches:
         return None
-    return {"verified": n, "inlier_ratio": round(ratio, 3), "matches": raw}
+    out = {"verified": n, "inlier_ratio": round(ratio, 3), "matches": raw}
+    if ratio >= min_inliers:
+        return out
+    if confirmed is not None and confirmed(a, b):
+        return {**out, "confirmed_by": "vanishing points"}
+    return None
+
+
+def _frames_check(pointmap, K_a, K_b):
+    """The pointmap prior's check of a pair's rotation against its photos' vanishing points,
+    with the link's intrinsics, where the prior has one."""
+    check = getattr(pointmap, "confirmed_by_frames", None)
+    return None if check is None else (lambda a, b: check(a, b, K_a, K_b))
 
 
 def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
@@ -106,7 +121,8 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         K_a, K_b = state.link_Ks(l)
         sub = emit.sub(100 * l, 100, 100 * len(requests)) if len(requests) > 1 else emit
         overlap = overlap_of(view_a, view_b, cfg.prior_settings.pointmap.pair_min_matches,
-                             cfg.bridge.overlap_min_inliers, getattr(priors.pointmap, "matches", None)) \
+                             cfg.bridge.overlap_min_inliers, getattr(priors.pointmap, "matches", None),
+                             _frames_check(priors.pointmap, K_a, K_b)) \
             if cfg.bridge.overlap_links else None
         if overlap is not None:  # an anchor would only repeat what the photos show, less exactly
             sub.message(f"photos {l + 1} and {l + 2} overlap ({overlap.get('verified')} verified matches, "

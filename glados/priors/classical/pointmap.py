@@ -48,8 +48,9 @@ def asift(image: np.ndarray) -> Features:
 
 class ClassicalPointmaps(PointmapModel):
     def __init__(self, min_matches: int = 80, min_inlier_ratio: float = 0.18, depth_long_side: int = 256,
-                 focal_guess: float = 0.9, affine_features: bool = True):
+                 focal_guess: float = 0.9, affine_features: bool = True, vanishing_points: bool = True):
         self.min_matches = min_matches
+        self.vanishing_points = vanishing_points
         self.affine_features = affine_features
         self.min_inlier_ratio = min_inlier_ratio
         self.depth_long_side = depth_long_side
@@ -58,6 +59,9 @@ class ClassicalPointmaps(PointmapModel):
         self._features: OrderedDict = OrderedDict()
         self._pairs: OrderedDict = OrderedDict()
         self._depths: OrderedDict = OrderedDict()  # (image key, K) -> depth worked out for that view
+        self._frames: OrderedDict = OrderedDict()  # (image key, K or None) -> Manhattan frame or None;
+        # (image key, "segments") -> its line segments
+        self._focals: dict = {}                    # (image key, image key) -> (focal, how) or None
 
     def sharing_features_of(self, other: "ClassicalPointmaps") -> "ClassicalPointmaps":
         """Take ``other``'s cache of image features: an image one of them has described is
@@ -65,6 +69,7 @@ class ClassicalPointmaps(PointmapModel):
         looks from the first image of a pair, so a pair matched the other way round by
         someone else would not be the pair this one would have matched."""
         self._features = other._features
+        self._frames = other._frames  # an image's Manhattan frames, like its features, are its own
         return self
 
     def new_scene(self) -> None:
@@ -79,6 +84,28 @@ class ClassicalPointmaps(PointmapModel):
             while len(self._features) > 12:
                 self._features.popitem(last=False)
         return self._features[(key, kind)]
+
+    def _frame(self, img: np.ndarray, K: np.ndarray | None):
+        """The photo's confident Manhattan frame found with intrinsics ``K`` (None: focal
+        estimated from its vanishing points), else None; the unknown-focal search serves a
+        later ask with the focal it found."""
+        from ...geometry.bridge_layout import FRAME_CONFIDENT, best_frame
+
+        key = content_key(img)
+        own = self._frames.get((key, None), False)
+        if K is not None and own and np.allclose(own.K, K):
+            return own
+        cache = (key, None if K is None else np.asarray(K, float).tobytes())
+        if cache not in self._frames:
+            if (key, "segments") not in self._frames:
+                from ...geometry.vanishing import line_segments
+
+                self._frames[(key, "segments")] = line_segments(img)
+            frame = best_frame(img, K, seed=0, segments=self._frames[(key, "segments")])
+            self._frames[cache] = frame if frame is not None and frame.confidence >= FRAME_CONFIDENT else None
+            while len(self._frames) > 96:  # a focal search asks each photo at 14 focals
+                self._frames.popitem(last=False)
+        return self._frames[cache]
 
     def _try(self, a, b, ki, kj, kind: str):
         m = verified_matches(a, b, features_a=self._feat(a, ki, kind), features_b=self._feat(b, kj, kind), mutual=True)
@@ -114,7 +141,9 @@ class ClassicalPointmaps(PointmapModel):
         return self._pairs[cache]
 
     def intrinsics(self, image_i, image_j, K_i, K_j) -> tuple[np.ndarray, np.ndarray, str]:
-        """Known intrinsics, or a shared focal estimated from a trusted pair, or the guess."""
+        """Known intrinsics; for a trusted pair of unknown ones, the focal under which both
+        photos' vanishing points and the matches agree (``_focal_by_frames``), else a shared
+        focal self-calibrated from the matches; otherwise the guess."""
         a, b = to_uint8(image_i), to_uint8(image_j)
         gi = default_K(a.shape[1], a.shape[0], self.focal_guess) if K_i is None else K_i
         gj = default_K(b.shape[1], b.shape[0], self.focal_guess) if K_j is None else K_j
@@ -123,7 +152,11 @@ class ClassicalPointmaps(PointmapModel):
         pi, pj, info = self.matches(a, b)
         if not info["trusted"] or a.shape != b.shape:
             return gi, gj, "guess"
-        f, how = estimate_shared_focal(pi, pj, (a.shape[1], a.shape[0]), gi[0, 0])
+        found = self._focal_by_frames(a, b, pi, pj, gi[0, 0]) if K_i is None and K_j is None else None
+        if found is not None:
+            f, how = found
+        else:
+            f, how = estimate_shared_focal(pi, pj, (a.shape[1], a.shape[0]), gi[0, 0])
         if K_i is None:
             gi = gi.copy()
             gi[0, 0] = gi[1, 1] = f
@@ -131,6 +164,32 @@ class ClassicalPointmaps(PointmapModel):
             gj = gj.copy()
             gj[0, 0] = gj[1, 1] = f
         return gi, gj, how
+
+    def _focal_by_frames(self, a, b, pi, pj, guess: float) -> tuple[float, str] | None:
+        """The shared focal ``manhattan_pose.focal_by_frames`` finds around the photos' own
+        vanishing-point focals (the guess where they have none), when the frames' model there
+        explains nearly as many matches as an essential matrix does; else None. Cached per pair."""
+        from ...geometry.manhattan_pose import MIN_SUPPORT, focal_by_frames
+
+        if not self.vanishing_points:
+            return None
+        cache = (content_key(a), content_key(b))
+        if cache not in self._focals:
+            own = [fr.focal for fr in (self._frame(a, None), self._frame(b, None))
+                   if fr is not None and fr.focal_source == "estimated"]
+            centre = float(np.exp(np.mean(np.log(own)))) if own else guess
+            best = focal_by_frames(pi, pj, (a.shape[1], a.shape[0]),
+                                   lambda K: (self._frame(a, K), self._frame(b, K)), centre)
+            result = None
+            if best is not None:
+                f, view = best
+                K = default_K(a.shape[1], a.shape[0], 1.0)
+                K[0, 0] = K[1, 1] = f
+                ess = relative_geometry(pi, pj, K, K)
+                if ess.model != "essential" or view.n_inliers >= MIN_SUPPORT * ess.n_inliers:
+                    result = (f, f"vanishing points and {view.n_inliers} matches")
+            self._focals[cache] = self._focals[cache[::-1]] = result
+        return self._focals[cache]
 
     # --- depth ------------------------------------------------------------------------------------
     def _small(self, img: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -235,6 +294,29 @@ class ClassicalPointmaps(PointmapModel):
         near = near / (near.max() + 1e-9)
         return (base + (peak - base) * near).astype(np.float32)
 
+    def _geometry(self, a, b, Ki, Kj, pi, pj) -> tuple[TwoView, str | None]:
+        """The pair's two-view model: the essential matrix, or the rotation both photos'
+        Manhattan frames allow with the baseline the matches give where the essential matrix
+        was degenerate; and what the frames said (``manhattan_pose.prefer_manhattan``)."""
+        from ...geometry.manhattan_pose import manhattan_relative_pose, prefer_manhattan
+
+        geo = relative_geometry(pi, pj, Ki, Kj)
+        if geo.model != "essential" or not self.vanishing_points:
+            return geo, None
+        fi, fj = self._frame(a, Ki), self._frame(b, Kj)
+        if fi is None or fj is None:
+            return geo, None
+        return prefer_manhattan(geo, manhattan_relative_pose(pi, pj, Ki, Kj, fi, fj))
+
+    def confirmed_by_frames(self, image_i, image_j, K_i=None, K_j=None) -> bool:
+        """Whether the pair's rotation is one its photos' vanishing points allow (the frames
+        replaced a degenerate essential matrix, or agree with it): independent evidence that
+        the matches place the photos right, whatever share of them is verified."""
+        a, b = to_uint8(image_i), to_uint8(image_j)
+        Ki, Kj, _ = self.intrinsics(a, b, K_i, K_j)
+        pi, pj, info = self.matches(a, b)
+        return bool(info["trusted"]) and self._geometry(a, b, Ki, Kj, pi, pj)[1] is not None
+
     # --- the role ----------------------------------------------------------------------------------
     def pair(self, image_i, image_j, K_i=None, K_j=None) -> PairPointmaps:
         a, b = to_uint8(image_i), to_uint8(image_j)
@@ -247,7 +329,9 @@ class ClassicalPointmaps(PointmapModel):
         if not info["trusted"]:
             (Pi, Ci), (Pj, Cj) = empty(Hi, Wi), empty(Hj, Wj)
             return PairPointmaps(Pi, Pj, Ci, Cj, {**info, "model": "none"})
-        geo: TwoView = relative_geometry(pi, pj, Ki, Kj)
+        geo, frames_say = self._geometry(a, b, Ki, Kj, pi, pj)
+        if frames_say is not None:
+            info["vanishing_points"] = frames_say
         info.update(model=geo.model, R=geo.R.tolist(), t=geo.t.tolist(), n_inliers=geo.n_inliers,
                     residual_px=round(geo.residual_px, 3), parallax_deg=round(geo.parallax_deg, 3), notes=geo.notes)
         if geo.model == "none":
