@@ -127,3 +127,28 @@ def test_bridge_stage_in_a_session_records_scores_and_the_users_pick(tmp_path):
     again = pipe.run_stage("bridge")
     assert again.links[0].prompt == "a narrow corridor with a red carpet"
     assert session.manifest["stages"]["bridge"]["report"]["prompt_source"] == "user"
+
+
+def test_a_pair_with_few_verified_matches_is_an_overlap_link_only_when_its_frames_confirm_it():
+    """The bundled tour's links verify 25-31 % of their matches (one plane): under the 50 %
+    rule they would get anchors; the photos' vanishing points confirming the pair's rotation
+    link them by their own geometry instead. Fewer than the minimum verified never do."""
+    from glados.stages.bridge import overlap_of
+
+    photo = np.zeros((8, 8, 3), np.uint8)
+    info = {"verified": 101, "inlier_ratio": 0.245, "raw_matches": 412}
+    matcher = lambda a, b: (None, None, info)  # noqa: E731
+    asked = []
+
+    def confirmed(verdict):
+        return lambda a, b: asked.append(1) or verdict
+
+    assert overlap_of(photo, photo, 80, 0.5, matcher) is None
+    assert overlap_of(photo, photo, 80, 0.5, matcher, confirmed(False)) is None
+    linked = overlap_of(photo, photo, 80, 0.5, matcher, confirmed(True))
+    assert linked == {"verified": 101, "inlier_ratio": 0.245, "matches": 412, "confirmed_by": "vanishing points"}
+    asked.clear()
+    assert overlap_of(photo, photo, 120, 0.5, matcher, confirmed(True)) is None and not asked
+    wide = {"verified": 300, "inlier_ratio": 0.7, "raw_matches": 430}
+    assert overlap_of(photo, photo, 80, 0.5, lambda a, b: (None, None, wide), confirmed(False)) == \
+        {"verified": 300, "inlier_ratio": 0.7, "matches": 430}
