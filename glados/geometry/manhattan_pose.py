@@ -17,6 +17,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .layout import gravity_shared, relative_rotations, rotation_angle_deg
+from .panorama import pinhole_K
 from .two_view import TwoView, essential_view, rays
 
 __all__ = ["translation_given_rotation", "manhattan_relative_pose", "prefer_manhattan", "focal_by_frames"]
@@ -140,7 +141,7 @@ def focal_by_frames(pts_i: np.ndarray, pts_j: np.ndarray, size: tuple[int, int],
     best = None
     for k in range(k0 - n, k0 + n + 1):
         f = max(w, h) * step ** k
-        K = np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]])
+        K = pinhole_K(w, h, f)
         fi, fj = frames_at(K)
         view = None if fi is None or fj is None else manhattan_relative_pose(pts_i, pts_j, K, K, fi, fj)
         if view is not None and (best is None or (view.n_inliers, -view.residual_px) > (best[1].n_inliers, -best[1].residual_px)):

@@ -12,13 +12,17 @@ import math
 import cv2
 import numpy as np
 
-__all__ = ["yaw_matrix", "warp_rotation", "default_K", "rotation_from_rays", "half_hfov"]
+__all__ = ["yaw_matrix", "warp_rotation", "default_K", "pinhole_K", "rotation_from_rays", "half_hfov"]
+
+
+def pinhole_K(width: int, height: int, focal: float) -> np.ndarray:
+    """Square pixels of ``focal``, principal point at the centre (OpenCV: (W - 1) / 2)."""
+    return np.array([[focal, 0, (width - 1) / 2], [0, focal, (height - 1) / 2], [0, 0, 1.0]])
 
 
 def default_K(width: int, height: int, focal_factor: float) -> np.ndarray:
     """Pinhole guess: focal = factor x long side, principal point at the centre."""
-    f = focal_factor * max(width, height)
-    return np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
+    return pinhole_K(width, height, focal_factor * max(width, height))
 
 
 def yaw_matrix(deg: float) -> np.ndarray:

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .panorama import pinhole_K
+
 __all__ = ["ManhattanFrame", "FocalEstimate", "line_segments", "manhattan_frame", "estimate_focal",
            "frame_from_image", "gravity_angles", "levelling_rotation"]
 
@@ -99,11 +101,6 @@ def _geometry(segs: np.ndarray):
     d = segs[:, 2:] - segs[:, :2]
     length = np.linalg.norm(d, axis=1)
     return mid, d / np.maximum(length, 1e-9)[:, None], length
-
-
-def _K(f: float, size: tuple[int, int]) -> np.ndarray:
-    w, h = size
-    return np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
 
 
 def _with_focal(K: np.ndarray, f: float) -> np.ndarray:
@@ -270,7 +267,7 @@ def manhattan_frame(segments: np.ndarray, K: np.ndarray | None, size: tuple[int,
         est = estimate_focal(segs, size, seed=seed, threshold_deg=threshold_deg)
         f = est.value if est.value is not None else FOCAL_GUESS * max(w, h)
         source, reason = ("estimated" if est.value is not None else "guess"), est.reason
-    Kf = np.array(K, dtype=np.float64) if K is not None else _K(f, size)
+    Kf = np.array(K, dtype=np.float64) if K is not None else pinhole_K(*size, f)
     out = _search(segs, Kf, rng, tau, 1500)
     if out is None:
         return None
@@ -331,7 +328,7 @@ def estimate_focal(segments: np.ndarray, size: tuple[int, int], *, seed: int = 0
     mid, u, length = _geometry(segs)
     # coarse search: fov from ~110 to ~20 degrees across the long side
     focals = long_side * np.geomspace(0.35, 2.8, 14)
-    grid = [_search(segs, _K(f, size), rng, tau, 400, top=2, iters=6) for f in focals]
+    grid = [_search(segs, pinhole_K(*size, f), rng, tau, 400, top=2, iters=6) for f in focals]
     grid = [g for g in grid if g is not None]
     if not grid:
         return FocalEstimate(None, "no Manhattan frame found")

@@ -8,16 +8,12 @@ import torch
 from . import _binning as binning
 from . import _kernels as kern
 from . import conventions as cv
-from ._project_grad import project_arrays, project_differentiable
+from ._project_grad import _np32, project_arrays, project_differentiable
 from .projection import Projected, distances_from_camera
 from .types import RasterResult
 
 
 _NO_WEIGHTS = np.zeros(0, np.float32)
-
-
-def _np32(t: torch.Tensor) -> np.ndarray:
-    return np.ascontiguousarray(t.detach().to(torch.float32).cpu().numpy())
 
 
 class _Composite(torch.autograd.Function):

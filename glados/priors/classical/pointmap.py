@@ -24,7 +24,7 @@ import numpy as np
 from ...geometry.depth import align_scale_shift, densify_edge_aware, resize_depth
 from ...geometry.matching import Features, sift, verified_matches
 from ...io.pixels import to_uint8
-from ...geometry.panorama import default_K
+from ...geometry.panorama import default_K, pinhole_K
 from ...geometry.two_view import TwoView, estimate_shared_focal, pixel_rays, rays, relative_geometry
 from ..base import PairPointmaps, PointmapModel
 from .depth import popup_depth
@@ -59,8 +59,8 @@ class ClassicalPointmaps(PointmapModel):
         self._features: OrderedDict = OrderedDict()
         self._pairs: OrderedDict = OrderedDict()
         self._depths: OrderedDict = OrderedDict()  # (image key, K) -> depth worked out for that view
-        self._frames: OrderedDict = OrderedDict()  # (image key, K or None) -> Manhattan frame or None;
-        # (image key, "segments") -> its line segments
+        self._frames: OrderedDict = OrderedDict()  # (image key, K or None) -> Manhattan frame or None
+        self._segments: OrderedDict = OrderedDict()  # image key -> its line segments
         self._focals: dict = {}                    # (image key, image key) -> (focal, how) or None
 
     def sharing_features_of(self, other: "ClassicalPointmaps") -> "ClassicalPointmaps":
@@ -69,7 +69,8 @@ class ClassicalPointmaps(PointmapModel):
         looks from the first image of a pair, so a pair matched the other way round by
         someone else would not be the pair this one would have matched."""
         self._features = other._features
-        self._frames = other._frames  # an image's Manhattan frames, like its features, are its own
+        self._frames = other._frames  # an image's line segments and frames, like its features, are its own
+        self._segments = other._segments
         return self
 
     def new_scene(self) -> None:
@@ -87,21 +88,18 @@ class ClassicalPointmaps(PointmapModel):
 
     def _frame(self, img: np.ndarray, K: np.ndarray | None):
         """The photo's confident Manhattan frame found with intrinsics ``K`` (None: focal
-        estimated from its vanishing points), else None; the unknown-focal search serves a
-        later ask with the focal it found."""
+        estimated from its vanishing points), else None."""
         from ...geometry.bridge_layout import FRAME_CONFIDENT, best_frame
+        from ...geometry.vanishing import line_segments
 
         key = content_key(img)
-        own = self._frames.get((key, None), False)
-        if K is not None and own and np.allclose(own.K, K):
-            return own
         cache = (key, None if K is None else np.asarray(K, float).tobytes())
         if cache not in self._frames:
-            if (key, "segments") not in self._frames:
-                from ...geometry.vanishing import line_segments
-
-                self._frames[(key, "segments")] = line_segments(img)
-            frame = best_frame(img, K, seed=0, segments=self._frames[(key, "segments")])
+            if key not in self._segments:
+                self._segments[key] = line_segments(img)
+                while len(self._segments) > 8:
+                    self._segments.popitem(last=False)
+            frame = best_frame(img, K, seed=0, segments=self._segments[key])
             self._frames[cache] = frame if frame is not None and frame.confidence >= FRAME_CONFIDENT else None
             while len(self._frames) > 96:  # a focal search asks each photo at 14 focals
                 self._frames.popitem(last=False)
@@ -157,12 +155,9 @@ class ClassicalPointmaps(PointmapModel):
             f, how = found
         else:
             f, how = estimate_shared_focal(pi, pj, (a.shape[1], a.shape[0]), gi[0, 0])
-        if K_i is None:
-            gi = gi.copy()
-            gi[0, 0] = gi[1, 1] = f
-        if K_j is None:
-            gj = gj.copy()
-            gj[0, 0] = gj[1, 1] = f
+        # built as the focal search builds its K: a frame it cached for this focal is found again
+        gi = pinhole_K(a.shape[1], a.shape[0], f) if K_i is None else gi
+        gj = pinhole_K(b.shape[1], b.shape[0], f) if K_j is None else gj
         return gi, gj, how
 
     def _focal_by_frames(self, a, b, pi, pj, guess: float) -> tuple[float, str] | None:
@@ -183,8 +178,7 @@ class ClassicalPointmaps(PointmapModel):
             result = None
             if best is not None:
                 f, view = best
-                K = default_K(a.shape[1], a.shape[0], 1.0)
-                K[0, 0] = K[1, 1] = f
+                K = pinhole_K(a.shape[1], a.shape[0], f)
                 ess = relative_geometry(pi, pj, K, K)
                 if ess.model != "essential" or view.n_inliers >= MIN_SUPPORT * ess.n_inliers:
                     result = (f, f"vanishing points and {view.n_inliers} matches")
