@@ -42,6 +42,7 @@ from ..adam import Adam
 from ..optim import Frame
 from ..render import default_backend, render_modes, visible
 from ..splats import Gaussians, Provenance
+from .photo_colours import colours_from_photos
 
 __all__ = ["fit_both_conventions", "other_convention", "LEARNING_RATES"]
 
@@ -121,8 +122,12 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
     if steps <= 0 or not frames or len(g) == 0:
         return g, {"steps": 0}
     before = _agreement(g, frames, backend)
-    if view_dependent and g.sh_degree < 1:
-        g = g.with_sh_degree(1)
+    colours = None
+    if view_dependent:
+        if g.sh_degree < 1:
+            g = g.with_sh_degree(1)
+        # the colours alone are linear: solved first, the steps then move the shapes (see photo_colours)
+        g, colours = colours_from_photos(g, frames, Provenance.is_observed(g.provenance), backend=backend)
     modes = ("classic", other_convention(backend))
     params = _parameters(g)
     own = Provenance.is_observed(g.provenance)
@@ -167,7 +172,7 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
             progress(step + 1, steps, loss_value)
     out = _detached(params, g)
     return out, {"steps": done, "most_steps": steps, "agreement_weight": agreement_weight,
-                 "sh_degree": out.sh_degree, "guarded": guarded, "before": before,
+                 "sh_degree": out.sh_degree, "guarded": guarded, "before": before, "colours_solved": colours,
                  "after": _agreement(out, frames, backend), "loss": round(loss_value, 6)}
 
 

@@ -58,6 +58,9 @@ def rectified_noise(noisy: torch.Tensor, z_rect: torch.Tensor, eps_pred: torch.T
     return eps * (eps_pred.std() / eps.std().clamp_min(1e-8))
 
 
+CHECK_POSES = 24  # path poses the stage's consistency error is measured on (its report's before / after)
+
+
 def restore(fitted: Gaussians, before: Gaussians, which: torch.Tensor) -> Gaussians:
     """``fitted`` with the Gaussians flagged in ``which`` set back to ``before`` (same N)."""
     return Gaussians(**{k: torch.where(which.view(-1, *([1] * (v.ndim - 1))), getattr(before, k), v)
@@ -85,8 +88,10 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     t0 = time.perf_counter()
     den = priors.denoiser
     views = mcs_views(state, mc.n_views, mc.resolution)
-    # measured at the size MCS denoises at: a 512-px scene's 24 renders would cost half the stage
-    check = [c.resized(views[0].width, views[0].height) for c in path_cameras(state, 24)]
+    # measured at the size MCS denoises at (a 512-px scene's 24 renders would cost half the
+    # stage), on 24 poses along the whole tour: per link, a tour's would cost as much again per link
+    per_link = max(2, -(-CHECK_POSES // max(state.n_links, 1)))
+    check = [c.resized(views[0].width, views[0].height) for c in path_cameras(state, per_link)]
     before = consistency_error(state.gaussians, check, cfg.render_backend)
     gt = supervision(state, cfg)
     gt_weight = float(mc.gt_weight if mc.gt_weight is not None else mc.n_views)
