@@ -108,7 +108,8 @@ class RefineConfig:
                                      "(0: only when none are left)")
     min_gain: float = setting(0.0, "no more cycles once the last one took the path's holes down by less "
                                    "than this share of them (0: no such stop)")
-    both_conventions_steps: int = setting(0, "most steps of a last fit of the photos in the classic and the "
+    both_conventions_steps: int = setting(0, "most steps of the photos' last fit (before the hole cycles, which "
+                                             "leave the photos' splats alone) in the classic and the "
                                              "antialiased convention at once, so viewers of either draw them "
                                              "alike; it stops once they agree (0: none)")
     both_conventions_agreement: float = setting(0.0, "weight of the two conventions' difference in that fit, "

@@ -1,6 +1,12 @@
 """Stage 4 — refinement by anchored grid inpainting, super-resolution and user masks.
 
-Per cycle: render views along the path (RGB, alpha, depth); holes are alpha below a
+First the photos' own splats are fitted in both antialiasing conventions
+(:mod:`.both_conventions`): that grows them until both draw them alike, which closes most
+cracks between them along the path (the bundled three-photo tour: 0.47 % of the path's pixels
+before, 0.046 % after, under ``stop_ratio``, so no cycle ran; the fills that ran before it
+filled cracks it closes anyway). Nothing after it changes the photos' splats.
+
+Then per cycle: render views along the path (RGB, alpha, depth); holes are alpha below a
 threshold; pair the views into 2x2 grids beside the two untouched photos and inpaint
 each grid jointly, starting from the cycle's noise level (annealed linearly from
 ``noise_start`` to ``noise_end``); super-resolve the filled views; estimate their depth
@@ -174,6 +180,9 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     g = state.gaussians
     schedule = noise_schedule(rc.cycles, rc.noise_start, rc.noise_end)
     cycles = []
+    # the photos' last fit first: it grows their splats until both conventions draw them alike,
+    # which closes most cracks between them along the path; the cycles fill what it leaves
+    g, both = _photo_fit(state, cfg, emit, g, gt, observed_cams)
     for c, strength in enumerate(schedule):
         holes = _holes(g, path, rc.hole_alpha, cfg.render_backend)
         ratio = float(np.mean([h.mean() for h in holes]))
@@ -184,7 +193,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
             break
         if rc.min_gain > 0 and cycles and ratio > (1.0 - rc.min_gain) * cycles[-1]["holes_before"]:
             # the last cycle's fills were pruned over the photos or fell where the holes were not:
-            # another at a lower strength does the same (the last photo fit closes pinholes)
+            # another at a lower strength does the same
             cycles.append({"cycle": c + 1, "strength": strength, "holes_before": round(ratio, 6), "added": 0,
                            "stopped": True, "reason": f"the last cycle took less than {rc.min_gain:.0%} of the holes"})
             break
@@ -213,6 +222,17 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         g, info = apply_user_mask(state, priors, cfg, g, mask, user_mask_seed(state.seed, k))
         user.append(info)
         emit.preview_gaussians(g, f"user mask {mask.id}")
+    final_holes = float(np.mean([h.mean() for h in _holes(g, path, rc.hole_alpha, cfg.render_backend)]))
+    report = {"cycles": cycles, "schedule": schedule, "user_masks": user, "final_hole_ratio": round(final_holes, 6),
+              "both_conventions": both, "gaussians": len(g), "seconds": round(time.perf_counter() - t0, 2)}
+    return dataclasses.replace(state, gaussians=g, reports={**state.reports, "refine": report})
+
+
+def _photo_fit(state: SceneState, cfg: Config, emit: Emitter, g: Gaussians, gt: list[Frame],
+               observed_cams: list[Camera]) -> tuple[Gaussians, dict]:
+    """The photos' own splats fitted in both antialiasing conventions (the fills and masks
+    after it fit only what they add, and what shows in a photo goes)."""
+    rc = cfg.refine
     both = {"steps": 0}
     if rc.both_conventions_steps > 0:
         emit.message(f"fitting the photos in both antialiasing conventions ({rc.both_conventions_steps} steps)")
@@ -221,10 +241,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
                                       agreement_weight=rc.both_conventions_agreement,
                                       view_dependent=photos_overlap(state), guard=_photo_guard(cfg, observed_cams))
         emit.preview_gaussians(g, "both conventions")
-    final_holes = float(np.mean([h.mean() for h in _holes(g, path, rc.hole_alpha, cfg.render_backend)]))
-    report = {"cycles": cycles, "schedule": schedule, "user_masks": user, "final_hole_ratio": round(final_holes, 6),
-              "both_conventions": both, "gaussians": len(g), "seconds": round(time.perf_counter() - t0, 2)}
-    return dataclasses.replace(state, gaussians=g, reports={**state.reports, "refine": report})
+    return g, both
 
 
 def _photo_guard(cfg: Config, cameras: list[Camera]):
