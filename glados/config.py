@@ -93,6 +93,9 @@ class MCSConfig:
     photo_guard: float | None = setting(
         0.05, "a Gaussian whose blending weights in a photo sum to more pixels than this keeps its pre-MCS values")
     enabled: bool = setting(True, "run multi-view consistency sampling at all")
+    min_free_share: float = setting(
+        0.0, "MCS runs only when the splats it may move (no photo shows them) draw at least this share of its "
+              "views' pixels (0: always)")
 
 
 @dataclass
@@ -224,6 +227,9 @@ def _fast() -> Config:
     cfg.mcs.start_step = 4
     cfg.mcs.fit_steps = 32
     cfg.mcs.gt_weight = 1.0  # the observed splats are frozen: the photos only guard their own pixels
+    # what MCS may move drew 0.6 % of the bundled three-photo tour's MCS views (overlapping photos,
+    # no anchor; the stage took 24 s) and 38.7 % of the bundled pair's (its anchor)
+    cfg.mcs.min_free_share = 0.02
     cfg.refine.cycles = 3
     # the three-photo tours' third cycle took the path's holes 0.203 -> 0.195 % (tum_office_desk)
     # and 0.222 -> 0.226 % (strecha_fountain), each after a second that halved them

@@ -1,6 +1,7 @@
 """Stage 3: view selection, hole cleaning, depth alignment, the MCS loop and its LCM adapter."""
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from glados.events import Emitter
 from glados.pipeline import Pipeline
 from glados.priors import build_priors
 from glados.priors.classical.denoiser import ClassicalDenoiser, lcm_timesteps
+from glados.render import render
 from glados.session import SessionStore
 from glados.stages import mcs as mcs_stage
 from glados.stages.expand import aligned_depth, clean_holes, pick_next_view
@@ -236,3 +238,30 @@ def test_fill_splats_in_front_of_a_photos_surface_move_back_along_their_rays_beh
     grown = (out.log_scales - g.log_scales[kept]).exp()[:, 0].numpy()
     assert np.allclose(grown, after_z / before_z, rtol=1e-4)  # as large from the side view
     assert torch.equal(out.means[2], means[3])
+
+
+def test_mcs_skips_when_what_it_may_move_draws_almost_nothing_of_its_views(expanded):
+    """MCS may move only splats no photo shows: a scene of the photos' own splats alone (a
+    tour whose photos cover its path) leaves it nothing to make consistent, so it skips and
+    says why; with the anchor's and expansion's splats it runs, and the share it found is reported."""
+    from glados.splats import Provenance
+
+    state = expanded.load_state("mcs")
+    cfg = _mcs_config(expanded, min_free_share=0.02)
+    full = mcs_stage.run(state, expanded.priors, cfg, Emitter("mcs"))
+    assert "skipped" not in full.reports["mcs"] and full.reports["mcs"]["free_share"] > 0.02
+    photos_only = dataclasses.replace(state, gaussians=state.gaussians.select(Provenance.is_observed(state.gaussians.provenance)))
+    skipped = mcs_stage.run(photos_only, expanded.priors, cfg, Emitter("mcs"))
+    rep = skipped.reports["mcs"]
+    assert rep["skipped"] is True and rep["free_share"] == 0.0 and "min_free_share" in rep["reason"]
+    assert skipped.gaussians is photos_only.gaussians
+    always = mcs_stage.run(photos_only, expanded.priors, _mcs_config(expanded, min_free_share=0.0), Emitter("mcs"))
+    assert "skipped" not in always.reports["mcs"] and len(always.reports["mcs"]["steps"]) == 3
+    # the share is what the free splats draw: all of each view where they are the whole scene
+    views = mcs_stage.mcs_views(state, 2, 64)
+    everything = torch.ones(len(state.gaussians), dtype=torch.bool)
+    nothing = torch.zeros(len(state.gaussians), dtype=torch.bool)
+    with torch.no_grad():
+        alpha = sum(float(render(state.gaussians, v).alpha.sum()) for v in views) / sum(v.width * v.height for v in views)
+    assert mcs_stage.free_share(state.gaussians, everything, views) == pytest.approx(alpha, rel=1e-3)
+    assert mcs_stage.free_share(state.gaussians, nothing, views) == 0.0

@@ -9,7 +9,11 @@ predicted noise) that is blended with the prediction, ``(1 - w) eps_pred + w eps
 before the scheduler steps. Every view then moves towards what one scene can show.
 
 The fusion fits may not change what the photos show: after each fit, every Gaussian that
-shows in a photo (before MCS or after the fit) gets its pre-MCS parameters back.
+shows in a photo (before MCS or after the fit) gets its pre-MCS parameters back. So what
+MCS can change is drawn by the other Gaussians alone; where they draw under
+``mcs.min_free_share`` of its views' pixels (a tour whose photos overlap and cover its path,
+no anchor), the stage skips and says so: on the shared three-photo tours a full MCS moved
+the path's holes by at most 0.05 points and its consistency error by 1e-5.
 """
 
 from __future__ import annotations
@@ -26,14 +30,14 @@ from ..events import Emitter
 from ..geometry.consistency import consistency_error
 from ..io.pixels import to_uint8
 from ..optim import Frame, fit
-from ..render import render_many
+from ..render import blend_weights, render_many
 from ..splats import Gaussians
 from ..state import SceneState
 from .common import not_observed, path_cameras, photo_cameras, scene_size, seen_by, supervision
 from .contract import StageSpec
 from .photo_guard import until_unseen
 
-__all__ = ["run", "mcs_views", "rectified_noise", "restore", "restore_unseen", "SPEC"]
+__all__ = ["run", "mcs_views", "free_share", "rectified_noise", "restore", "restore_unseen", "SPEC"]
 
 
 def mcs_views(state: SceneState, n: int, long_side: int) -> list[Camera]:
@@ -59,6 +63,15 @@ def rectified_noise(noisy: torch.Tensor, z_rect: torch.Tensor, eps_pred: torch.T
 
 
 CHECK_POSES = 24  # path poses the stage's consistency error is measured on (its report's before / after)
+
+
+def free_share(g: Gaussians, free: torch.Tensor, views: list[Camera], backend=None) -> float:
+    """The share of the ``views``' pixels the ``free`` splats draw (their blending weights,
+    the rest of the scene in front of them or not): all MCS can change of what they show."""
+    if not bool(free.any()):
+        return 0.0
+    drawn = sum(float(blend_weights(g, v, backend=backend)[free].sum()) for v in views)
+    return drawn / sum(v.width * v.height for v in views)
 
 
 def restore(fitted: Gaussians, before: Gaussians, which: torch.Tensor) -> Gaussians:
@@ -88,6 +101,17 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     t0 = time.perf_counter()
     den = priors.denoiser
     views = mcs_views(state, mc.n_views, mc.resolution)
+    base = state.gaussians
+    photos = photo_cameras(state)
+    guard = mc.photo_guard
+    seen_before = seen_by(base, photos, guard, cfg.render_backend) if guard is not None else None
+    free = not_observed(base) if seen_before is None else not_observed(base) & ~seen_before
+    share = free_share(base, free, views, cfg.render_backend) if mc.min_free_share > 0 else 1.0
+    if share < mc.min_free_share:
+        return dataclasses.replace(state, reports={**state.reports, "mcs": {
+            "skipped": True, "free_share": round(share, 5), "seconds": round(time.perf_counter() - t0, 2),
+            "reason": f"the splats MCS may move draw {100 * share:.2f}% of its {len(views)} views' pixels "
+                      f"(mcs.min_free_share {100 * mc.min_free_share:g}%): the photos show the rest"}})
     # measured at the size MCS denoises at (a 512-px scene's 24 renders would cost half the
     # stage), on 24 poses along the whole tour: per link, a tour's would cost as much again per link
     per_link = max(2, -(-CHECK_POSES // max(state.n_links, 1)))
@@ -104,12 +128,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     steps = den.timesteps(mc.schedule_steps, mc.start_step)
     ab0 = den.alpha_bar(steps[0])
     latents = np.sqrt(ab0) * z + np.sqrt(1 - ab0) * torch.randn(z.shape, generator=gen)
-    base = state.gaussians
     g = base
-    photos = photo_cameras(state)
-    guard = mc.photo_guard
-    seen_before = seen_by(base, photos, guard, cfg.render_backend) if guard is not None else None
-    free = not_observed(base) if seen_before is None else not_observed(base) & ~seen_before
     history = []
     prompt = mcs_prompt(state)
     for k, t in enumerate(steps):
@@ -137,6 +156,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     report = {
         "views": len(views), "timesteps": [int(t) for t in steps], "blend": mc.blend, "restart": mc.restart,
         "fit_steps_per_step": mc.fit_steps, "gt_weight": gt_weight, "photo_guard": guard, "steps": history,
+        "free_share": round(share, 5),
         "consistency_error": {"before": round(before, 5), "after": round(after, 5)},
         "seconds": round(time.perf_counter() - t0, 2),
     }

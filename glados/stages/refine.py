@@ -183,6 +183,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     # the photos' last fit first: it grows their splats until both conventions draw them alike,
     # which closes most cracks between them along the path; the cycles fill what it leaves
     g, both = _photo_fit(state, cfg, emit, g, gt, observed_cams)
+    settled = None  # the path's holes when a cycle found nothing to do (the scene as it stays)
     for c, strength in enumerate(schedule):
         holes = _holes(g, path, rc.hole_alpha, cfg.render_backend)
         ratio = float(np.mean([h.mean() for h in holes]))
@@ -190,12 +191,14 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         if ratio <= rc.stop_ratio:  # nothing left that a viewer would show
             cycles.append({"cycle": c + 1, "strength": strength, "holes_before": round(ratio, 6), "added": 0,
                            "stopped": True})
+            settled = ratio
             break
         if rc.min_gain > 0 and cycles and ratio > (1.0 - rc.min_gain) * cycles[-1]["holes_before"]:
             # the last cycle's fills were pruned over the photos or fell where the holes were not:
             # another at a lower strength does the same
             cycles.append({"cycle": c + 1, "strength": strength, "holes_before": round(ratio, 6), "added": 0,
                            "stopped": True, "reason": f"the last cycle took less than {rc.min_gain:.0%} of the holes"})
+            settled = ratio
             break
         with_holes = [i for i, h in enumerate(holes) if h.any()]
         filled: list[Filled] = []
@@ -222,7 +225,8 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         g, info = apply_user_mask(state, priors, cfg, g, mask, user_mask_seed(state.seed, k))
         user.append(info)
         emit.preview_gaussians(g, f"user mask {mask.id}")
-    final_holes = float(np.mean([h.mean() for h in _holes(g, path, rc.hole_alpha, cfg.render_backend)]))
+    final_holes = settled if settled is not None and not state.user_masks else \
+        float(np.mean([h.mean() for h in _holes(g, path, rc.hole_alpha, cfg.render_backend)]))
     report = {"cycles": cycles, "schedule": schedule, "user_masks": user, "final_hole_ratio": round(final_holes, 6),
               "both_conventions": both, "gaussians": len(g), "seconds": round(time.perf_counter() - t0, 2)}
     return dataclasses.replace(state, gaussians=g, reports={**state.reports, "refine": report})
