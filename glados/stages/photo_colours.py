@@ -60,9 +60,8 @@ def _basis(g: Gaussians, frame: Frame) -> torch.Tensor:
 def _drawn_sums(g: Gaussians, frame: Frame, backend: str | None) -> torch.Tensor:
     """[N,3] per splat, the sum over the frame's pixels of its blending weight times the
     pixel: the gradient of <render, image> with respect to a colour per splat."""
-    flat = Gaussians(**{**g.detach().with_sh_degree(0).tensors()})
     dc = torch.zeros(len(g), 1, 3, requires_grad=True)  # colour 0.5 everywhere: the clamp at 0 passes it
-    flat.sh = dc
+    flat = Gaussians(**{**g.detach().tensors(), "sh": dc})
     (render(flat, frame.camera, backend=backend).rgb * frame.image).sum().backward()
     return dc.grad[:, 0] / C0
 
