@@ -20,9 +20,9 @@ photo asks of it the blend-weighted mean of the pixels it draws. So:
 
 Measured on that tour (the scene before its last fit, stages re-run on one session): the
 projection took the photos to 25.4 / 22.7 / 23.6 dB, four steps after it to 26.6 / 25.6 /
-26.4 (3.8 s in all, cProfile of the stage); the fit from there stopped after 20 steps at 38.4 / 37.7 / 36.7 dB (from
-the 40 steps above). Beyond ~26 dB what is left is the splats' shapes and opacities, which
-only the fit moves.
+26.4 (3.8 s in all, cProfile of the stage); the fit from there stopped after 20 steps at
+38.4 / 37.7 / 36.7 dB (from the 40 steps above). Beyond ~26 dB what is left is the splats'
+shapes and opacities, which only the fit moves.
 """
 
 from __future__ import annotations
