@@ -20,7 +20,7 @@ from . import conventions
 from .sh import eval_sh
 from .types import RasterResult, RenderOutput
 
-__all__ = ["render", "render_modes", "render_many", "visible", "footprints", "footprint_box", "blend_weights", "RenderOutput", "available_backends", "default_backend", "conventions"]
+__all__ = ["render", "render_modes", "render_many", "visible", "footprints", "footprint_box", "blend_weights", "view_directions", "RenderOutput", "available_backends", "default_backend", "conventions"]
 
 Backend = Callable[..., RasterResult]
 
@@ -64,14 +64,18 @@ def camera_tensors(camera: Camera, device: torch.device) -> tuple[torch.Tensor, 
     )
 
 
+def view_directions(means: torch.Tensor, camera: Camera) -> torch.Tensor:
+    """[N,3] unit directions from ``camera``'s centre to each mean: what the colour's
+    harmonics are evaluated along."""
+    centre = torch.as_tensor(camera.center, dtype=means.dtype, device=means.device)
+    d = means - centre
+    return d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
 def view_colors(gaussians: Gaussians, camera: Camera, sh_degree: int | None = None) -> torch.Tensor:
     """Per-Gaussian RGB seen from ``camera``: SH evaluated, +0.5, clamped at 0."""
     degree = gaussians.sh_degree if sh_degree is None else min(sh_degree, gaussians.sh_degree)
-    dirs = None
-    if degree > 0:
-        centre = torch.as_tensor(camera.center, dtype=gaussians.means.dtype, device=gaussians.device)
-        d = gaussians.means - centre
-        dirs = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    dirs = view_directions(gaussians.means, camera) if degree > 0 else None
     return torch.clamp_min(eval_sh(gaussians.sh, dirs, degree) + 0.5, 0.0)
 
 

@@ -30,8 +30,8 @@ from __future__ import annotations
 import torch
 
 from ..optim import Frame
-from ..render import blend_weights, render
-from ..render.sh import C0, C1
+from ..render import blend_weights, render, view_directions
+from ..render.sh import C0, eval_sh
 from ..splats import Gaussians
 
 __all__ = ["colours_from_photos", "MIN_WEIGHT", "MAX_WEIGHT", "STEPS", "DAMPING"]
@@ -50,11 +50,15 @@ DAMPING = 0.5
 
 
 def _basis(g: Gaussians, frame: Frame) -> torch.Tensor:
-    """[N,4] the DC and degree-1 basis functions along each splat's direction from the camera
-    (the renderer's convention, :func:`glados.render.sh.eval_sh`)."""
-    d = g.means.detach() - torch.as_tensor(frame.camera.center, dtype=g.means.dtype)
-    d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    return torch.stack([torch.full_like(d[:, 0], C0), -C1 * d[:, 1], C1 * d[:, 2], -C1 * d[:, 0]], -1)
+    """[N,4] the DC and degree-1 basis functions along each splat's direction from the camera:
+    the renderer's own harmonics (:func:`glados.render.sh.eval_sh`) of each unit coefficient."""
+    dirs = view_directions(g.means.detach(), frame.camera)
+    columns = []
+    for term in range(4):
+        unit = torch.zeros(len(g), 4, 3)
+        unit[:, term] = 1.0
+        columns.append(eval_sh(unit, dirs, 1)[:, 0])
+    return torch.stack(columns, -1)
 
 
 def _drawn_sums(g: Gaussians, frame: Frame, backend: str | None) -> torch.Tensor:
