@@ -245,3 +245,33 @@ def test_the_cpu_backends_blend_weights_are_the_gradient_of_the_image_by_a_colou
     alone = blend_weights(back, cam, backend="cpu")
     assert theirs.sum() > 50 and (alone - ours).sum() > 0.2 * alone.sum()  # the fixed ones hide
     assert torch.allclose(ours, theirs, atol=2e-3, rtol=1e-3)
+
+
+def test_coverage_is_the_renders_alpha_without_its_sort():
+    """The hole searches' coverage render: each pixel's 1 - prod(1 - alpha_i) over the pixels the
+    compositor would draw each splat on, in any order. Where the compositor stopped a pixel
+    (transmittance under 1e-4) both are at least 0.99; elsewhere they agree to rounding, seen
+    from the front, from the side (splats off the picture and behind the camera) and close up."""
+    from glados.render import coverage
+
+    g = random_gaussians(1200, seed=11, spread=2.0)
+    views = [look_at((0, 0, 0), (0, 0, 1), width=80, height=60),
+             look_at((3.0, 0.5, 4.0), (0, 0, 4.0), width=64, height=48),
+             look_at((0, 0, 2.5), (0.2, 0.1, 4.0), width=50, height=70)]
+    for cam in views:
+        alpha = render(g, cam).alpha
+        cov = coverage(g, cam)
+        assert cov.shape == alpha.shape and (cov >= 0).all() and (cov <= 1).all()
+        # (holes: 37 / 37 / 0.5 % of the pixels; stopped ones, alpha over 0.99: 11 / 32 / 27 %)
+        assert float((alpha < 0.7).float().mean()) > 0.3 or float((alpha > 0.99).float().mean()) > 0.2
+        assert torch.allclose(cov.clamp(max=0.99), alpha.clamp(max=0.99), atol=2e-6)
+        assert torch.equal(cov < 0.7, alpha < 0.7)
+    # one splat: exactly its own alpha, which the compositor clamps at 0.99 and cuts at 1/255
+    one = Gaussians.from_params(torch.tensor([[0.0, 0.0, 3.0]]), torch.full((1, 3), 0.6), torch.ones(1, 3),
+                                torch.tensor([0.999]))
+    cam = views[0]
+    assert torch.equal(coverage(one, cam), render(one, cam).alpha)
+    assert float(coverage(one, cam).max()) == pytest.approx(0.99)
+    # other backends render; no splats cover nothing
+    assert torch.equal(coverage(g, cam, backend="reference"), render(g, cam, backend="reference").alpha)
+    assert not coverage(g.select(torch.zeros(len(g), dtype=torch.bool)), cam).any()

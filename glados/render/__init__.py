@@ -20,7 +20,7 @@ from . import conventions
 from .sh import eval_sh
 from .types import RasterResult, RenderOutput
 
-__all__ = ["render", "render_modes", "render_many", "visible", "footprints", "footprint_box", "blend_weights", "view_directions", "RenderOutput", "available_backends", "default_backend", "conventions"]
+__all__ = ["render", "render_modes", "render_many", "visible", "footprints", "footprint_box", "blend_weights", "coverage", "view_directions", "RenderOutput", "available_backends", "default_backend", "conventions"]
 
 Backend = Callable[..., RasterResult]
 
@@ -248,6 +248,25 @@ def render_many(gaussians: Gaussians, cameras: list[Camera], background=None, ba
                 mode: str = "classic") -> list[RenderOutput]:
     """Forward-only renders of several cameras (the viewer / evaluation path)."""
     return [render(gaussians, cam, background, backend=backend, mode=mode) for cam in cameras]
+
+
+@torch.no_grad()
+def coverage(gaussians: Gaussians, camera: Camera, *, backend: str | None = None) -> torch.Tensor:
+    """[H,W] the classic render's alpha, 1 - prod(1 - alpha_i), for what needs only how covered
+    each pixel is (hole searches). The CPU backend skips the colours and the depth sort, as
+    coverage is the same in any order (the bundled tour's hole search: 119 probes of 515k
+    splats at 256 x 192 took 9.0 s as renders); it equals the render's alpha up to rounding
+    wherever that is under 0.99 (see :mod:`._coverage`). Other backends render."""
+    backend = backend or default_backend()
+    if len(gaussians) == 0:
+        return torch.zeros(camera.height, camera.width)
+    if backend != "cpu":
+        return render(gaussians, camera, backend=backend).alpha
+    from .cpu import coverage as cpu_coverage
+
+    g = gaussians.detach()
+    viewmat, K = camera_tensors(camera, g.device)
+    return cpu_coverage(g.means, g.quats, g.scales(), g.opacities(), viewmat, K, camera.width, camera.height)
 
 
 def blend_weights(gaussians: Gaussians, camera: Camera, *, backend: str | None = None,

@@ -154,3 +154,16 @@ def blend_weights(means, quats, scales, opacities, viewmat, K, width, height, fi
                         np.empty((height, width), np.int64), weights)
     per_splat = np.bincount(gid, weights=weights.astype(np.float64), minlength=n)
     return torch.from_numpy(per_splat[n_fixed:]).to(torch.float32)
+
+
+def coverage(means, quats, scales, opacities, viewmat, K, width, height) -> torch.Tensor:
+    """[H,W] the classic render's alpha without its colours and order (see :mod:`._coverage`)."""
+    import numba
+
+    from ._coverage import transmittance
+
+    proj = _project_no_grad(means, quats, scales, opacities, viewmat, K, width, height)
+    T = transmittance(_np32(proj.means2d), _np32(proj.conics), _np32(proj.opacities),
+                      np.ascontiguousarray(proj.radii.numpy().astype(np.int32)), width, height,
+                      numba.get_num_threads())
+    return torch.from_numpy(1.0 - T)

@@ -121,7 +121,7 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
     removes ([N] bool), every GUARD_EVERY steps (see there)."""
     if steps <= 0 or not frames or len(g) == 0:
         return g, {"steps": 0}
-    before = _agreement(g, frames, backend)
+    before = _rounded(_agreement(g, frames, backend))
     colours = None
     if view_dependent:
         if g.sh_degree < 1:
@@ -133,12 +133,14 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
     own = Provenance.is_observed(g.provenance)
     opt = {k: Adam(p, LEARNING_RATES.get(k, 1e-3)) for k, p in params.items()}
     squared = SQUARED_WEIGHT if view_dependent else 0.0
-    loss_value, done, guarded = 0.0, 0, 0
+    loss_value, done, guarded, after = 0.0, 0, 0, None
     seen = _seen_by_each(g, frames)
     for step in range(steps):
         if step and step % CHECK_EVERY == 0:
             now = _detached(params, g)
-            if _agreed(now, frames, modes, backend):
+            scores = _agreement(now, frames, backend)
+            if _agreed(scores, modes[1]):
+                after = scores  # the scene returned
                 break  # (what the guard would remove now, the stage's guard does)
             if guard is not None and step % GUARD_EVERY == 0:
                 keep = ~guard(now)
@@ -171,9 +173,11 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
         if progress is not None:
             progress(step + 1, steps, loss_value)
     out = _detached(params, g)
+    if after is None:
+        after = _agreement(out, frames, backend)
     return out, {"steps": done, "most_steps": steps, "agreement_weight": agreement_weight,
-                 "sh_degree": out.sh_degree, "guarded": guarded, "before": before, "colours_solved": colours,
-                 "after": _agreement(out, frames, backend), "loss": round(loss_value, 6)}
+                 "sh_degree": out.sh_degree, "guarded": guarded, "before": before,
+                 "colours_solved": colours, "after": _rounded(after), "loss": round(loss_value, 6)}
 
 
 def _penalty(difference: torch.Tensor, squared: float) -> torch.Tensor:
@@ -225,18 +229,10 @@ def _detached(params: dict[str, torch.Tensor], g: Gaussians) -> Gaussians:
     return _scene({k: v.detach() for k, v in params.items()}, g)
 
 
-def _agreed(g: Gaussians, frames: list[Frame], modes: tuple[str, str], backend: str | None) -> bool:
-    """Every frame's classic render within AGREE_DB of the other mode's and at least KEEP_DB
-    from the frame's image."""
-    from .common import psnr
-
-    with torch.no_grad():
-        for f in frames:
-            outs = render_modes(g, f.camera, modes, backend=backend)
-            classic, other = outs[modes[0]].rgb, outs[modes[1]].rgb
-            if psnr(other, classic) < AGREE_DB or psnr(classic, f.image) < KEEP_DB:
-                return False
-    return True
+def _agreed(scores: dict[str, dict[str, float]], other: str) -> bool:
+    """Every frame's classic render within AGREE_DB of the ``other`` convention's and at least
+    KEEP_DB from the frame's image (``scores``: :func:`_agreement`'s)."""
+    return all(row[f"classic_vs_{other}"] >= AGREE_DB and row["classic"] >= KEEP_DB for row in scores.values())
 
 
 def _agreement(g: Gaussians, frames: list[Frame], backend: str | None) -> dict[str, dict[str, float]]:
@@ -250,10 +246,14 @@ def _agreement(g: Gaussians, frames: list[Frame], backend: str | None) -> dict[s
         for f in frames:
             outs = render_modes(g, f.camera, ("classic",) + modes, backend=backend)
             classic = outs["classic"].rgb
-            row = {"classic": round(psnr(classic, f.image), 2)}
+            row = {"classic": psnr(classic, f.image)}
             for mode in modes:
                 other = outs[mode].rgb
-                row[f"classic_vs_{mode}"] = round(psnr(other, classic), 2)
-                row[mode] = round(psnr(other, f.image), 2)
+                row[f"classic_vs_{mode}"] = psnr(other, classic)
+                row[mode] = psnr(other, f.image)
             out[f.name or str(len(out))] = row
     return out
+
+
+def _rounded(scores: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
+    return {name: {k: round(v, 2) for k, v in row.items()} for name, row in scores.items()}

@@ -10,9 +10,10 @@ hole); drop depth-edge pixels; lift one Gaussian per remaining hole pixel, move 
 would sit in front of a photo's surface back along their rays behind it (a hole is most often
 a crack in a surface a photo sees) and drop any that still would; fit the new ones alone, in
 the crops they fill, the scene frozen around them (a fill costs what it adds). Coverage is
-1 - prod(1 - alpha) whatever the depth order, so the probes are updated by rendering
-the new splats alone. Stop when the worst pose has fewer holes than the threshold or
-the view budget is spent; then one fit of every expansion splat over all the views.
+1 - prod(1 - alpha) whatever the depth order, so the probes are coverage renders (no colour,
+no sort: :func:`glados.render.coverage`) updated by drawing the new splats alone. Stop when
+the worst pose has fewer holes than the threshold or the view budget is spent; then one fit
+of every expansion splat over all the views.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from ..events import Emitter
 from ..geometry.depth import aligned_depth, depth_edges
 from ..io.pixels import to_uint8
 from ..optim import Frame, fit, scene_extent
-from ..render import render, render_many
+from ..render import coverage, render
 from ..splats import Gaussians, Provenance
 from ..state import SceneState
 from .common import (behind_photos, made_by, state_path, photo_cameras, photo_depths, prune_visible_in,
@@ -59,8 +60,7 @@ def clean_holes(alpha: np.ndarray, threshold: float, erode: bool = True, min_are
 
 
 def probe_alphas(gaussians: Gaussians, cameras: list[Camera], backend=None) -> list[np.ndarray]:
-    with torch.no_grad():
-        return [o.alpha.numpy() for o in render_many(gaussians, cameras, backend=backend)]
+    return [coverage(gaussians, c, backend=backend).numpy() for c in cameras]
 
 
 def with_added(alphas: list[np.ndarray], added: Gaussians, cameras: list[Camera], backend=None) -> list[np.ndarray]:

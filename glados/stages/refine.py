@@ -29,7 +29,7 @@ from ..config import Config
 from ..events import Emitter
 from ..optim import Frame, fit
 from ..geometry.depth import aligned_depth
-from ..render import render
+from ..render import coverage, render
 from ..splats import Gaussians, Provenance
 from ..state import SceneState, UserMask
 from ..tour import is_photo_key
@@ -99,8 +99,11 @@ def fill_two_views(state: SceneState, priors, cfg: Config, g: Gaussians, cams: l
         factor = max(1, int(rc.upscale))
         big = priors.upscale.upscale(image, factor)
         big_cam = cam.resized(cam.width * factor, cam.height * factor) if factor > 1 else cam
-        with torch.no_grad():
-            big_render = render(g, big_cam, backend=cfg.render_backend)
+        if factor > 1:
+            with torch.no_grad():
+                big_render = render(g, big_cam, backend=cfg.render_backend)
+        else:  # the view's own render (the cpu preset's)
+            big_render = out
         big_hole = np.kron(hole, np.ones((factor, factor), bool)) if factor > 1 else hole
         pred = priors.depth.depth(big, big_cam.K).numpy()
         known = ~big_hole & (big_render.alpha.numpy() >= cfg.cover_alpha)
@@ -112,8 +115,7 @@ def fill_two_views(state: SceneState, priors, cfg: Config, g: Gaussians, cams: l
 
 
 def _holes(g: Gaussians, cams: list[Camera], threshold: float, backend) -> list[np.ndarray]:
-    with torch.no_grad():
-        return [(render(g, c, backend=backend).alpha < threshold).numpy() for c in cams]
+    return [(coverage(g, c, backend=backend) < threshold).numpy() for c in cams]
 
 
 def apply_user_mask(state: SceneState, priors, cfg: Config, g: Gaussians, mask: UserMask, seed: int,
