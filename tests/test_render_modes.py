@@ -269,3 +269,35 @@ def test_the_fit_in_both_conventions_moves_only_the_photos_splats_and_guards_the
     assert len(guarded) == len(scene) - report["guarded"]
     # the fit goes on with the rest (past its dip: 33.9 dB at the start, 33.4 after 30 steps)
     assert report["after"]["view_0"]["classic"] >= report["before"]["view_0"]["classic"] + 0.4, report
+
+
+def test_where_photos_overlap_the_first_steps_fit_the_classic_convention_alone(monkeypatch):
+    """Overlapping photos come to the fit far from their classic renders: its first
+    CLASSIC_FIRST steps draw the classic convention alone (half a step's cost), the rest both;
+    disjoint photos are fitted in both from the first step."""
+    from glados.camera import look_at
+    from glados.optim import Frame
+    from glados.stages import both_conventions as bc
+
+    g, cam, photo = _subpixel_picture(0.0, seed=8)
+    side = look_at((0.4, 0.0, 0.05), (0.0, 0.0, 2.0), width=48, height=32, K=cam.K)
+    with torch.no_grad():
+        warmer = (render(g, side).rgb + torch.tensor([0.1, 0.0, -0.05])).clamp(0, 1)
+    frames = [Frame(photo, cam, name="view_0"), Frame(warmer, side, name="view_1")]
+    drawn = []
+    real = bc.render_modes
+
+    def recording(scene, camera, modes, *args, **kwargs):
+        if "antialiased" not in modes:  # a step's render, not a look at the agreement
+            drawn.append(tuple(modes))
+        return real(scene, camera, modes, *args, **kwargs)
+
+    monkeypatch.setattr(bc, "render_modes", recording)
+    steps = bc.CLASSIC_FIRST + 3
+    _, overlapping = bc.fit_both_conventions(g, frames, steps, view_dependent=True)
+    both = ("classic", bc.other_convention(None))
+    assert drawn == [("classic",)] * (2 * bc.CLASSIC_FIRST) + [both] * 6
+    assert overlapping["classic_first"] == bc.CLASSIC_FIRST and overlapping["steps"] == steps
+    drawn.clear()
+    _, disjoint = bc.fit_both_conventions(g, frames[:1], steps)
+    assert drawn == [both] * steps and disjoint["classic_first"] == 0

@@ -24,8 +24,9 @@ with the same 20 steps and the same PSNRs to the hundredth of a dB.
 
 A tour's photos overlap, and one splat then draws a pixel of two photos that disagree (in
 their depths and colours). For them the fit gives every splat a colour per direction
-(degree-1 harmonics), weighs squared errors as well as absolute ones, and runs the photo guard
-as it goes (disjoint photos keep one colour and the absolute errors alone): on tnt_family's
+(degree-1 harmonics), weighs squared errors as well as absolute ones, fits the classic
+convention alone for its first steps (CLASSIC_FIRST) and runs the photo guard as it goes
+(disjoint photos keep one colour, the absolute errors and both conventions): on tnt_family's
 three-photo tour at the cpu preset (the refine stage re-run on one session) the photos went
 from 31.0 / 30.1 / 31.6 dB (50 steps of the fit before) to 37.8 / 36.4 / 39.2 in 70 steps.
 Only the photos' own splats are fitted.
@@ -98,6 +99,14 @@ KEEP_DB = 36.0
 # down). So the guard runs within the fit too, every this many steps, and the fit makes up for
 # what it removed.
 GUARD_EVERY = 20
+# Overlapping photos come to this fit far from their classic renders (the bundled three-photo
+# tour: 26.6 / 25.6 / 26.4 dB after the colour solve), and the other convention, dimmed, pulls
+# the splats to grow before their colours and shapes are right. So where they overlap, the
+# first steps fit the classic convention alone (half a step's cost). Measured there (refine's
+# input, the scene of growth-2 expansion, 20 steps): both conventions throughout: 38.43 / 37.90
+# / 36.84 dB; the first 5 classic: 38.49 / 38.32 / 37.06; the first 10: 37.40 / 37.83 / 36.61,
+# its agreement lower. The first 5 take 3.3 s less.
+CLASSIC_FIRST = 5
 
 
 def other_convention(backend: str | None) -> str:
@@ -117,7 +126,8 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
     two renders' difference (see AGREEMENT_WEIGHT), stopped early once both agree (see
     CHECK_EVERY); returns the scene and what each frame's renders scored before and after.
     ``view_dependent``: the photos overlap, so the scene gets degree-1 spherical harmonics if
-    it has none (see LEARNING_RATES). ``guard``: which splats of a scene the photo guard
+    it has none (see LEARNING_RATES), and its first CLASSIC_FIRST steps fit the classic
+    convention alone. ``guard``: which splats of a scene the photo guard
     removes ([N] bool), every GUARD_EVERY steps (see there)."""
     if steps <= 0 or not frames or len(g) == 0:
         return g, {"steps": 0}
@@ -133,6 +143,7 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
     own = Provenance.is_observed(g.provenance)
     opt = {k: Adam(p, LEARNING_RATES.get(k, 1e-3)) for k, p in params.items()}
     squared = SQUARED_WEIGHT if view_dependent else 0.0
+    classic_first = CLASSIC_FIRST if view_dependent else 0
     loss_value, done, guarded, after = 0.0, 0, 0, None
     seen = _seen_by_each(g, frames)
     for step in range(steps):
@@ -154,11 +165,11 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
         loss = 0.0
         for f, idx in zip(frames, seen):
             weight = f.mask[..., None].float() if f.mask is not None else 1.0
-            outs = render_modes(current.select(idx), f.camera, modes, backend=backend)
-            classic, other = outs[modes[0]].rgb, outs[modes[1]].rgb
-            error = _penalty(classic - f.image, squared) + _penalty(other - f.image, squared)
-            if agreement_weight:  # (the cpu preset's 0 costs nothing on this hot loop)
-                error = error + agreement_weight * _penalty(classic - other, squared)
+            outs = render_modes(current.select(idx), f.camera, modes[:1] if step < classic_first else modes,
+                                backend=backend)
+            error = sum(_penalty(out.rgb - f.image, squared) for out in outs.values())
+            if agreement_weight and len(outs) > 1:  # (the cpu preset's 0 costs nothing on this hot loop)
+                error = error + agreement_weight * _penalty(outs[modes[0]].rgb - outs[modes[1]].rgb, squared)
             loss = loss + f.weight * (error * weight).mean()
         grads = torch.autograd.grad(loss, list(params.values()), allow_unused=True)
         with torch.no_grad():
@@ -176,7 +187,7 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
     if after is None:
         after = _agreement(out, frames, backend)
     return out, {"steps": done, "most_steps": steps, "agreement_weight": agreement_weight,
-                 "sh_degree": out.sh_degree, "guarded": guarded, "before": before,
+                 "sh_degree": out.sh_degree, "classic_first": classic_first, "guarded": guarded, "before": before,
                  "colours_solved": colours, "after": _rounded(after), "loss": round(loss_value, 6)}
 
 
