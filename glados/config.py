@@ -76,6 +76,7 @@ class ExpandConfig:
                                     "expansion splat over every frame, at full size)")
     depth_edge: float = setting(0.08, "5x5 depth range / scene depth range that marks a depth edge")
     propagate_iters: int = setting(100, "depth residual propagation into the hole (box blur 15x15)")
+    photo_growth: float = setting(1.0, "the hole search draws the photos' splats this many times their size")
 
 
 @dataclass
@@ -264,6 +265,10 @@ def _cpu() -> Config:
     # 37.9 dB in 20 steps (49 s); the shared kitchen needs 40 (12.4 -> 36.7 dB); tnt_family's
     # three-photo tour, its photos overlapping, 34.4 dB at its worst photo after 50, 36.4 after 70
     cfg.refine.both_conventions_steps = 70
+    # that fit grows the photos' splats, which closes the cracks between them along the path: the
+    # hole search draws them grown (the bundled three-photo tour, as the photos' splats are: the path
+    # 3.65 % holes, grown twice: 1.77 %; the bundled pair 0.79 -> 0.68 %)
+    cfg.expand.photo_growth = 2.0
     return cfg
 
 

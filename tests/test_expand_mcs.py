@@ -265,3 +265,59 @@ def test_mcs_skips_when_what_it_may_move_draws_almost_nothing_of_its_views(expan
         alpha = sum(float(render(state.gaussians, v).alpha.sum()) for v in views) / sum(v.width * v.height for v in views)
     assert mcs_stage.free_share(state.gaussians, everything, views) == pytest.approx(alpha, rel=1e-3)
     assert mcs_stage.free_share(state.gaussians, nothing, views) == 0.0
+
+
+def test_the_hole_search_draws_the_photos_splats_grown_so_cracks_between_them_are_no_holes():
+    """The photos' last fit grows their splats, which closes the cracks a path pose sees
+    between them; a hole no photo shows stays one. ``photo_splats_grown`` grows the photos'
+    splats alone (not an anchor's, not generated ones)."""
+    from glados.camera import look_at
+    from glados.render import coverage
+    from glados.splats import Gaussians, Provenance
+    from glados.stages.expand import photo_splats_grown
+
+    photo = look_at((0, 0, 0), (0, 0, 1), width=80, height=60, fov_y_deg=50)
+    ys, xs = np.mgrid[0:60, 0:80]
+    gap = (xs >= 38) & (xs < 42) & (ys >= 29) & (ys < 31)  # nothing of the wall was seen there
+    rays = np.linalg.inv(photo.K) @ np.stack([xs[~gap] + 0.0, ys[~gap] + 0.0, np.ones((~gap).sum())])
+    means = torch.from_numpy((rays * 3.0).T).float()  # the wall 3 m away, a splat per pixel
+    pixel = 3.0 / photo.K[0, 0]
+    wall = Gaussians.from_params(means, torch.full((len(means), 3), 0.3 * pixel), torch.full((len(means), 3), 0.5),
+                                 torch.full((len(means),), 0.95), provenance=Provenance.observed(0))
+    other = Gaussians.from_params(torch.tensor([[0.0, 2.0, 3.0], [0.5, 2.0, 3.0]]), torch.full((2, 3), 0.05),
+                                  torch.ones(2, 3), torch.full((2,), 0.9))
+    other.provenance = torch.tensor([Provenance.anchor(0), Provenance.generated("expand")])
+    scene = Gaussians.concat([wall, other])
+    closer = look_at((0, 0, 2.0), (0, 0, 3.0), width=80, height=60, fov_y_deg=50)  # a path pose
+    plain = clean_holes(coverage(scene, closer).numpy(), 0.7, erode=False)
+    grown_scene = photo_splats_grown(scene, 2.0)
+    grown = clean_holes(coverage(grown_scene, closer).numpy(), 0.7, erode=False)
+    uv, _ = closer.project(np.array([[x * 3.0, y * 3.0, 3.0] for x, y in [
+        ((40 - photo.K[0, 2]) / photo.K[0, 0], (30 - photo.K[1, 2]) / photo.K[1, 1])]]))
+    centre = tuple(np.round(uv[0]).astype(int))[::-1]
+    assert plain.mean() > 0.6  # cracks everywhere between the wall's splats (measured: all of it)...
+    assert grown[centre] and 0.03 < grown.mean() < 0.3 * plain.mean()  # ...grown: the gap alone (8 %)
+    assert torch.allclose(grown_scene.log_scales[:len(wall)], wall.log_scales + float(np.log(2.0)))
+    assert torch.equal(grown_scene.log_scales[len(wall):], other.log_scales)
+    assert torch.equal(grown_scene.means, scene.means) and photo_splats_grown(scene, 1.0) is scene
+
+
+def test_expansion_with_the_photos_splats_grown_fills_no_cracks_between_them(expanded):
+    """On the small scene, the path's holes as the photos' splats are drawn are cracks between
+    them: drawn grown (as the cpu preset's photo fit will grow them), the search finds none to
+    fill, and the stage adds nothing."""
+    from glados.stages import expand as expand_stage
+
+    state = expanded.load_state("expand")
+    reports = {}
+    for growth in (1.0, 2.0):
+        cfg = copy.deepcopy(expanded.session.config)
+        cfg.expand.photo_growth = growth
+        out = expand_stage.run(state, expanded.priors, cfg, Emitter("expand"))
+        reports[growth] = (out.reports["expand"], len(out.gaussians))
+    (plain, n_plain), (grown, n_grown) = reports[1.0], reports[2.0]
+    # measured: 3.9 % of the path's pixels, two views filled with 63 splats; grown, 0 %
+    assert plain["path_hole_ratio"]["before"] > 0.01 and plain["views"]
+    assert grown["path_hole_ratio"]["before"] < 0.25 * plain["path_hole_ratio"]["before"]
+    assert len(grown["views"]) < len(plain["views"]) and n_grown < n_plain
+    assert (plain["photo_growth"], grown["photo_growth"]) == (1.0, 2.0)

@@ -14,6 +14,13 @@ the crops they fill, the scene frozen around them (a fill costs what it adds). C
 no sort: :func:`glados.render.coverage`) updated by drawing the new splats alone. Stop when
 the worst pose has fewer holes than the threshold or the view budget is spent; then one fit
 of every expansion splat over all the views.
+
+The hole search draws the photos' splats ``photo_growth`` times their size (the cpu preset's
+2): the refine stage's photo fit grows them, which closes the cracks a path pose sees between
+them, so those are left to it and only what no photo shows is inpainted. The bundled
+three-photo tour: the path 3.65 % holes as drawn, 1.77 % grown; expansion 37.3 -> 24.8 s, its
+six views 4.7-19.4k -> 0.4-3.1k splats; the path's holes after the photo fit 0.065 -> 0.119 %,
+which one refine cycle fills as before (to 0.023 %).
 """
 
 from __future__ import annotations
@@ -79,6 +86,15 @@ def hole_ratios(gaussians: Gaussians, cameras: list[Camera], threshold: float, e
     return ratios_of(probe_alphas(gaussians, cameras, backend), threshold, erode)
 
 
+def photo_splats_grown(g: Gaussians, factor: float) -> Gaussians:
+    """``g`` with the photos' own splats ``factor`` times their size (the rest as they are)."""
+    if factor == 1.0:
+        return g
+    grown = g.log_scales.detach().clone()
+    grown[Provenance.is_observed(g.provenance)] += float(np.log(factor))
+    return Gaussians(**{**g.detach().tensors(), "log_scales": grown})
+
+
 def _tail(n_old: int, n_new: int) -> torch.Tensor:
     mask = torch.zeros(n_old + n_new, dtype=torch.bool)
     mask[n_old:] = True
@@ -108,7 +124,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     chosen: list[int] = []
     generated: list[Frame] = []
     history = []
-    alphas = before_alphas = probe_alphas(g, probes, cfg.render_backend)
+    alphas = before_alphas = probe_alphas(photo_splats_grown(g, ec.photo_growth), probes, cfg.render_backend)
     initial = ratios_of(alphas, cfg.cover_alpha, ec.erode)
     ratios = initial
     t0 = time.perf_counter()
@@ -120,7 +136,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
         cam = poses[idx]
         emit.progress(step, ec.max_views, f"view {idx} of the path: {100 * ratios[idx]:.1f}% holes")
         with torch.no_grad():
-            out = render(g, cam, backend=cfg.render_backend)
+            out = render(photo_splats_grown(g, ec.photo_growth), cam, backend=cfg.render_backend)
         alpha = out.alpha.numpy()
         hole = clean_holes(alpha, cfg.cover_alpha, ec.erode)
         colour = out.straight_rgb()
@@ -184,6 +200,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     emit.progress(ec.max_views, ec.max_views, "expansion done")
     report = {
         "views": history,
+        "photo_growth": ec.photo_growth,  # the hole search drew the photos' splats this many times their size
         "path_hole_ratio": {"before": round(float(initial.mean()), 5), "after": round(float(ratios.mean()), 5)},
         "worst_pose_hole_ratio": round(float(ratios.max()), 5),
         "gaussians": len(g),

@@ -3,8 +3,9 @@
 First the photos' own splats are fitted in both antialiasing conventions
 (:mod:`.both_conventions`): that grows them until both draw them alike, which closes most
 cracks between them along the path (the bundled three-photo tour, MCS run: 0.47 % of the
-path's pixels before, 0.046 % after, under ``stop_ratio``, so no cycle ran; the fills that ran
-before it filled cracks it closes anyway). Nothing after it changes the photos' splats.
+path's pixels before, 0.046 % after; the fills that ran before it filled cracks it closes
+anyway, which is why expansion now leaves them to it: after that expansion, 0.119 % after the
+fit, one cycle to 0.023 %). Nothing after it changes the photos' splats.
 
 Then per cycle: render views along the path (RGB, alpha, depth); holes are alpha below a
 threshold; pair the views into 2x2 grids beside the two untouched photos and inpaint
