@@ -15,6 +15,16 @@ P_MX, P_MY, P_CA, P_CB, P_CC, P_OP, P_R, P_G, P_B, P_Z = range(10)
 PACK = 10
 
 
+@njit(cache=True, inline="always")
+def tile_rect(mx, my, rx, ry, tiles_x, tiles_y):
+    """The tiles [x0, x1) x [y0, y1) a splat's binning extent (``rx``, ``ry`` px about its centre) touches."""
+    x0 = min(max(0, int(math.floor((mx - rx) / TILE))), tiles_x)
+    x1 = min(max(0, int(math.ceil((mx + rx) / TILE))), tiles_x)
+    y0 = min(max(0, int(math.floor((my - ry) / TILE))), tiles_y)
+    y1 = min(max(0, int(math.ceil((my + ry) / TILE))), tiles_y)
+    return x0, x1, y0, y1
+
+
 @njit(cache=True)
 def bin_by_tile(means2d, radii, order, tiles_x, tiles_y):
     """Sort (tile, Gaussian) intersections by tile, then depth.
@@ -33,12 +43,7 @@ def bin_by_tile(means2d, radii, order, tiles_x, tiles_y):
         ry = radii[g, 1]
         if rx <= 0 or ry <= 0:
             continue
-        mx = means2d[g, 0]
-        my = means2d[g, 1]
-        x0 = min(max(0, int(math.floor((mx - rx) / TILE))), tiles_x)
-        x1 = min(max(0, int(math.ceil((mx + rx) / TILE))), tiles_x)
-        y0 = min(max(0, int(math.floor((my - ry) / TILE))), tiles_y)
-        y1 = min(max(0, int(math.ceil((my + ry) / TILE))), tiles_y)
+        x0, x1, y0, y1 = tile_rect(means2d[g, 0], means2d[g, 1], rx, ry, tiles_x, tiles_y)
         rect[g, 0] = x0
         rect[g, 1] = x1
         rect[g, 2] = y0

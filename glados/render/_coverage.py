@@ -12,19 +12,15 @@ are multiplied together at the end.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit, prange
 
-from ._kernels import _col_range, _row_range
-from .conventions import ALPHA_MAX, ALPHA_MIN, TILE
+from ._binning import tile_rect
+from ._kernels import _col_range, _row_range, pixel_alpha
+from .conventions import TILE
 
 _F_HALF = np.float32(0.5)
 _F_ONE = np.float32(1.0)
-_F_ZERO = np.float32(0.0)
-_F_AMAX = np.float32(ALPHA_MAX)
-_F_AMIN = np.float32(ALPHA_MIN)
 
 
 @njit(parallel=True, cache=True)
@@ -46,10 +42,9 @@ def transmittance(means2d, conics, opacities, radii, width, height, n_parts):
             mx = means2d[g, 0]
             my = means2d[g, 1]
             # the pixels of the tiles the compositor's binning puts it in
-            x0 = min(max(0, int(math.floor((mx - rx) / TILE))), tiles_x) * TILE
-            x1 = min(min(max(0, int(math.ceil((mx + rx) / TILE))), tiles_x) * TILE, width)
-            y0 = min(max(0, int(math.floor((my - ry) / TILE))), tiles_y) * TILE
-            y1 = min(min(max(0, int(math.ceil((my + ry) / TILE))), tiles_y) * TILE, height)
+            tx0, tx1, ty0, ty1 = tile_rect(mx, my, rx, ry, tiles_x, tiles_y)
+            x0, x1 = tx0 * TILE, min(tx1 * TILE, width)
+            y0, y1 = ty0 * TILE, min(ty1 * TILE, height)
             if x0 >= x1 or y0 >= y1:
                 continue
             ca = conics[g, 0]
@@ -63,14 +58,7 @@ def transmittance(means2d, conics, opacities, radii, width, height, n_parts):
                 half_cc_dy2 = _F_HALF * cc * dy * dy
                 cb_dy = cb * dy
                 for j in range(xlo, xhi + 1):
-                    dx = np.float32(j) + _F_HALF - mx
-                    sigma = _F_HALF * ca * dx * dx + half_cc_dy2 + cb_dy * dx
-                    if sigma < _F_ZERO:
-                        continue
-                    alpha = min(_F_AMAX, op * math.exp(-sigma))
-                    if alpha < _F_AMIN:
-                        continue
-                    T[i, j] *= _F_ONE - alpha
+                    T[i, j] *= _F_ONE - pixel_alpha(j, mx, ca, cb_dy, half_cc_dy2, op)
     out = parts[0].copy()
     for part in range(1, n_parts):
         out *= parts[part]

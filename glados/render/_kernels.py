@@ -57,6 +57,21 @@ def _col_range(mx, ca, cb, dy, q, det, x0, x1):
     return lo, hi
 
 
+@njit(cache=True, inline="always")
+def pixel_alpha(j, mx, ca, cb_dy, half_cc_dy2, op):
+    """A splat's alpha at pixel column ``j`` of a row (``cb_dy``, ``half_cc_dy2``: the row's
+    terms of its conic), clamped at ALPHA_MAX; 0 where the compositor skips it (under
+    ALPHA_MIN, or a conic that is not positive there)."""
+    dx = np.float32(j) + _F_HALF - mx
+    sigma = _F_HALF * ca * dx * dx + half_cc_dy2 + cb_dy * dx
+    if sigma < _F_ZERO:
+        return _F_ZERO
+    alpha = min(_F_AMAX, op * math.exp(-sigma))
+    if alpha < _F_AMIN:
+        return _F_ZERO
+    return alpha
+
+
 @njit(parallel=True, cache=True)
 def raster_forward(packed, tile_start, width, height, tiles_x, background, out_rgb, out_depth, out_T, out_last,
                    out_weights):
@@ -105,12 +120,8 @@ def raster_forward(packed, tile_start, width, height, tiles_x, background, out_r
                     pix = row + j
                     if done[pix]:
                         continue
-                    dx = np.float32(j) + _F_HALF - mx
-                    sigma = _F_HALF * ca * dx * dx + half_cc_dy2 + cb_dy * dx
-                    if sigma < _F_ZERO:
-                        continue
-                    alpha = min(_F_AMAX, op * math.exp(-sigma))
-                    if alpha < _F_AMIN:
+                    alpha = pixel_alpha(j, mx, ca, cb_dy, half_cc_dy2, op)
+                    if alpha == _F_ZERO:
                         continue
                     t_cur = T[pix]
                     t_next = t_cur * (_F_ONE - alpha)
