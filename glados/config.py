@@ -119,6 +119,10 @@ class RefineConfig:
     both_conventions_agreement: float = setting(0.0, "weight of the two conventions' difference in that fit, "
                                                      "beside each one's difference from the photo: it buys "
                                                      "agreement with fidelity (0: the photo terms alone)")
+    both_conventions_coverage: float = setting(0.0, "weight of the path views' coverage in that fit: each step "
+                                                    "one of the hole cycles' views, at half size, asks to stay "
+                                                    "opaque, so the photos' splats close the cracks between "
+                                                    "them (0: the photo terms alone)")
 
 
 @dataclass
@@ -269,6 +273,11 @@ def _cpu() -> Config:
     # hole search draws them grown (the bundled three-photo tour, as the photos' splats are: the path
     # 3.65 % holes, grown twice: 1.77 %; the bundled pair 0.79 -> 0.68 %)
     cfg.expand.photo_growth = 2.0
+    # the cracks that fit leaves (the bundled tour, the scene of that expansion: 0.119 % of the cycles'
+    # views; strecha_fountain's tour 0.176 %) it closes when the path asks to stay covered: weight 1:
+    # 0.070 % on strecha_fountain's; 3: 0.041 and 0.045 %, under the cycles' stop; 10: 0.033 %, its
+    # photos 0.1-0.2 dB down. Each costs a 256-px render a step (the bundled pair's fit +2.0 s)
+    cfg.refine.both_conventions_coverage = 3.0
     return cfg
 
 

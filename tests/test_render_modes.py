@@ -301,3 +301,31 @@ def test_where_photos_overlap_the_first_steps_fit_the_classic_convention_alone(m
     drawn.clear()
     _, disjoint = bc.fit_both_conventions(g, frames[:1], steps)
     assert drawn == [both] * steps and disjoint["classic_first"] == 0
+
+
+def test_a_path_view_that_asks_to_stay_covered_has_the_fit_close_the_cracks_it_sees():
+    """A view off the photo, nearer the wall, sees cracks between the photo's splats that the
+    photo's own terms leave as they are (here: a part of the photo its frame does not weigh,
+    as sharpening leaves cracks on a tour's path); with that view asking to stay opaque
+    (``coverage``) the fit closes them (measured: 59 % of that side's pixels, then none)."""
+    from glados.camera import look_at
+    from glados.optim import Frame
+    from glados.stages.both_conventions import fit_both_conventions
+
+    g, cam, _ = _subpixel_picture(0.0, seed=5)
+    g.log_scales = g.log_scales + float(np.log(0.35))  # splats of 0.2 px: cracks from nearer
+    with torch.no_grad():
+        photo = render(g, cam).rgb
+    weighed = torch.ones(32, 48, dtype=torch.bool)
+    weighed[:, 24:] = False
+    frames = [Frame(photo, cam, mask=weighed, name="view_0")]
+    near = look_at((0.05, 0.0, 1.33), (0.0, 0.0, 2.0), width=48, height=32, K=cam.K)  # the wall 3x nearer
+
+    def holes(scene):
+        with torch.no_grad():
+            return float((render(scene, near).alpha < 0.5)[:, 28:].float().mean())  # the unweighed side
+
+    plain, plain_report = fit_both_conventions(g, frames, 20)
+    covered, covered_report = fit_both_conventions(g, frames, 20, coverage=[near], coverage_weight=3.0)
+    assert holes(plain) > 0.3 and holes(covered) < 0.2 * holes(plain)
+    assert covered_report["coverage"] == {"views": 1, "weight": 3.0} and plain_report["coverage"]["views"] == 0

@@ -40,6 +40,7 @@ from typing import Callable
 import torch
 
 from ..adam import Adam
+from ..camera import Camera
 from ..optim import Frame
 from ..render import default_backend, render_modes, visible
 from ..splats import Gaussians, Provenance
@@ -118,7 +119,8 @@ def other_convention(backend: str | None) -> str:
 def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backend: str | None = None,
                          agreement_weight: float = AGREEMENT_WEIGHT, view_dependent: bool = False,
                          guard: Callable[[Gaussians], torch.Tensor] | None = None,
-                         progress=None) -> tuple[Gaussians, dict]:
+                         progress=None, coverage: list[Camera] | None = None,
+                         coverage_weight: float = 0.0) -> tuple[Gaussians, dict]:
     """At most ``steps`` Adam steps on the photos' own splats (those no frame sees get no
     gradient; the rest of the scene is drawn as it is) against ``frames`` (the photos)
     rendered in the classic convention and in Spark's default (see :func:`other_convention`),
@@ -128,7 +130,11 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
     ``view_dependent``: the photos overlap, so the scene gets degree-1 spherical harmonics if
     it has none (see LEARNING_RATES), and its first CLASSIC_FIRST steps fit the classic
     convention alone. ``guard``: which splats of a scene the photo guard
-    removes ([N] bool), every GUARD_EVERY steps (see there)."""
+    removes ([N] bool), every GUARD_EVERY steps (see there). ``coverage``: cameras with no
+    image where the scene should stay opaque (the path's); each step the next adds
+    ``coverage_weight`` times the mean of 1 - alpha of its classic render, so the photos'
+    splats close the cracks a path view sees between them instead of opening them as they
+    sharpen."""
     if steps <= 0 or not frames or len(g) == 0:
         return g, {"steps": 0}
     before = _rounded(_agreement(g, frames, backend))
@@ -171,6 +177,10 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
             if agreement_weight and len(outs) > 1:  # (the cpu preset's 0 costs nothing on this hot loop)
                 error = error + agreement_weight * _penalty(outs[modes[0]].rgb - outs[modes[1]].rgb, squared)
             loss = loss + f.weight * (error * weight).mean()
+        if coverage and coverage_weight:  # one path view a step asks to stay opaque
+            view = coverage[step % len(coverage)]
+            drawn = render_modes(current.select(visible(current, view)), view, modes[:1], backend=backend)
+            loss = loss + coverage_weight * (1.0 - drawn[modes[0]].alpha).mean()
         grads = torch.autograd.grad(loss, list(params.values()), allow_unused=True)
         with torch.no_grad():
             for (k, p), grad in zip(params.items(), grads):
@@ -188,7 +198,8 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
         after = _agreement(out, frames, backend)
     return out, {"steps": done, "most_steps": steps, "agreement_weight": agreement_weight,
                  "sh_degree": out.sh_degree, "classic_first": classic_first, "guarded": guarded, "before": before,
-                 "colours_solved": colours, "after": _rounded(after), "loss": round(loss_value, 6)}
+                 "colours_solved": colours, "coverage": {"views": len(coverage or []), "weight": coverage_weight},
+                 "after": _rounded(after), "loss": round(loss_value, 6)}
 
 
 def _penalty(difference: torch.Tensor, squared: float) -> torch.Tensor:

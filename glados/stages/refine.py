@@ -4,8 +4,10 @@ First the photos' own splats are fitted in both antialiasing conventions
 (:mod:`.both_conventions`): that grows them until both draw them alike, which closes most
 cracks between them along the path (the bundled three-photo tour, MCS run: 0.47 % of the
 path's pixels before, 0.046 % after; the fills that ran before it filled cracks it closes
-anyway, which is why expansion now leaves them to it: after that expansion, 0.119 % after the
-fit, one cycle to 0.023 %). Nothing after it changes the photos' splats.
+anyway, which is why expansion now leaves them to it). The cycles' views ask to stay covered
+in that fit (``both_conventions_coverage``), so it closes the cracks its sharpening would
+open: after that expansion, 0.119 % without, 0.041 % with (under ``stop_ratio``: no cycle ran).
+Nothing after it changes the photos' splats.
 
 Then per cycle: render views along the path (RGB, alpha, depth); holes are alpha below a
 threshold; pair the views into 2x2 grids beside the two untouched photos and inpaint
@@ -244,9 +246,12 @@ def _photo_fit(state: SceneState, cfg: Config, emit: Emitter, g: Gaussians, gt: 
     if rc.both_conventions_steps > 0:
         emit.message(f"fitting the photos in both antialiasing conventions ({rc.both_conventions_steps} steps)")
         photos = [f for f in gt if is_photo_key(f.name)]
+        # the views the hole cycles look at, at half size (thin cracks stay a pixel wide)
+        path = [c.scaled(0.5) for c in state_path(state, max(rc.n_views, 2) + 2).interior().cameras]
         g, both = fit_both_conventions(g, photos, rc.both_conventions_steps, backend=cfg.render_backend,
                                       agreement_weight=rc.both_conventions_agreement,
-                                      view_dependent=photos_overlap(state), guard=_photo_guard(cfg, observed_cams))
+                                      view_dependent=photos_overlap(state), guard=_photo_guard(cfg, observed_cams),
+                                      coverage=path, coverage_weight=rc.both_conventions_coverage)
         emit.preview_gaussians(g, "both conventions")
     return g, both
 
