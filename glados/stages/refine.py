@@ -187,7 +187,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
     cycles = []
     # the photos' last fit first: it grows their splats until both conventions draw them alike,
     # which closes most cracks between them along the path; the cycles fill what it leaves
-    g, both = _photo_fit(state, cfg, emit, g, gt, observed_cams)
+    g, both = _photo_fit(state, cfg, emit, g, gt, observed_cams, path)
     settled = None  # the path's holes when a cycle found nothing to do (the scene as it stays)
     for c, strength in enumerate(schedule):
         holes = _holes(g, path, rc.hole_alpha, cfg.render_backend)
@@ -238,20 +238,21 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
 
 
 def _photo_fit(state: SceneState, cfg: Config, emit: Emitter, g: Gaussians, gt: list[Frame],
-               observed_cams: list[Camera]) -> tuple[Gaussians, dict]:
+               observed_cams: list[Camera], path: list[Camera]) -> tuple[Gaussians, dict]:
     """The photos' own splats fitted in both antialiasing conventions (the fills and masks
-    after it fit only what they add, and what shows in a photo goes)."""
+    after it fit only what they add, and what shows in a photo goes); ``path``: the views the
+    hole cycles look at, which ask to stay covered."""
     rc = cfg.refine
     both = {"steps": 0}
     if rc.both_conventions_steps > 0:
         emit.message(f"fitting the photos in both antialiasing conventions ({rc.both_conventions_steps} steps)")
         photos = [f for f in gt if is_photo_key(f.name)]
-        # the views the hole cycles look at, at half size (thin cracks stay a pixel wide)
-        path = [c.scaled(0.5) for c in state_path(state, max(rc.n_views, 2) + 2).interior().cameras]
         g, both = fit_both_conventions(g, photos, rc.both_conventions_steps, backend=cfg.render_backend,
                                       agreement_weight=rc.both_conventions_agreement,
                                       view_dependent=photos_overlap(state), guard=_photo_guard(cfg, observed_cams),
-                                      coverage=path, coverage_weight=rc.both_conventions_coverage)
+                                      # at half size: thin cracks stay a pixel wide
+                                      coverage=[c.scaled(0.5) for c in path],
+                                      coverage_weight=rc.both_conventions_coverage)
         emit.preview_gaussians(g, "both conventions")
     return g, both
 
