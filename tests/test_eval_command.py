@@ -49,6 +49,16 @@ def test_eval_writes_a_report_with_every_variant_and_its_images(tmp_path, capsys
     assert 0.0 <= full["holes"] <= 1.0
     assert math.isfinite(full["rotation_error_deg"]) and full["rotation_error_deg"] < 5.0
     assert "mid_1" in full["mid_frames"]
+    # between the photos: the export at the real mid frame, after every stage, and off the path
+    between = data["scenes"][0]["between"]
+    mid = between["frames"]["mid_1"]
+    assert mid["coverage"] > 0.5 and math.isfinite(mid["margin"]) and mid["nearer_photo"] in (0, 1)
+    assert mid["margin"] == mid["psnr"] - mid["psnr_nearer_photo"]
+    assert list(data["scenes"][0]["between_after_stage"]) == ["coarse", "expand", "mcs", "refine"]
+    assert abs(data["scenes"][0]["between_after_stage"]["refine"]["frames"]["mid_1"]["psnr"] - mid["psnr"]) < 1.0
+    assert set(data["scenes"][0]["off_path"]) == {"left", "right", "forward", "turn -15°", "turn +15°"}
+    assert "## Between the photos" in text and "### Off the path" in text
+    assert (tmp_path / "docs" / "room-eval" / "room_between.png").is_file()
     # every stage measured after it ran; later stages never repaint what the photos show
     after = data["scenes"][0]["after_stage"]
     assert list(after) == ["coarse", "expand", "mcs", "refine"]

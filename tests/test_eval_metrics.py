@@ -80,18 +80,6 @@ def test_generated_share_counts_and_areas():
     assert share["generated_area"] == pytest.approx(0.25, abs=0.05)
 
 
-def test_place_relative_scales_the_dataset_baseline_to_ours():
-    true_a = np.eye(4)
-    true_b = np.eye(4)
-    true_b[:3, 3] = [-2.0, 0, 0]   # camera B two units to the right
-    true_x = np.eye(4)
-    true_x[:3, 3] = [-1.0, 0, 0]   # X half way
-    ours_a = look_at((0, 0, 0), (0, 0, 1), width=20, height=10)
-    ours_b = look_at((0.5, 0, 0), (0.5, 0, 1), width=20, height=10)
-    x = M.place_relative(ours_a, ours_b, true_a, true_b, true_x, ours_a.K, 20, 10)
-    assert np.allclose(x.center, [0.25, 0, 0])
-
-
 def test_line_plot_draws(tmp_path):
     p = line_plot({"a": [0.0, 0.5, 1.0], "b": [1.0, 0.2, 0.0]}, tmp_path / "p.png", "t", "y")
     from PIL import Image

@@ -19,7 +19,7 @@ import torch
 
 from ..render import cpu
 
-__all__ = ["read_ply_as_others_do", "render_as_others_do", "photo_views_as_others_see_them"]
+__all__ = ["read_ply_as_others_do", "render_as_others_do", "render_entry_as_others_do", "photo_views_as_others_see_them"]
 
 SH_C0 = 0.28209479177387814
 SH_C1 = 0.4886025119029199  # the real degree-1 basis is C1 * (-y, z, -x) of the unit direction
@@ -61,6 +61,11 @@ def colours_from(splats: dict[str, torch.Tensor], camera_position: np.ndarray) -
 
 def render_as_others_do(splats: dict[str, torch.Tensor], entry: dict) -> torch.Tensor:
     """[H,W,3] of one cameras.json entry, its K and pose used as written."""
+    return render_entry_as_others_do(splats, entry)[0]
+
+
+def render_entry_as_others_do(splats: dict[str, torch.Tensor], entry: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """([H,W,3] colour, [H,W] alpha) of one camera in cameras.json's layout, used as written."""
     c2w = np.eye(4)
     c2w[:3, :3], c2w[:3, 3] = np.array(entry["rotation"]), np.array(entry["position"])
     viewmat = torch.from_numpy(np.linalg.inv(c2w)).float()
@@ -69,7 +74,7 @@ def render_as_others_do(splats: dict[str, torch.Tensor], entry: dict) -> torch.T
     with torch.no_grad():
         out = cpu.rasterize(splats["means"], splats["quats"], splats["scales"], splats["opacities"], rgb,
                             viewmat, K, int(entry["width"]), int(entry["height"]), torch.zeros(3))
-    return out.rgb.clamp(0, 1)
+    return out.rgb.clamp(0, 1), out.alpha.reshape(out.rgb.shape[:2])
 
 
 def photo_views_as_others_see_them(ply: Path, cameras_json: Path, n_photos: int = 2) -> list[tuple[str, torch.Tensor]]:

@@ -15,7 +15,7 @@ from ..stages.common import psnr  # one PSNR for stages, tests and the report (o
 
 __all__ = [
     "psnr", "ssim", "hole_fraction", "coverage_along", "photo_error", "rotation_error_deg", "generated_share",
-    "consistency_error", "place_relative",
+    "consistency_error",
 ]
 
 
@@ -64,19 +64,6 @@ def photo_error(rgb: np.ndarray, depth: np.ndarray, alpha: np.ndarray, cam: Came
 def rotation_error_deg(ours_a: np.ndarray, ours_b: np.ndarray, true_a: np.ndarray, true_b: np.ndarray) -> float:
     """Angle between our relative rotation A->B and the dataset's (world-to-camera 4x4s)."""
     return rotation_angle_deg(true_b[:3, :3] @ true_a[:3, :3].T, ours_b[:3, :3] @ ours_a[:3, :3].T)
-
-
-def place_relative(ours_a: Camera, ours_b: Camera, true_a: np.ndarray, true_b: np.ndarray, true_x: np.ndarray,
-                   K: np.ndarray, width: int, height: int) -> Camera:
-    """A dataset camera X placed relative to our view A: the dataset's relative pose
-    A -> X, its translation scaled by our baseline over the dataset's."""
-    rel = true_x @ np.linalg.inv(true_a)
-    base_true = np.linalg.norm(np.linalg.inv(true_b)[:3, 3] - np.linalg.inv(true_a)[:3, 3])
-    base_ours = np.linalg.norm(ours_b.center - ours_a.center)
-    s = base_ours / base_true if base_true > 1e-12 else 0.0
-    rel = rel.copy()
-    rel[:3, 3] *= s
-    return Camera(K, rel @ ours_a.world_to_cam, width, height)
 
 
 def generated_share(g: Gaussians, cameras: list[Camera], backend=None) -> dict[str, float]:

@@ -24,8 +24,6 @@ import torch
 from ..camera import Camera
 from ..config import Config
 from ..events import Emitter
-from ..io.pixels import from_uint8
-from ..io.images import load_image
 from ..pipeline import Pipeline
 from ..render import render
 from ..session import InputSpec, SessionStore
@@ -36,6 +34,7 @@ from ..stages.common import resize_image
 from ..state import SceneState
 from ..tour import TourPath, legacy_key, photo_key, photo_keys, tour_path
 from . import metrics as M
+from .between import between_after_stage, between_photos, off_path_probes
 from .layouts import best_candidate, layout_table
 
 __all__ = ["SceneData", "load_scene", "find_scenes", "scene_metrics", "evaluate_scene", "evaluate_layouts",
@@ -122,10 +121,6 @@ def find_scenes(root: Path, names: list[str] | None = None, intrinsics: bool = T
     return [load_scene(p, intrinsics, tour) for p in folders]
 
 
-def _image(path: Path) -> torch.Tensor:
-    return from_uint8(load_image(path).rgb)
-
-
 def evaluation_path(state: SceneState) -> TourPath:
     """The protocol's path: PATH_POSES poses per link through every photo's camera."""
     return tour_path([state.cameras[k] for k in photo_keys(len(state.photos))], PATH_POSES)
@@ -141,25 +136,6 @@ def _photo_scores(state: SceneState, g: Gaussians, backend) -> dict[str, float]:
         out[f"psnr_{key}"] = M.psnr(pred, target)
         out[f"ssim_{key}"] = M.ssim(pred, target)
     return out
-
-
-def _mid_frames(state: SceneState, scene: SceneData, g: Gaussians, backend) -> dict[str, dict[str, float]]:
-    """The dataset's frames between the photos, placed by the first link's two photos."""
-    cams, a, b = state.cameras, photo_key(0), photo_key(1)
-    mids = {}
-    for name, p in scene.mids:
-        if name not in scene.poses or name not in scene.reference_K:
-            continue
-        img = _image(p)
-        W, H = scene.sizes.get(name, (img.shape[1], img.shape[0]))
-        cam0 = Camera(scene.reference_K[name], np.eye(4), W, H).resized(cams[a].width, round(cams[a].width * H / W))
-        cam = M.place_relative(cams[a], cams[b], scene.poses[a], scene.poses[b], scene.poses[name], cam0.K,
-                               cam0.width, cam0.height)
-        with torch.no_grad():
-            pred = render(g, cam, backend=backend).rgb.clamp(0, 1)
-        target = resize_image(img, (cam.width, cam.height))
-        mids[name] = {"psnr": M.psnr(pred, target), "ssim": M.ssim(pred, target)}
-    return mids
 
 
 def scene_metrics(state: SceneState, scene: SceneData, cfg: Config, path: TourPath | None = None) -> dict[str, Any]:
@@ -206,7 +182,7 @@ def scene_metrics(state: SceneState, scene: SceneData, cfg: Config, path: TourPa
     if "rotation_error_deg" in links[0]:  # a pair's numbers, as they have always been reported
         out["rotation_error_deg"] = links[0]["rotation_error_deg"]
         out["dataset_rotation_deg"] = links[0]["dataset_rotation_deg"]
-        out["mid_frames"] = _mid_frames(state, scene, g, backend)
+    out["mid_frames"] = between_after_stage(scene, state, len(keys)).get("frames", {})
     out["clip_score"] = "n/a (no CLIP model given)"
     out["fid"] = "n/a (needs Inception weights)"
     out["met3r"] = "n/a (needs the MEt3R/DUSt3R weights)"
@@ -331,7 +307,14 @@ def evaluate_scene(scene: SceneData, store: SessionStore, cfg: Config, *, seed: 
     every5 = path.cameras[::5]
     result["after_stage"] = {name: stage_metrics(states[name], every5, cfg) for name in GAUSSIAN_STAGES}
     result["observed_colour_change"] = observed_colour_change(states["coarse"].gaussians, final.gaussians)
-    result["export"] = export_metrics(session, final, cfg)
+    from ..export import export_scene
+    paths = export_scene(session, session.path / "exports")
+    result["export"] = export_metrics(paths, final, cfg)
+    log(f"  {scene.name}: between the photos")
+    result["between"] = between_photos(scene, paths["ply"], paths["cameras"], list(final.photos))
+    result["between_after_stage"] = {name: between_after_stage(scene, states[name], len(final.photos))
+                                     for name in GAUSSIAN_STAGES}
+    result["off_path"] = off_path_probes(final.gaussians, [final.cameras[k] for k in scene.keys], cfg.render_backend)
     expand_share = timings["expand"] / timings["pipeline"] if timings["pipeline"] else float("nan")
     result["expand_share"] = {"of_wall": round(expand_share, 4),
                               "of_coarse": round(timings["expand"] / timings["coarse"], 3) if timings["coarse"] else None}
@@ -345,20 +328,18 @@ def evaluate_scene(scene: SceneData, store: SessionStore, cfg: Config, *, seed: 
     return result
 
 
-def export_metrics(session, final: SceneState, cfg: Config) -> dict[str, Any]:
-    """The exported scene as another program reads it (plyfile, cameras.json as written):
+def export_metrics(paths: dict[str, Path], final: SceneState, cfg: Config) -> dict[str, Any]:
+    """The exported scene (``paths`` of :func:`glados.export.export_scene`) as another program
+    reads it (plyfile, cameras.json as written):
     PSNR at the photos' views against the photos at the scene's size, and how many splats
     that are not a photo's own still show there over the photo guard's bound; and how alike
     the photos' views look in the classic convention and in Spark's default (antialiased,
     sorted by distance), both drawn by our renderer from the file as GLADOS reads it."""
-    from ..export import export_scene
     from ..stages.common import photo_cameras
     from ..stages.photo_guard import photo_intrusions
     from ..io.ply import read_ply
-    from ..render import render
     from .export_check import photo_views_as_others_see_them
 
-    paths = export_scene(session, session.path / "exports")
     out: dict[str, Any] = {}
     keys = photo_keys(len(final.photos))  # cameras.json lists the photos first, in the tour's order
     for key, photo, (name, rgb) in zip(keys, final.photos,

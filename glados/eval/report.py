@@ -18,6 +18,7 @@ from ..render import render
 from ..stages import STAGES
 from ..stages.common import resize_image
 from .protocol import finite_mean
+from .report_between import between_lines, between_sheet
 from .report_layouts import layout_lines
 
 __all__ = ["write_report", "contact_sheet", "line_plot", "VARIANTS"]
@@ -206,6 +207,7 @@ def write_report(results: list[dict[str, Any]], md: Path, *, header: dict[str, A
             lines.append(f"| **mean ({len(ok)} ok)** | " + " | ".join(vals) + " |")
         lines.append("")
     lines += tour_lines(results)
+    lines += between_lines(results)
     lines += ["## After each stage", "",
               "Every 5th path pose. Holes at alpha < 0.5 (the benchmark's threshold) and < 0.7 (the one "
               "expansion works to); consistency as above; PSNR at the input views. Observed Δ is the largest "
@@ -264,11 +266,12 @@ def write_report(results: list[dict[str, Any]], md: Path, *, header: dict[str, A
                 vid = render_path_video(st["final"].gaussians, st["path"], img_dir / f"{name}_path.mp4")
                 lines.append("")
                 lines.append(f"[path video]({img_rel}/{vid.name})")
-            mids = r["full"].get("mid_frames") or {}
-            if mids:
+            sheet_pairs = (r.get("between") or {}).get("_sheet")
+            if sheet_pairs and pictures:
+                between = between_sheet(sheet_pairs, img_dir / f"{name}_between.png")
                 lines.append("")
-                lines.append("Real in-between frames: " + ", ".join(
-                    f"{k} PSNR {_fmt(v['psnr'])} / SSIM {_fmt(v['ssim'], 3)}" for k, v in mids.items()))
+                lines.append(f"Real in-between frames (top) and the export rendered there (below):\n\n"
+                             f"![between the photos]({img_rel}/{between.name})")
         else:
             lines.append(f"Reconstruction failed: {r.get('full', {}).get('failures')}")
         lines.append("")
