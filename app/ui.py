@@ -12,20 +12,21 @@ import json
 import gradio as gr
 import numpy as np
 
-from glados.camera import Camera
-from glados.io.images import ImageInputError
-from glados.session import InvalidSessionId, SessionBusyError, SessionError, StageStatus
+from glados.session import InvalidSessionId, SessionError, StageStatus
 
+from .errors import BadRequest, camera_from_json, guarded, path_position as _position, visitor_message, whole_number
 from .layout_map import layout_reading
 from .page_files import page_file
-from .ui_text import (bars, building_status, fail, gallery_items, layouts_of, link_choices, moved, score_table,
-                      status_of, tour_items)
+from .ui_text import (bars, building_status, gallery_items, layouts_of, link_choices, moved, score_table, status_of,
+                      tour_items)
 from .viewer import ViewerPool
 from .viewer_data import VIEWER_BACKGROUND, long_side_size
 from .viewer_proxy import VIEWER_PREFIX
-from .workflow import EXAMPLES, QueueFull, Workflow
+from .workflow import EXAMPLES, Workflow
 
 __all__ = ["build_ui"]
+# Every handler below is guarded (app/errors.py): what it refuses reaches the visitor in words, without
+# the server's paths; so handlers raise the workflow's errors and check what a client sends.
 
 EXAMPLE = EXAMPLES / "tum_office_desk"
 # "Build scene" brings the scene section (bars, 3D view) to the top: at 1280 x 800 it is then on screen
@@ -76,8 +77,8 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         try:
             workflow.open(sid)
         except (InvalidSessionId, SessionError) as exc:
-            return ("", html, f"Could not open session from the link: {exc}", None, None, "", [], "",
-                    gr.Dropdown(choices=choices), bars({}), gr.skip(), gr.skip())
+            said = f"Could not open the session of this link. {visitor_message(exc)}"
+            return ("", html, said, None, None, "", [], "", gr.Dropdown(choices=choices), bars({}), gr.skip(), gr.skip())
         photos = [page_file(x) for x in workflow.working_images(sid)]
         cands = workflow.candidates(sid)
         push(sid, request)
@@ -105,11 +106,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         paths = [str(p) for p in (paths or [])]
         if len(paths) < 2:
             raise gr.Error("A tour needs at least two photos: upload them, then order them.", print_exception=False)
-        try:
-            session = workflow.create(*paths)
-        except ImageInputError as exc:
-            raise fail(exc) from None
-        return _started(session, recent)
+        return _started(workflow.create(*paths), recent)
 
     def use_example(recent: list):
         return create_session(str(EXAMPLE / "view_a.jpg"), str(EXAMPLE / "view_b.jpg"), recent)
@@ -128,14 +125,11 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
     def _need(sid: str) -> str:
         if not sid:
             raise gr.Error("Start a session first: upload two photos (or use the example).", print_exception=False)
+        workflow.open(sid)  # an unknown or malformed id is refused here, before anything else is read
         return sid
 
     def generate_anchors(sid: str, prompt: str, link: int = 0, new_seed: bool = False):
-        sid = _need(sid)
-        try:
-            cands = workflow.generate(sid, prompt, new_seed=new_seed, link=int(link or 0))
-        except (SessionBusyError, SessionError) as exc:
-            raise fail(exc) from None
+        cands = workflow.generate(_need(sid), prompt, new_seed=new_seed, link=whole_number(link or 0, "the link"))
         return gallery_items(cands), score_table(cands), cands["prompt"], status_of(workflow, sid)
 
     def regenerate(sid: str, prompt: str, link: int = 0):
@@ -143,23 +137,21 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
 
     def show_link(sid: str, link: int):
         """The picked link's candidates, scores and prompt (nothing yet before the bridge ran)."""
-        cands = workflow.candidates(sid, int(link or 0)) if sid else None
+        cands = workflow.candidates(sid, whole_number(link or 0, "the link")) if sid else None
         if cands is None:
             return gr.skip(), gr.skip(), gr.skip()
         return gallery_items(cands), score_table(cands), cands["prompt"]
 
     def choose_anchor(sid: str, index: int, link: int = 0) -> tuple[str, str]:
         """Pick anchor candidate ``index`` of link ``link``; returns the score table and the status."""
-        sid = _need(sid)
-        try:
-            workflow.choose(sid, int(index), int(link or 0))
-            cands = workflow.candidates(sid, int(link or 0))
-        except SessionError as exc:
-            raise fail(exc) from None
-        lay = layouts_of(cands)[int(index)]
+        sid, link = _need(sid), whole_number(link or 0, "the link (0 for photo 1 → photo 2, 1 for the next, ...)")
+        index = whole_number(index, "the anchor (its place among the candidates, from 0)")
+        workflow.choose(sid, index, link)
+        cands = workflow.candidates(sid, link)
+        lay = layouts_of(cands)[index]
         where = f" ({layout_reading(lay)})" if lay is not None else ""
-        of = f" for photo {int(link or 0) + 1} → photo {int(link or 0) + 2}" if workflow.n_links(sid) > 1 else ""
-        return score_table(cands), f"Anchor {int(index)} picked{where}{of}. " + status_of(workflow, sid)
+        of = f" for photo {link + 1} → photo {link + 2}" if workflow.n_links(sid) > 1 else ""
+        return score_table(cands), f"Anchor {index} picked{where}{of}. " + status_of(workflow, sid)
 
     def select_anchor(sid: str, link: int, evt: gr.SelectData):
         return choose_anchor(sid, evt.index, link)
@@ -183,11 +175,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         s = workflow.open(sid)
         if s.status("bridge") != StageStatus.DONE:
             raise gr.Error("Generate the anchors first (stage 1).", print_exception=False)
-        try:
-            job = workflow.enqueue(sid)
-        except QueueFull as exc:
-            raise fail(exc) from None
-        yield from _stream(sid, request, job.follow())
+        yield from _stream(sid, request, workflow.enqueue(sid).follow())
 
     def follow_build(sid: str, request: gr.Request):
         """A page opened on a session whose build runs follows it to the end (a reload, a
@@ -201,7 +189,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         yield from _stream(sid, request, workflow.follow(sid))
 
     def capture_view(sid: str, path_position: float, request: gr.Request):
-        sid = _need(sid)
+        sid, path_position = _need(sid), _position(path_position)
         g, cams = workflow.scene(sid)
         if g is None:
             raise gr.Error("Build the scene first: there is nothing to look at yet.", print_exception=False)
@@ -221,7 +209,7 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         sid = _need(sid)
         if not camera_json:
             raise gr.Error("Capture a view first.", print_exception=False)
-        cam = Camera.from_dict(json.loads(camera_json))
+        cam = camera_from_json(camera_json)
         layers = (editor or {}).get("layers") or []
         if not layers:
             raise gr.Error("Nothing is painted: brush over the holes to fill.", print_exception=False)
@@ -239,8 +227,10 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
             raise gr.Error("Nothing is painted: brush over the holes to fill.", print_exception=False)
         try:
             g, info = workflow.fill(sid, cam, mask)
-        except (SessionBusyError, SessionError, ValueError) as exc:
-            raise fail(exc) from None
+        except ValueError as exc:  # what the fit cannot use; the refusals the app knows go through as they are
+            if visitor_message(exc) is not None:
+                raise
+            raise BadRequest(f"this view cannot be filled: {exc}") from None
         push(sid, request, g)
         after = page_file(workflow.render_view(sid, cam, VIEWER_BACKGROUND))
         added = info[0]["added"] if info else 0
@@ -254,33 +244,28 @@ def build_ui(workflow: Workflow, pool: ViewerPool) -> gr.Blocks:
         return legend
 
     def export(sid: str):
-        sid = _need(sid)
-        try:
-            paths = workflow.export(sid)
-        except SessionError as exc:
-            raise fail(exc) from None
+        paths = workflow.export(_need(sid))
         files = [str(paths[k]) for k in ("ply", "splat", "cameras", "zip") if k in paths]
         return files, gr.DownloadButton(value=str(paths["ply"]), interactive=True), \
             "Exported: scene.ply (INRIA 3DGS layout), scene.splat, cameras.json and a zip of the session."
 
     def path_video(sid: str):
-        try:
-            paths = workflow.export(_need(sid), video=True)
-        except SessionError as exc:
-            raise fail(exc) from None
+        paths = workflow.export(_need(sid), video=True)
         return str(paths["video"]), "Rendered the path through the photos (200 poses from each to the next)."
 
     def web_page(sid: str):
-        sid = _need(sid)
-        try:
-            archive, scene = workflow.web_page(sid)
-        except SessionError as exc:
-            raise fail(exc) from None
+        archive, scene = workflow.web_page(_need(sid))
         return [str(archive)], (f"Tour page: {archive.name}, a folder to put on any web server (index.html, "
                                 f"{scene}, the cameras, the path and the Spark viewer). It starts at the first photo.")
 
     def release(request: gr.Request):
         pool.release(request.session_hash)
+
+    (on_load, create_session, create_tour, use_example, generate_anchors, regenerate, show_link, choose_anchor,
+     select_anchor, build_scene, follow_build, capture_view, fill_mask, toggle_provenance, export, path_video,
+     web_page) = map(guarded, (on_load, create_session, create_tour, use_example, generate_anchors, regenerate,
+                               show_link, choose_anchor, select_anchor, build_scene, follow_build, capture_view,
+                               fill_mask, toggle_provenance, export, path_video, web_page))
 
     # --- layout --------------------------------------------------------------------------------------
     with gr.Blocks(title="GLADOS — generative 3D from disjoint views") as demo:

@@ -6,13 +6,11 @@ from __future__ import annotations
 import html
 from pathlib import Path
 
-import gradio as gr
-
 from .layout_map import beside_map, layout_reading
 from .page_files import page_file
 from .workflow import BUILD_STAGES, Workflow
 
-__all__ = ["bars", "layouts_of", "score_table", "gallery_items", "status_of", "building_status", "fail",
+__all__ = ["bars", "layouts_of", "score_table", "gallery_items", "status_of", "building_status",
            "link_choices", "tour_items", "moved"]
 
 
@@ -71,10 +69,6 @@ def building_status(sid: str, message: str, ahead: int | None = None) -> str:
     it opened from a link must still say whose it is), then its place (the job's message
     while ``ahead`` is set) or how far it is."""
     return f"Session `{sid}` — {message}" if ahead is not None else f"Session `{sid}` — building: {message}"
-
-
-def fail(exc: Exception) -> gr.Error:
-    return gr.Error(str(exc), print_exception=False)
 
 
 def link_choices(n_photos: int) -> list[tuple[str, int]]:

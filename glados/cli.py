@@ -16,7 +16,8 @@ from .cli_inputs import anchor_choices, input_specs
 from .stages import STAGES
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INPUT, EXIT_BUSY, EXIT_STAGE, EXIT_INTERRUPT = 0, 1, 2, 3, 4, 5, 130
-DEFAULT_BENCH_FILE = Path("docs/benchmarks.md")
+DEFAULT_BENCH_FILE = Path("docs/benchmarks.md")  # one current section per benchmark, rewritten by --record
+BENCHMARKS = ("render", "fit", "stages", "e2e", "app", "web", "load", "viewer")  # what `glados bench` measures
 
 
 def _sessions_root(args: argparse.Namespace) -> Path:
@@ -328,7 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(func=_cmd_eval)
 
     b = sub.add_parser("bench", help="speed and memory benchmarks")
-    b.add_argument("what", choices=["render", "fit", "stages", "e2e", "app", "web", "load", "viewer"])
+    b.add_argument("what", choices=BENCHMARKS)
     b.add_argument("--splats", type=float, nargs="+", default=[1e6, 2e6], help="viewer: scene sizes sent to a browser")
     b.add_argument("--views", type=int, default=2, choices=[2, 3], help="e2e: 3 runs the example's pair, then its "
                                                                           "three-photo tour, and compares")
@@ -339,8 +340,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--reps", type=int, default=5)
     b.add_argument("--preset", default="cpu")
     b.add_argument("--pair", nargs=2, metavar=("VIEW_A", "VIEW_B"), help="photos to use (default: the bundled example)")
-    b.add_argument("--record", default=str(DEFAULT_BENCH_FILE), help="markdown file the table is appended to")
-    b.add_argument("--no-record", action="store_true", help="print only")
+    rec = b.add_mutually_exclusive_group()
+    rec.add_argument("--record", nargs="?", const=str(DEFAULT_BENCH_FILE), default=None, metavar="PATH",
+                     help=f"also rewrite this benchmark's section of PATH (default {DEFAULT_BENCH_FILE}) with the "
+                          "table, the machine, the commit, the date and the command; without it nothing is written")
+    rec.add_argument("--no-record", action="store_true", help=argparse.SUPPRESS)  # the default now; deprecated
     b.set_defaults(func=_cmd_bench)
     return p
 
@@ -363,7 +367,9 @@ def _exit_code(exc: BaseException) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv  # what ran, for `glados bench --record` to write beside its table
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

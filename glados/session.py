@@ -40,15 +40,15 @@ from .config import Config
 from .io.atomic import atomic_write_text, fsync_dir
 from .io.images import LoadedImage, load_image, read_png, save_png
 from .session_basics import (BUILD_REQUEST, ID_RE, InvalidSessionId, SessionBusyError, SessionError, SessionFull,
-                             StageStatus, new_session_id, validate_session_id)
+                             StageStatus, UnknownSession, new_session_id, validate_session_id)
 from .session_inputs import InputSpec, write_input
 from .session_migrate import MANIFEST_VERSION, candidates_per_link, migrate_manifest
 from .stages.contract import STAGES
 from .tour import MAX_PHOTOS, MIN_PHOTOS, photo_key
 
 __all__ = [
-    "SessionStore", "Session", "SessionError", "SessionBusyError", "SessionFull", "InvalidSessionId", "STAGES",
-    "new_session_id", "validate_session_id", "StageStatus", "InputSpec",
+    "SessionStore", "Session", "SessionError", "SessionBusyError", "SessionFull", "InvalidSessionId", "UnknownSession",
+    "STAGES", "new_session_id", "validate_session_id", "StageStatus", "InputSpec", "BUILD_REQUEST",
 ]
 
 def _now() -> str:
@@ -310,7 +310,7 @@ class SessionStore:
     def open(self, session_id: str) -> Session:
         path = self._dir(session_id)
         if not (path / "manifest.json").is_file():
-            raise SessionError(f"no session {session_id} under {self.root}")
+            raise UnknownSession(session_id, str(self.root))
         return Session(path)
 
     def exists(self, session_id: str) -> bool:

@@ -6,8 +6,8 @@ import re
 import secrets
 from typing import Any
 
-__all__ = ["SessionError", "SessionBusyError", "SessionFull", "InvalidSessionId", "StageStatus", "new_session_id",
-           "validate_session_id", "ID_RE", "BUILD_REQUEST"]
+__all__ = ["SessionError", "SessionBusyError", "SessionFull", "InvalidSessionId", "UnknownSession", "StageStatus",
+           "new_session_id", "validate_session_id", "ID_RE", "BUILD_REQUEST"]
 
 ID_RE = re.compile(r"^[A-Za-z0-9_-]{22}$")
 # in a session's folder while the app has a build of it waiting or running (see glados.session)
@@ -28,6 +28,18 @@ class SessionError(RuntimeError):
 
 class InvalidSessionId(SessionError, ValueError):
     pass
+
+
+class UnknownSession(SessionError):
+    """A well-formed id that names no session in the store. The message names the store's folder
+    (for the command line); ``session_id`` is the id alone, for messages to visitors."""
+
+    def __init__(self, session_id: str, where: str):
+        self.session_id, self.where = session_id, where
+        super().__init__(f"no session {session_id} under {where}")
+
+    def __reduce__(self):  # (pickled with both arguments: builds on other workers raise it too)
+        return type(self), (self.session_id, self.where)
 
 
 class SessionBusyError(SessionError):

@@ -176,3 +176,45 @@ def test_a_full_queue_says_so(tmp_path):
                 outcomes.append(str(exc))
     assert outcomes.count("done") >= 2, outcomes
     assert any("full" in o.lower() for o in outcomes if o != "done"), outcomes
+
+
+# a session's id in the right shape that no session has (the store's ids are random)
+UNKNOWN_ID = "Zz0_unknown-session-id"
+
+
+def test_a_made_up_camera_for_fill_is_refused_with_what_was_wrong(app, tmp_path):
+    """/fill checks the captured camera a client sends before anything is sized by it: a made-up
+    one is answered with what the camera must be and what to do, not a bare KeyError ('K')."""
+    from gradio_client import handle_file
+    from gradio_client.exceptions import AppError
+
+    c = _client(app)
+    a, b = write_pair(tmp_path, 160, 120, seed=95)
+    sid = c.predict(handle_file(str(a)), handle_file(str(b)), [], api_name="/create_session")[0]
+    for camera in ('{"K": 1}', "{}", "not json", '{"K": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "world_to_cam": '
+                   '[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], "width": 100000, "height": 1}'):
+        with pytest.raises(AppError) as err:
+            c.predict(sid, None, camera, api_name="/fill")
+        said = str(err.value)
+        assert said.strip() not in ("'K'", "K", "") and "KeyError" not in said, said
+        assert "camera" in said and "Capture view" in said, said  # what was wrong, and what to do
+
+
+def test_an_unknown_session_id_is_refused_without_the_servers_paths(app):
+    """Every endpoint that takes a session id answers an unknown one with what was wrong and what
+    to do, and names none of the server's folders."""
+    from gradio_client.exceptions import AppError
+
+    c = _client(app)
+    calls = {"/generate_anchors": (UNKNOWN_ID, ""), "/choose_anchor": (UNKNOWN_ID, 0), "/build_scene": (UNKNOWN_ID,),
+             "/capture_view": (UNKNOWN_ID, 0.5), "/fill": (UNKNOWN_ID, None, "{}"), "/export": (UNKNOWN_ID,),
+             "/web_page": (UNKNOWN_ID,)}
+    root = str(app["sessions"])
+    for api_name, args in calls.items():
+        with pytest.raises(AppError) as err:
+            c.predict(*args, api_name=api_name)
+        said = str(err.value)
+        assert UNKNOWN_ID in said and "no session" in said.lower(), (api_name, said)
+        assert "start a new session" in said, (api_name, said)  # what to do
+        assert root not in said and str(app["sessions"].parent) not in said and "/tmp" not in said, (api_name, said)
+    assert not (app["sessions"] / UNKNOWN_ID).exists()  # and nothing made for it

@@ -1,10 +1,15 @@
-"""Shared plumbing of ``glados bench``: timing, machine description, the results file."""
+"""Shared plumbing of ``glados bench``: timing, machine description, the results file.
+
+The results file (docs/benchmarks.md) holds one current section per benchmark; ``record_benchmark``
+rewrites one of them and keeps the others as they are. Earlier results live in git.
+"""
 
 from __future__ import annotations
 
 import datetime as _dt
 import os
 import platform
+import re
 import resource
 import subprocess
 import time
@@ -12,8 +17,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-__all__ = ["Table", "time_call", "machine_description", "git_commit", "append_to_benchmarks", "peak_rss_mb",
-           "stop_process", "free_port", "wait_for_page"]
+from ..io.atomic import atomic_write_text
+
+__all__ = ["Table", "time_call", "machine_description", "git_commit", "record_benchmark", "bench_section",
+           "split_sections", "peak_rss_mb", "stop_process", "free_port", "wait_for_page", "BENCHMARKS_INTRO"]
 
 
 @dataclass
@@ -119,20 +126,75 @@ def git_commit() -> str:
     return "unknown"
 
 
-def append_to_benchmarks(path: Path, table: Table, command: str) -> None:
-    """Append a dated section with the table to ``path`` (created if missing)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    stamp = _dt.datetime.now().strftime("%Y-%m-%d %H:%M")
-    section = [
-        f"## {table.title} — {stamp}",
+BENCHMARKS_INTRO = """# GLADOS benchmarks
+
+One current table per benchmark of `glados bench`, each with the machine, the commit, the date and
+the command that measured it. `glados bench WHAT` prints its table and writes nothing;
+`glados bench WHAT --record` rewrites WHAT's section here and leaves the other benchmarks' sections as
+they are. Earlier results are in this file's git history (`git log -p docs/benchmarks.md`).
+"""
+
+_HEADING = re.compile(r"^## (\S+)")
+
+
+def _section_key(heading: str) -> str:
+    """The benchmark a ``## `` heading is of: its first word, lower case, without a colon
+    (``## render``, and the older ``## render: CPU rasteriser ... — date``, are both render's)."""
+    m = _HEADING.match(heading)
+    return m.group(1).rstrip(":").lower() if m else ""
+
+
+def split_sections(text: str) -> tuple[str, list[tuple[str, str]]]:
+    """The text before the first ``## `` heading, and each section as (benchmark, its text)."""
+    preamble, sections = [], []
+    for line in text.splitlines():
+        if _HEADING.match(line):
+            sections.append((_section_key(line), [line]))
+        elif sections:
+            sections[-1][1].append(line)
+        else:
+            preamble.append(line)
+    return "\n".join(preamble).strip("\n"), [(k, "\n".join(lines).strip("\n")) for k, lines in sections]
+
+
+def bench_section(what: str, table: Table, command: str, machine: str | None = None, commit: str | None = None,
+                  date: str | None = None) -> str:
+    """The markdown of benchmark ``what``'s section: what it measures (the table's title), the
+    command, machine, commit and date, the table and its notes."""
+    title = table.title[len(what) + 2:] if table.title.lower().startswith(f"{what.lower()}: ") else table.title
+    title = title[:1].upper() + title[1:]
+    lines = [
+        f"## {what}",
+        "",
+        title,
         "",
         f"- command: `{command}`",
-        f"- machine: {machine_description()}",
-        f"- commit: {git_commit()}",
+        f"- machine: {machine if machine is not None else machine_description()}",
+        f"- commit: {commit if commit is not None else git_commit()}",
+        f"- date: {date if date is not None else _dt.datetime.now().strftime('%Y-%m-%d %H:%M')}",
         "",
         table.markdown(),
-        "",
     ]
-    section += [f"{n}" for n in table.notes]
-    text = path.read_text() if path.exists() else "# GLADOS benchmarks\n\nAppended by `glados bench`; newest last.\n\n"
-    path.write_text(text.rstrip("\n") + "\n\n" + "\n".join(section).rstrip("\n") + "\n")
+    if table.notes:
+        lines += [""] + list(table.notes)
+    return "\n".join(lines)
+
+
+def record_benchmark(path: Path, what: str, table: Table, command: str, **stamp: str) -> None:
+    """Rewrite benchmark ``what``'s section of ``path`` (created if missing) with ``table``:
+    in place when it has one (any further sections of the same benchmark, from the days the file
+    was appended to, go), at the end otherwise. The other sections are kept as they are."""
+    path = Path(path)
+    new = bench_section(what, table, command, **stamp)
+    preamble, sections = split_sections(path.read_text()) if path.exists() else (BENCHMARKS_INTRO.strip(), [])
+    out, placed = [], False
+    for key, text in sections:
+        if key != what.lower():
+            out.append(text)
+        elif not placed:
+            out.append(new)
+            placed = True
+    if not placed:
+        out.append(new)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, "\n\n".join([preamble or BENCHMARKS_INTRO.strip(), *out]) + "\n")

@@ -1,4 +1,5 @@
-"""``glados bench WHAT``: run one benchmark, print its table, append it to docs/benchmarks.md."""
+"""``glados bench WHAT``: run one benchmark and print its table; with ``--record [PATH]``, also
+rewrite WHAT's section of PATH (docs/benchmarks.md). Without it nothing is written."""
 
 from __future__ import annotations
 
@@ -6,9 +7,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from .bench import Table, append_to_benchmarks
+from .bench import Table, record_benchmark
 
-__all__ = ["run_bench"]
+__all__ = ["run_bench", "bench_command_line"]
 
 
 def _table(args: argparse.Namespace) -> Table:
@@ -37,13 +38,36 @@ def _table(args: argparse.Namespace) -> Table:
     return bench_pipeline.run_e2e(*pair, preset=args.preset, views=args.views)
 
 
+def bench_command_line(argv: list[str]) -> str:
+    """The command that measured a table, as recorded beside it: ``argv`` (the words after
+    ``glados``) without ``--record`` and its path, which say where it went, not what it measured."""
+    words, skip = [], False
+    for i, word in enumerate(argv):
+        if skip:
+            skip = False
+            continue
+        if word == "--record":
+            nxt = argv[i + 1] if i + 1 < len(argv) else None
+            skip = nxt is not None and not nxt.startswith("-")
+            continue
+        if word.startswith("--record=") or word == "--no-record":
+            continue
+        words.append(word)
+    return "glados " + " ".join(words)
+
+
 def run_bench(args: argparse.Namespace) -> int:
+    if getattr(args, "no_record", False):
+        print("glados bench: --no-record is not needed any more (nothing is written without --record) "
+              "and will go", file=sys.stderr)
     table = _table(args)
     print(f"\n{table.title}\n")
     print(table.markdown())
     for note in table.notes:
         print(note)
-    if not args.no_record:
-        append_to_benchmarks(Path(args.record), table, "glados " + " ".join(sys.argv[1:]))
-        print(f"\nappended to {args.record}")
+    if args.record:
+        argv = getattr(args, "argv", None)
+        command = bench_command_line(sys.argv[1:] if argv is None else argv)
+        record_benchmark(Path(args.record), args.what, table, command)
+        print(f"\nrecorded as the {args.what} section of {args.record}")
     return 0
