@@ -254,8 +254,8 @@ def render_many(gaussians: Gaussians, cameras: list[Camera], background=None, ba
 def coverage(gaussians: Gaussians, camera: Camera, *, backend: str | None = None) -> torch.Tensor:
     """[H,W] the classic render's alpha, 1 - prod(1 - alpha_i), for what needs only how covered
     each pixel is (hole searches). The CPU backend skips the colours and the depth sort, as
-    coverage is the same in any order (the bundled tour's hole search: 119 probes of 515k
-    splats at 256 x 192 took 8.8-10.1 s as renders, 5.0 s so); it equals the render's alpha up to rounding
+    coverage is the same in any order (faster than renders; docs/method.md, "Expansion", has
+    the figures); it equals the render's alpha up to rounding
     wherever that is under 0.99 (see :mod:`._coverage`). Other backends render."""
     backend = backend or default_backend()
     if len(gaussians) == 0:

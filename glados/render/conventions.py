@@ -5,11 +5,9 @@
 added to the 2D covariance, and each splat's opacity scaled by
 sqrt(det(cov2d) / det(cov2d + EPS2D I)), which dims splats smaller than a pixel.
 ``mode="spark"`` is that convention as Spark 2 draws it by default: splats sorted front to back
-by their distance from the camera (``sortRadial``) instead of their camera z. Measured on the
-bundled pair's export in headless Chromium: Spark's default against our "antialiased" render
-33.9 / 31.1 dB at views A / B, against "spark" 46.4 / 45.7; with Spark's ``sortRadial`` off,
-against "antialiased" 46.2 / 44.6 (Spark's classic settings against ours: 47.4 / 46.7, as
-tests/test_web_tour.py measures them).
+by their distance from the camera (``sortRadial``) instead of their camera z, so that our renders
+match what Spark shows (tests/test_web_tour.py measures it; docs/method.md, "Web export", has
+the figures).
 
 One place, so the CPU kernels, the pure-PyTorch reference and the CUDA path agree.
 """

@@ -17,11 +17,9 @@ of every expansion splat over all the views.
 
 The hole search draws the photos' splats ``photo_growth`` times their size (the cpu preset's
 2): the refine stage's photo fit grows them, which closes the cracks a path pose sees between
-them, so those are left to it and only what no photo shows is inpainted. The bundled
-three-photo tour: the path 3.65 % holes as drawn, 1.77 % grown; expansion 37.3 -> 24.8 s, its
-six views 4.7-19.4k -> 0.4-3.1k splats (coverage renders: 21.0 s). The photo fit keeps those
-cracks closed when the hole cycles' views ask it to (``refine.both_conventions_coverage``): the
-cycles' views 0.065 % holes after it before, 0.119 % with the growth alone, 0.041 % with both.
+them, so those are left to it and only what no photo shows is inpainted. The photo fit keeps
+those cracks closed when the hole cycles' views ask it to (``refine.both_conventions_coverage``).
+What this measured on the bundled tour is in docs/method.md ("Expansion").
 """
 
 from __future__ import annotations

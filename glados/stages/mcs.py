@@ -12,8 +12,8 @@ The fusion fits may not change what the photos show: after each fit, every Gauss
 shows in a photo (before MCS or after the fit) gets its pre-MCS parameters back. So what
 MCS can change is drawn by the other Gaussians alone; where they draw under
 ``mcs.min_free_share`` of its views' pixels (a tour whose photos overlap and cover its path,
-no anchor), the stage skips and says so: on the shared three-photo tours a full MCS moved
-the path's holes by at most 0.05 points and its consistency error by 1e-5.
+no anchor), the stage skips and says so, as a full MCS there changes next to nothing (the
+figures are in docs/method.md, "MCS").
 """
 
 from __future__ import annotations
