@@ -310,7 +310,7 @@ def test_the_whole_workflow_in_a_browser(browser, shared_app, tmp_path):
     # 3D view on screen (first splats in time), capture, paint, fill, export (B placed as the
     # picked layout says), download, the viewer's cameras and path (issue 15), reload.
     # The bundled example's photos: a built place, so the layouts are vanishing-point turns;
-    # also the README's picture of the viewer. One build for all of it: each costs a minute.
+    # also the picture of the viewer in docs/method.md. One build for all of it: each costs a minute.
     from glados.session import SessionStore
 
     lap = _laps()
@@ -831,5 +831,5 @@ def _check_viewer_cameras_and_path(page, app, sid, lap=lambda what: None) -> Non
     changed = float((np.abs(with_rig.astype(int) - clean).max(-1) > 60).mean())
     print(f"pixels the frusta and the path take: {100 * changed:.2f} %")
     assert changed > 0.001, changed
-    if os.environ.get("GLADOS_UPDATE_SCREENSHOTS"):  # the README's picture of the viewer
+    if os.environ.get("GLADOS_UPDATE_SCREENSHOTS"):  # the picture of the viewer in docs/method.md
         Image.fromarray(with_rig).save(Path(__file__).resolve().parents[1] / "docs" / "images" / "viewer.png")
