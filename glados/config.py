@@ -55,6 +55,9 @@ class CoarseConfig:
     align_lr: float = setting(0.01, "global alignment: learning rate")
     align_samples: int = setting(4096, "global alignment: pixels per pointmap")
     fit_steps: int = setting(256, "scaffold fit: steps")
+    keep_depth: float = setting(
+        0.03, "scaffold fit: each photo splat's depth stays within this fraction of where it was made, a pixel "
+              "of its ray, twice its size (stages/keep_geometry); 0: free")
     min_matches: int = setting(30, "verified matches a view needs to count as registered")
     max_residual: float = setting(0.05, "aligned pointmap residual (relative to depth) above which a view fails")
     # a photo's splats overlap their neighbours less: the fit starts nearer the photo
@@ -107,6 +110,9 @@ class RefineConfig:
     hole_alpha: float = setting(0.5, "refinement fills pixels whose alpha is below this (the benchmark's holes)")
     n_views: int = setting(8, "path views rendered per cycle")
     fit_steps: int = setting(300, "fit steps per cycle")
+    keep_depth: float = setting(
+        0.0, "the photo fit in both conventions keeps each photo splat this near its depth, a pixel of its "
+              "ray, twice its size (stages/keep_geometry); 0: free")
     upscale: int = setting(2, "filled views are super-resolved by this factor before lifting")
     stop_ratio: float = setting(0.0, "no more cycles once the path's holes are at most this share "
                                      "(0: only when none are left)")
@@ -153,6 +159,13 @@ class PointmapPriorConfig:
     vanishing_points: bool = setting(
         True, "check a photo pair's rotation against the photos' vanishing points (taking theirs where the "
               "essential matrix is degenerate) and find an unknown focal where the two agree")
+    dense_stereo: bool = setting(
+        True, "photos that overlap with a baseline get their depth from PatchMatch stereo between them (one "
+              "surface both agree on), the monocular prior only where stereo is unconfident; off: the "
+              "triangulated matches densified over the prior")
+    one_surface: bool = setting(
+        False, "with dense_stereo: where stereo leaves the later photo of a pair unmeasured, it takes the "
+              "earlier one's surface where that is not behind its own guess (one depth for what both see)")
 
 
 @dataclass

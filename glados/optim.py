@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Protocol
 
 import numpy as np
 import torch
@@ -19,10 +19,16 @@ from .adam import Adam
 from .fit_config import FitConfig
 from .camera import Camera
 from .render import render, visible
-from .setting import setting
 from .splats import Gaussians
 
-__all__ = ["Frame", "FitConfig", "FitReport", "fit", "image_loss", "ssim"]
+__all__ = ["Frame", "FitConfig", "FitReport", "Bounds", "fit", "image_loss", "ssim"]
+
+
+class Bounds(Protocol):
+    """Where a fit may take the splats (e.g. ``stages.keep_geometry.SplatBounds``): ``apply_``
+    moves rows ``rows`` of the fit's means and log-scales back within them, in place."""
+
+    def apply_(self, means: torch.Tensor, log_scales: torch.Tensor, rows: torch.Tensor | None = None) -> None: ...
 
 
 @dataclass
@@ -160,6 +166,7 @@ def fit(
     progress: Callable[[int, int, float], None] | None = None,
     coverage: list[Camera] | None = None,
     extent: float | None = None,
+    bounds: Bounds | None = None,
 ) -> tuple[Gaussians, FitReport]:
     """Optimise ``gaussians`` so their renders match ``frames``.
 
@@ -170,6 +177,8 @@ def fit(
     between splats that no supervised view sees.
     ``extent``: the scene's length scale (learning rate of the means, scale penalty) when
     the frames alone do not show it (a fit of a few new splats in one crop).
+    ``bounds``: applied to the means and scales after every step (not with densification,
+    which changes the splats it would hold).
     """
     cfg = cfg or FitConfig()
     if not frames:
@@ -190,8 +199,12 @@ def fit(
         "opacity_logits": cfg.lr_opacity,
         "sh": cfg.lr_colour,
     }
-    loop = _fit_densifying if cfg.densify else _fit_selective
-    result = loop(g0, mask, frames, cfg, lrs, extent, coverage, rng, report, progress)
+    if cfg.densify:
+        if bounds is not None:
+            raise ValueError("bounds cannot hold a densifying fit: its splats change as it runs")
+        result = _fit_densifying(g0, mask, frames, cfg, lrs, extent, coverage, rng, report, progress)
+    else:
+        result = _fit_selective(g0, mask, frames, cfg, lrs, extent, coverage, rng, report, progress, bounds)
     report.steps = cfg.steps
     report.n_after = len(result)
     if report.losses and math.isnan(report.losses[-1]):
@@ -219,7 +232,8 @@ def _coast(optimizers: list[Adam]) -> None:
 
 
 def _fit_selective(g0: Gaussians, mask: torch.Tensor, frames: list[Frame], cfg: FitConfig, lrs: dict[str, float],
-                   extent: float, coverage, rng, report: FitReport, progress) -> Gaussians:
+                   extent: float, coverage, rng, report: FitReport, progress,
+                   bounds: Bounds | None = None) -> Gaussians:
     """The fit without densification: the frozen splats leave the optimiser and are drawn as
     fixed splats (no autograd); each step differentiates only the trainable splats that
     reach its frame (or crop). A step's render costs what it draws; Adam steps every
@@ -278,6 +292,8 @@ def _fit_selective(g0: Gaussians, mask: torch.Tensor, frames: list[Frame], cfg: 
         if cfg.scale_floor:
             with torch.no_grad():
                 values["log_scales"].copy_(torch.maximum(values["log_scales"], floor[:, None]))
+        if bounds is not None:
+            bounds.apply_(values["means"], values["log_scales"], train_idx)
     tensors = g0.tensors()  # the trainable splats go back to their places among the frozen ones
     for k, v in values.items():
         tensors[k][train_idx] = v

@@ -93,7 +93,9 @@ def test_overlapping_real_pair_uses_the_direct_pair(shared_scenes, tmp_path):
     Ta, Tb = np.array(va["world_to_camera"]), np.array(vb["world_to_camera"])
     err = rotation_angle_deg(Tb[:3, :3] @ Ta[:3, :3].T, state.cameras["view_1"].R @ state.cameras["view_0"].R.T)
     assert err < 5.0
-    _check_views(state, 28.0)  # 29.5-31 dB across draws: the photos overlap through classical depth (issue 14)
+    # 29.5-31 dB across draws with the matches' depth; 27.3 with stereo depth (26.6 with the fit held to
+    # the rays, coarse.keep_depth=0.03); refine's last fit brings the photos back (34-36 dB at the cpu preset)
+    _check_views(state, 26.0)
 
 
 def test_no_anchor_ablation_fails_to_register_disjoint_photos(tmp_path):

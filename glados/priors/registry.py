@@ -137,7 +137,9 @@ def _classical_pointmaps(location, options, cfg: Config, manager):
     return ClassicalPointmaps(min_matches=cfg.prior_settings.pointmap.pair_min_matches,
                               focal_guess=cfg.inputs.focal_guess,
                               affine_features=cfg.prior_settings.pointmap.affine_features,
-                              vanishing_points=cfg.prior_settings.pointmap.vanishing_points)
+                              vanishing_points=cfg.prior_settings.pointmap.vanishing_points,
+                              dense_stereo=cfg.prior_settings.pointmap.dense_stereo,
+                              one_surface=cfg.prior_settings.pointmap.one_surface)
 
 
 def _classical_depth(location, options, cfg: Config, manager):

@@ -120,7 +120,7 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
                          agreement_weight: float = AGREEMENT_WEIGHT, view_dependent: bool = False,
                          guard: Callable[[Gaussians], torch.Tensor] | None = None,
                          progress=None, coverage: list[Camera] | None = None,
-                         coverage_weight: float = 0.0) -> tuple[Gaussians, dict]:
+                         coverage_weight: float = 0.0, bounds=None) -> tuple[Gaussians, dict]:
     """At most ``steps`` Adam steps on the photos' own splats (those no frame sees get no
     gradient; the rest of the scene is drawn as it is) against ``frames`` (the photos)
     rendered in the classic convention and in Spark's default (see :func:`other_convention`),
@@ -134,7 +134,8 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
     image where the scene should stay opaque (the path's); each step the next adds
     ``coverage_weight`` times the mean of 1 - alpha of its classic render, so the photos'
     splats close the cracks a path view sees between them instead of opening them as they
-    sharpen."""
+    sharpen. ``bounds`` (``keep_geometry.SplatBounds`` of ``g``): where the splats may go, applied
+    after every step."""
     if steps <= 0 or not frames or len(g) == 0:
         return g, {"steps": 0}
     before = _rounded(_agreement(g, frames, backend))
@@ -163,6 +164,7 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
                 keep = ~guard(now)
                 if not bool(keep.all()):
                     params, g, now = _without(params, opt, keep), g.select(keep), now.select(keep)
+                    bounds = bounds.select(keep) if bounds is not None else None
                     own = Provenance.is_observed(g.provenance)
                     guarded += int((~keep).sum())
             seen = _seen_by_each(now, frames)
@@ -190,6 +192,8 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
             # the bold opacity rate would push some to 1.0 (see MAX_OPACITY_LOGIT)
             logits = params["opacity_logits"]
             logits[own] = logits[own].clamp(max=MAX_OPACITY_LOGIT)
+            if bounds is not None:
+                bounds.apply_(params["means"], params["log_scales"])
         loss_value = float(loss.detach())
         if progress is not None:
             progress(step + 1, steps, loss_value)

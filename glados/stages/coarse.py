@@ -27,6 +27,7 @@ from ..geometry.depth import resize_depth
 from ..geometry.panorama import default_K
 from ..optim import fit
 from .contract import StageSpec
+from .keep_geometry import photo_bounds
 from ..render import render
 from ..splats import Gaussians, Provenance
 from ..state import SceneState
@@ -280,8 +281,11 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
     # the path through the photos asks to stay covered: fitting only the photos thins and
     # fades splats until cracks open in every view between them
     path = tour_path([cameras[k] for k in photo_keys(n_photos)], cfg.expand.n_poses).cameras
+    # the photos' splats stay on their rays: the fit may not tear the surface to please one photo
+    bounds = photo_bounds(scaffold, [cameras[k] for k in photo_keys(n_photos)], cfg.coarse.keep_depth)
     fitted, fit_report = fit(scaffold, frames, cfg.fit_config(cfg.coarse.fit_steps, seed=state.seed),
-                             progress=lambda s, n, loss: fit_emit.progress(s, n, f"fit loss {loss:.4f}"), coverage=path)
+                             progress=lambda s, n, loss: fit_emit.progress(s, n, f"fit loss {loss:.4f}"), coverage=path,
+                             bounds=bounds)
     emit.preview_gaussians(fitted, f"coarse fit: {len(fitted):,} splats", camera=first)
     t_fit = time.perf_counter() - t2
 

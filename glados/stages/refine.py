@@ -39,6 +39,7 @@ from ..tour import is_photo_key
 from .common import (behind_photos, made_by, nearest_link, state_path, photo_cameras, photo_depths, prune_visible_in,
                      resize_image, seen_by, supervision)
 from .both_conventions import fit_both_conventions
+from .keep_geometry import photo_bounds
 from .photo_guard import photo_intrusions
 from .contract import StageSpec
 
@@ -252,7 +253,9 @@ def _photo_fit(state: SceneState, cfg: Config, emit: Emitter, g: Gaussians, gt: 
                                       view_dependent=photos_overlap(state), guard=_photo_guard(cfg, observed_cams),
                                       # at half size: thin cracks stay a pixel wide
                                       coverage=[c.scaled(0.5) for c in path],
-                                      coverage_weight=rc.both_conventions_coverage)
+                                      coverage_weight=rc.both_conventions_coverage,
+                                      # (this fit grows the splats on purpose: room for that)
+                                      bounds=photo_bounds(g, observed_cams, rc.keep_depth, grow=4.0))
         emit.preview_gaussians(g, "both conventions")
     return g, both
 

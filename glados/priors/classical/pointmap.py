@@ -4,9 +4,10 @@ For a pair (i, j): affine-covariant SIFT matches (ASIFT, for wide baselines) ver
 MAGSAC; a pair with too few of them, or too low an inlier ratio, carries no
 information (repetitive facades produce consistent-looking false matches). The
 geometry is a rotation when that explains the matches, otherwise an essential matrix.
-Depth: with a baseline, the triangulated matches are densified edge-aware (a sparse
-least-squares solve with image-guided smoothness) on top of the monocular prior
-aligned to them; with a rotation, depth carries over exactly where the views overlap
+Depth: with a baseline, PatchMatch stereo between the two photos where it is confident,
+the monocular prior aligned to it elsewhere (``stereo_depth``); where stereo finds
+nothing, the triangulated matches densified edge-aware (a sparse least-squares solve
+with image-guided smoothness) on top of the prior aligned to them; with a rotation, depth carries over exactly where the views overlap
 (same centre: same distance along the ray), the prior aligned to it elsewhere. Each
 view's depth is worked out once, by the first pair of the scene that sees it, and
 reused (rescaled) by the others, so all pairs agree on its shape and global alignment
@@ -29,6 +30,7 @@ from ...geometry.two_view import TwoView, estimate_shared_focal, pixel_rays, ray
 from ..base import PairPointmaps, PointmapModel
 from .depth import popup_depth
 from .memo import content_key
+from .stereo_depth import agree_with_other, fuse_stereo, pair_stereo
 
 __all__ = ["ClassicalPointmaps", "asift"]
 
@@ -48,7 +50,9 @@ def asift(image: np.ndarray) -> Features:
 
 class ClassicalPointmaps(PointmapModel):
     def __init__(self, min_matches: int = 80, min_inlier_ratio: float = 0.18, depth_long_side: int = 256,
-                 focal_guess: float = 0.9, affine_features: bool = True, vanishing_points: bool = True):
+                 focal_guess: float = 0.9, affine_features: bool = True, vanishing_points: bool = True,
+                 dense_stereo: bool = True, one_surface: bool = False):
+        self.dense_stereo, self.one_surface = dense_stereo, one_surface
         self.min_matches = min_matches
         self.vanishing_points = vanishing_points
         self.affine_features = affine_features
@@ -59,6 +63,7 @@ class ClassicalPointmaps(PointmapModel):
         self._features: OrderedDict = OrderedDict()
         self._pairs: OrderedDict = OrderedDict()
         self._depths: OrderedDict = OrderedDict()  # (image key, K) -> depth worked out for that view
+        self._measured: dict = {}                  # (image key, K) -> stereo's confidence of that depth
         self._frames: OrderedDict = OrderedDict()  # (image key, K or None) -> Manhattan frame or None
         self._segments: OrderedDict = OrderedDict()  # image key -> its line segments
         self._focals: dict = {}                    # (image key, image key) -> (focal, how) or None
@@ -77,6 +82,7 @@ class ClassicalPointmaps(PointmapModel):
         # the depths are the scene's (in the units of its first pair); features and matches
         # depend on the images alone and stay
         self._depths.clear()
+        self._measured.clear()
 
     # --- caches (six ordered pairs of three images share features and geometry) --------------
     def _feat(self, img: np.ndarray, key, kind: str) -> Features:
@@ -223,21 +229,6 @@ class ClassicalPointmaps(PointmapModel):
         ratio = z / np.maximum(known[uv[:, 1], uv[:, 0]], 1e-9)
         return known * float(np.median(ratio[z > 0])) if (z > 0).any() else known
 
-    def _refine(self, img_i, depth_i, K_i, img_j, K_j, R, t) -> np.ndarray:
-        """Plane-sweep the depth against the other view, then re-densify around the
-        pixels that found a photo-consistent depth."""
-        from ...geometry.stereo import plane_sweep_refine
-
-        small_i, Ks_i, _ = self._small(img_i, K_i)
-        small_j, Ks_j, _ = self._small(img_j, K_j)
-        h, w = small_i.shape[:2]
-        d_small = resize_depth(depth_i, (w, h))
-        refined, ok = plane_sweep_refine(small_i, d_small, Ks_i, small_j, Ks_j, R, t)
-        if ok.mean() < 0.01:
-            return depth_i
-        dense = densify_edge_aware(refined, ok, small_i.astype(np.float32) / 255.0, d_small)
-        return resize_depth(dense, (img_i.shape[1], img_i.shape[0]))
-
     def _prior(self, img: np.ndarray, K: np.ndarray) -> np.ndarray:
         small, Ks, _ = self._small(img, K)
         return resize_depth(popup_depth(small, Ks), (img.shape[1], img.shape[0]))
@@ -245,11 +236,49 @@ class ClassicalPointmaps(PointmapModel):
     def _cached(self, img: np.ndarray, K: np.ndarray) -> np.ndarray | None:
         return self._depths.get((content_key(img), K.tobytes()))
 
-    def _store(self, img: np.ndarray, K: np.ndarray, depth: np.ndarray) -> np.ndarray:
-        self._depths[(content_key(img), K.tobytes())] = depth
+    def _store(self, img: np.ndarray, K: np.ndarray, depth: np.ndarray,
+               measured: np.ndarray | None = None) -> np.ndarray:
+        key = (content_key(img), K.tobytes())
+        self._depths[key] = depth
+        if measured is not None:
+            self._measured[key] = measured
         while len(self._depths) > 8:
-            self._depths.popitem(last=False)
+            self._measured.pop(self._depths.popitem(last=False)[0], None)
         return depth
+
+    def _stereo_depths(self, a, b, Ki, Kj, geo, zi, zj, fresh_i: bool, fresh_j: bool) -> None:
+        """Stereo's depth (``stereo_depth``) for the views of the pair seen here first; a view
+        stereo cannot measure is left to the matches."""
+        if not (self.dense_stereo and (fresh_i or fresh_j)):
+            return
+        # the matches' own depth guides the search and fills what stereo cannot measure
+        guides = (self._guess(a, Ki, geo.pts_i, zi), self._guess(b, Kj, geo.pts_j, zj))
+        both = pair_stereo(a, b, Ki, Kj, geo.R, geo.t, zi, zj, guides)
+        if both is None:
+            return
+        fused = [fuse_stereo(img, K, stereo, self.depth_long_side, prior=guide) if fresh else None
+                 for fresh, img, K, stereo, guide in ((fresh_i, a, Ki, both[0], guides[0]),
+                                                      (fresh_j, b, Kj, both[1], guides[1]))]
+        # one surface where both see it: the fresh view takes the other's depth where stereo left it
+        # unmeasured (j takes i's when both are fresh: i is the earlier photo)
+        if self.one_surface and fused[1] is not None:
+            depth_i = fused[0].depth if fused[0] is not None else guides[0]
+            fused[1] = agree_with_other(fused[1], depth_i, Ki, geo.R, geo.t, Kj)
+        elif self.one_surface and fused[0] is not None:
+            fused[0] = agree_with_other(fused[0], guides[1], Kj, geo.R.T, -geo.R.T @ geo.t, Ki)
+        for img, K, f in ((a, Ki, fused[0]), (b, Kj, fused[1])):
+            if f is not None:
+                self._store(img, K, f.depth, f.confidence)
+
+    def _guess(self, img: np.ndarray, K: np.ndarray, pts: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """The view's depth before stereo, in this pair's units: what is known of it rescaled to
+        the matches, or the matches densified (stored by neither)."""
+        known = self._cached(img, K)
+        return self._dense_from_sparse(img, K, pts, z) if known is None else self._depth_at_scale(img, K, pts, z)
+
+    def _measured_confidence(self, img: np.ndarray, K: np.ndarray, sparse: np.ndarray) -> np.ndarray:
+        stereo = self._measured.get((content_key(img), K.tobytes()))
+        return sparse if stereo is None else np.maximum(sparse, stereo)
 
     def _transfer(self, depth_i: np.ndarray, K_i: np.ndarray, R: np.ndarray, img_j: np.ndarray, K_j: np.ndarray) -> np.ndarray:
         """j's depth from i's across a pure rotation: exact where j looks into i's image,
@@ -335,14 +364,12 @@ class ClassicalPointmaps(PointmapModel):
             zi = geo.points_i[:, 2]
             zj = (geo.points_i @ geo.R.T + geo.t)[:, 2]
             fresh_i, fresh_j = self._cached(a, Ki) is None, self._cached(b, Kj) is None
+            # where the views overlap, photo-consistency beats interpolating the matches
+            self._stereo_depths(a, b, Ki, Kj, geo, zi, zj, fresh_i, fresh_j)
             di = self._depth_at_scale(a, Ki, geo.pts_i, zi)
             dj = self._depth_at_scale(b, Kj, geo.pts_j, zj)
-            if fresh_i:  # where the views overlap, photo-consistency beats interpolation
-                di = self._store(a, Ki, self._refine(a, di, Ki, b, Kj, geo.R, geo.t))
-            if fresh_j:
-                dj = self._store(b, Kj, self._refine(b, dj, Kj, a, Ki, geo.R.T, -geo.R.T @ geo.t))
-            ci = self._confidence((Hi, Wi), geo.pts_i, 0.05, 1.0)
-            cj = self._confidence((Hj, Wj), geo.pts_j, 0.05, 1.0)
+            ci = self._measured_confidence(a, Ki, self._confidence((Hi, Wi), geo.pts_i, 0.05, 1.0))
+            cj = self._measured_confidence(b, Kj, self._confidence((Hj, Wj), geo.pts_j, 0.05, 1.0))
         else:
             di, dj = self._cached(a, Ki), self._cached(b, Kj)
             if di is None and dj is None:
