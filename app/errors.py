@@ -50,8 +50,13 @@ def without_paths(text: str) -> str:
 
 
 def _sentence(text: str) -> str:
+    """``text`` starting with a capital, unless it starts with a file's name (``broken.png: ...``),
+    which stays as the visitor wrote it."""
     text = text.strip()
-    return text[:1].upper() + text[1:] if text else text
+    first = text.split(maxsplit=1)[0] if text else ""
+    if not text or "." in first.rstrip(".:,;") or "/" in first:
+        return text
+    return text[:1].upper() + text[1:]
 
 
 def visitor_message(exc: BaseException) -> str | None:

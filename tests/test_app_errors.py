@@ -76,3 +76,12 @@ def test_an_unexpected_error_is_one_line_without_paths():
     assert "/srv" not in said and "FileNotFoundError" in said and "Try again" in said
     said = refusal(KeyError("K")).message
     assert said != "'K'" and "Try again" in said
+
+
+def test_a_message_that_starts_with_a_file_name_keeps_its_case():
+    from glados.io.images import ImageInputError
+
+    from app.errors import BadRequest, visitor_message
+
+    assert visitor_message(ImageInputError("/srv/up/broken.png", "is truncated or corrupt")).startswith("broken.png: is")
+    assert visitor_message(BadRequest("the link must be a whole number")).startswith("The link must")
