@@ -164,6 +164,10 @@ class PanoramicBridge(AnchorGenerator):
         self.affine_features = affine_features
         self.focal_guess = focal_guess
         self._pointmaps = pointmaps
+        if pointmaps is not None:
+            # the anchors' warps and their scores were tuned on the matches' depth, and they need no
+            # more: stereo (seconds a pair) would change which candidate wins for no measured gain
+            pointmaps.dense_stereo = False
         self.min_matches = min_matches
 
     @property
@@ -172,7 +176,7 @@ class PanoramicBridge(AnchorGenerator):
             from .pointmap import ClassicalPointmaps
 
             self._pointmaps = ClassicalPointmaps(min_matches=self.min_matches, focal_guess=self.focal_guess,
-                                                 affine_features=self.affine_features)
+                                                 affine_features=self.affine_features, dense_stereo=False)
         return self._pointmaps
 
     def generate(self, image_a, image_b, prompt, m, seed, K_a=None, K_b=None, layouts=None) -> list[AnchorCandidate]:

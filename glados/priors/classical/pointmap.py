@@ -34,6 +34,10 @@ from .stereo_depth import agree_with_other, fuse_stereo, pair_stereo
 
 __all__ = ["ClassicalPointmaps", "asift"]
 
+# below this long side (px) stereo's window is too large a share of the photo: at the test preset's
+# 128 px, a three-photo tour's photos came back at 24.3 / 24.1 / 22.8 dB with it, 26.7 / 27.4 / 25.6 without
+MIN_STEREO_SIDE = 200
+
 _ASIFT = None
 
 
@@ -249,7 +253,8 @@ class ClassicalPointmaps(PointmapModel):
     def _stereo_depths(self, a, b, Ki, Kj, geo, zi, zj, fresh_i: bool, fresh_j: bool) -> None:
         """Stereo's depth (``stereo_depth``) for the views of the pair seen here first; a view
         stereo cannot measure is left to the matches."""
-        if not (self.dense_stereo and (fresh_i or fresh_j)):
+        small = min(max(a.shape[:2]), max(b.shape[:2])) < MIN_STEREO_SIDE
+        if small or not (self.dense_stereo and (fresh_i or fresh_j)):
             return
         # the matches' own depth guides the search and fills what stereo cannot measure
         guides = (self._guess(a, Ki, geo.pts_i, zi), self._guess(b, Kj, geo.pts_j, zj))
