@@ -34,8 +34,10 @@ def test_three_views_of_a_synthetic_room_are_recovered():
     with torch.no_grad():
         images = [render(scene, c).rgb.clamp(0, 1) for c in cams]
     # a rendered room: plain SIFT matches it; the focal self-calibrated from the matches (the
-    # vanishing points' search, 5 % short here, is test_manhattan_pose's)
-    pm = ClassicalPointmaps(affine_features=False, vanishing_points=False)
+    # vanishing points' search, 5 % short here, is test_manhattan_pose's). What is tested is the
+    # alignment of the matches' geometry: the depth between them comes from the matches alone
+    # (stereo's depth of this room is test_between_room's; here it cost 80 of the test's 90 s)
+    pm = ClassicalPointmaps(affine_features=False, vanishing_points=False, dense_stereo=False)
     K0, K2, how = pm.intrinsics(images[0], images[2], None, None)  # focal unknown: estimated
     assert how.startswith("estimated")
     pairs = []

@@ -455,7 +455,8 @@ def test_two_visitors_never_share_a_session(browser, shared_app, tmp_path):
         pairs.append((write(tmp_path / f"a{k}.png", textured(320, 240, seed=110 + 2 * k), format="PNG"),
                       write(tmp_path / f"b{k}.png", textured(320, 240, seed=111 + 2 * k), format="PNG")))
     with showing_log(shared_app) as app:
-        (c1, p1), (c2, p2) = _page(browser, app["url"]), _page(browser, app["url"])
+        # their viewers hidden: two software-WebGL views drawing at once took most of the test's 48 s
+        (c1, p1), (c2, p2) = _page(browser, app["url"], viewer=False), _page(browser, app["url"], viewer=False)
         _upload(p1, *pairs[0])
         _upload(p2, *pairs[1])
         s1, s2 = _session_of(p1), _session_of(p2)

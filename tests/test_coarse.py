@@ -90,12 +90,37 @@ def test_overlapping_real_pair_uses_the_direct_pair(shared_scenes, tmp_path):
     rep = state.reports["coarse"]
     assert not rep["failed"], rep["failures"]
     assert rep["direct_pair"]["model"] == "essential" and rep["direct_pair"]["trusted"]
+    # its anchor (A turned part of the way to B) disagrees by 5.7 % at this preset: left out, the
+    # photos register to each other
+    for anchor, reason in rep["anchors_left_out"].items():
+        assert "disagree" in reason and anchor not in state.cameras
     Ta, Tb = np.array(va["world_to_camera"]), np.array(vb["world_to_camera"])
     err = rotation_angle_deg(Tb[:3, :3] @ Ta[:3, :3].T, state.cameras["view_1"].R @ state.cameras["view_0"].R.T)
     assert err < 5.0
     # 29.5-31 dB across draws with the matches' depth; 27.3 with stereo depth (26.6 with the fit held to
     # the rays, coarse.keep_depth=0.03); refine's last fit brings the photos back (34-36 dB at the cpu preset)
     _check_views(state, 26.0)
+
+
+def test_an_anchor_that_disagrees_is_left_out_only_where_its_photos_hold_together():
+    from types import SimpleNamespace
+
+    from glados.stages.coarse import _anchors_to_leave_out
+
+    state = SimpleNamespace(n_links=2)
+    ok = {"registered": True, "reason": None}
+    bad = {"registered": False, "reason": "aligned pointmaps disagree by 5.7% of depth (limit 5%)"}
+    trusted = SimpleNamespace(info={"model": "essential", "trusted": True})
+    untrusted = SimpleNamespace(info={"model": "essential", "trusted": False})
+    pairs = {("view_0", "view_1"): trusted, ("view_1", "view_2"): untrusted}
+    reg = {"view_0": ok, "view_1": ok, "view_2": ok, "anchor_0": bad, "anchor_1": bad}
+    # link 1's photos have only an untrusted pair: its anchor is what holds them, so it stays failed
+    assert _anchors_to_leave_out(state, pairs, reg, [True, True]) == {0: bad["reason"]}
+    # an anchor that registered stays; a link without anchor has nothing to leave out
+    assert _anchors_to_leave_out(state, pairs, {**reg, "anchor_0": ok}, [True, True]) == {}
+    assert _anchors_to_leave_out(state, pairs, reg, [False, True]) == {}
+    # a photo that failed too: leaving the anchor out would hide the failure
+    assert _anchors_to_leave_out(state, pairs, {**reg, "view_1": bad}, [True, True]) == {}
 
 
 def test_no_anchor_ablation_fails_to_register_disjoint_photos(tmp_path):

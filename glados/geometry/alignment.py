@@ -120,6 +120,17 @@ def _quat_to_R(q: torch.Tensor) -> torch.Tensor:
     ])
 
 
+def _quats_to_R(q: torch.Tensor) -> torch.Tensor:
+    """[N,4] quaternions (w, x, y, z, any norm) -> [N,3,3] rotations."""
+    q = q / q.norm(dim=-1, keepdim=True)
+    w, x, y, z = q.unbind(-1)
+    return torch.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ], -1).reshape(-1, 3, 3)
+
+
 def _R_to_quat(R: np.ndarray) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
@@ -200,6 +211,8 @@ def global_align(
     progress=None,
 ) -> AlignResult:
     n = len(views)
+    if min(grid) < 2:
+        raise ValueError(f"the depth correction grid needs at least 2 x 2 nodes, got {grid}")
     pairs = [e for e in pairs if e.conf_i.sum() > 0 or e.conf_j.sum() > 0]
     tree = _spanning_tree(n, pairs)
     depth0, c2w0, placed = _initialise(views, pairs, tree)
@@ -227,11 +240,12 @@ def global_align(
         ps[key] = torch.tensor(np.log(_robust_ratio(depth0[e.i], e.pts_i[..., 2], e.conf_i) / scale_ref),
                                dtype=torch.float64, requires_grad=True)
 
-    # --- samples: fixed pixels of every map ------------------------------------------------
-    terms = []
+    # --- samples: fixed pixels of every map, all maps' in one batch ------------------------
+    keys = list(pq)
+    cols: dict[str, list[np.ndarray]] = {k: [] for k in ("v", "pair", "u", "w", "D", "X", "C")}
     for v in range(n):
         vw = views[v]
-        D = torch.tensor(depth0[v] / scale_ref, dtype=torch.float64)
+        D = depth0[v] / scale_ref
         for e, pts, conf in _maps_of(pairs, v):
             flat = conf.reshape(-1)
             idx = np.flatnonzero(flat > 0)
@@ -239,52 +253,52 @@ def global_align(
                 continue
             if idx.size > samples:
                 idx = rng.choice(idx, samples, replace=False, p=flat[idx] / flat[idx].sum())
-            uu, vv = idx % vw.width, idx // vw.width
-            terms.append({
-                "v": v, "key": (e.i, e.j),
-                "u": torch.tensor(uu, dtype=torch.float64), "w": torch.tensor(vv, dtype=torch.float64),
-                "D": D.reshape(-1)[idx],
-                "X": torch.tensor(pts.reshape(-1, 3)[idx], dtype=torch.float64),
-                "C": torch.tensor(flat[idx], dtype=torch.float64),
-                "gx": torch.tensor(2 * uu / max(vw.width - 1, 1) - 1, dtype=torch.float64),
-                "gy": torch.tensor(2 * vv / max(vw.height - 1, 1) - 1, dtype=torch.float64),
-            })
+            for name, value in (("v", np.full(idx.size, v)), ("pair", np.full(idx.size, keys.index((e.i, e.j)))),
+                                ("u", idx % vw.width), ("w", idx // vw.width), ("D", D.reshape(-1)[idx]),
+                                ("X", pts.reshape(-1, 3)[idx]), ("C", flat[idx])):
+                cols[name].append(value)
+    has_terms = bool(cols["v"])
+    batch = {k: torch.tensor(np.concatenate(vals) if vals else np.zeros((0, 3) if k == "X" else 0),
+                             dtype=torch.long if k in ("v", "pair") else torch.float64) for k, vals in cols.items()}
+    sv, sp = batch["v"], batch["pair"]
+    size = torch.tensor([[vw.width, vw.height] for vw in views], dtype=torch.float64)
+    # the grid's coordinates of each sample (align_corners: the grid's corners at the image's)
+    gxy = torch.stack([batch["u"], batch["w"]], -1) / (size[sv] - 1).clamp_min(1) * \
+        torch.tensor([grid[1] - 1, grid[0] - 1], dtype=torch.float64)
+    cell = gxy.floor().clamp(min=0).minimum(torch.tensor([grid[1] - 2, grid[0] - 2])).long()
+    frac = gxy - cell
+    corner = sv * (grid[0] * grid[1]) + cell[:, 1] * grid[1] + cell[:, 0]
+    Kt = torch.tensor(np.array([vw.K for vw in views]), dtype=torch.float64)
+    cx, cy, aspect = Kt[:, 0, 2], Kt[:, 1, 2], Kt[:, 1, 1] / Kt[:, 0, 0]
 
     params = [p for p in q + c + log_f + a + g + list(pq.values()) + list(pt.values()) + list(ps.values())
               if p.requires_grad]
     optimizers = [Adam(p.data, lr) for p in params]
-    fixed_K = [torch.tensor(vw.K, dtype=torch.float64) for vw in views]
 
-    def world_points(t):
-        v = t["v"]
-        K = fixed_K[v]
-        f = torch.exp(log_f[v])
-        fy = f * (K[1, 1] / K[0, 0])
-        corr = F.grid_sample(g[v], torch.stack([t["gx"], t["gy"]], -1)[None, None], align_corners=True).reshape(-1)
-        d = t["D"] * torch.exp(a[v] + corr)
-        x = (t["u"] - K[0, 2]) / f * d
-        y = (t["w"] - K[1, 2]) / fy * d
-        cam = torch.stack([x, y, d], -1)
-        return cam @ _quat_to_R(q[v]).T + c[v]
+    def grid_correction() -> torch.Tensor:
+        """Each sample's depth correction: its view's grid, bilinear."""
+        flat, w = torch.cat(g).reshape(-1), grid[1]
+        fx, fy = frac[:, 0], frac[:, 1]
+        return ((1 - fx) * (1 - fy) * flat[corner] + fx * (1 - fy) * flat[corner + 1]
+                + (1 - fx) * fy * flat[corner + w] + fx * fy * flat[corner + w + 1])
 
-    def residuals():
-        out = []
-        for t in terms:
-            key = t["key"]
-            target = torch.exp(ps[key]) * (t["X"] @ _quat_to_R(pq[key]).T) + pt[key]
-            r = (world_points(t) - target).norm(dim=-1)
-            out.append(r)
-        return out
+    def residuals() -> torch.Tensor:
+        """|| X_v(p) - s_e P_e X_{v,e}(p) || of every sample."""
+        f = torch.exp(torch.stack(log_f))[sv]
+        d = batch["D"] * torch.exp(torch.stack(a)[sv] + grid_correction())
+        cam = torch.stack([(batch["u"] - cx[sv]) / f * d, (batch["w"] - cy[sv]) / (f * aspect[sv]) * d, d], -1)
+        world = torch.einsum("sij,sj->si", _quats_to_R(torch.stack(q))[sv], cam) + torch.stack(c)[sv]
+        moved = torch.einsum("sij,sj->si", _quats_to_R(torch.stack([pq[k] for k in keys]))[sp], batch["X"])
+        target = torch.exp(torch.stack([ps[k] for k in keys]))[sp, None] * moved + torch.stack([pt[k] for k in keys])[sp]
+        return (world - target).norm(dim=-1)
 
     losses = []
-    for it in range(iters if terms else 0):  # nothing to align without a single confident pair
+    C = batch["C"]
+    for it in range(iters if has_terms else 0):  # nothing to align without a single confident pair
         for p, opt in zip(params, optimizers):
             p.grad = None
             opt.lr = lr * max(0.05, 1 - it / max(iters, 1))  # linear decay to a twentieth
-        rs = residuals()
-        num = sum((t["C"] * r).sum() for t, r in zip(terms, rs))
-        den = sum(t["C"].sum() for t in terms)
-        loss = num / den + 1e-3 * sum((gv**2).mean() for gv in g)
+        loss = (C * residuals()).sum() / C.sum() + 1e-3 * sum((gv**2).mean() for gv in g)
         loss.backward()
         for p, opt in zip(params, optimizers):
             if p.grad is not None:
@@ -295,17 +309,16 @@ def global_align(
 
     # --- results -------------------------------------------------------------------------------
     with torch.no_grad():
-        rs = residuals()
         res_num, res_den = np.zeros(n), np.zeros(n)
         meas_num, meas_den = np.zeros(n), np.zeros(n)
-        for t, r in zip(terms, rs):
-            rel = (r / (t["D"] * torch.exp(a[t["v"]]))).numpy()
-            C = t["C"].numpy()
-            res_num[t["v"]] += float((C * rel).sum())
-            res_den[t["v"]] += float(C.sum())
-            measured = C >= 0.5
-            meas_num[t["v"]] += float(rel[measured].sum())
-            meas_den[t["v"]] += float(measured.sum())
+        if has_terms:
+            rel = (residuals() / (batch["D"] * torch.exp(torch.stack(a)[sv]))).numpy()
+            Cn, vn = C.numpy(), sv.numpy()
+            measured = Cn >= 0.5
+            res_num += np.bincount(vn, Cn * rel, n)
+            res_den += np.bincount(vn, Cn, n)
+            meas_num += np.bincount(vn[measured], rel[measured], n)
+            meas_den += np.bincount(vn[measured], minlength=n)
         w2c, Ks, depths = [], [], []
         for v in range(n):
             vw = views[v]

@@ -63,13 +63,14 @@ def _unmeasured_K(state: SceneState, photo: int, size: tuple[int, int], focal_gu
     return default_K(*size, focal_guess)
 
 
-def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, use_anchor: bool = True):
+def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, use_anchor: bool = True,
+               anchored: list[bool] | None = None):
     """The ordered pairs at the working resolution (per link: the two photos first, then, with
     the anchor, the five other orders of the three; a link without one, the photos both ways
-    round), and the intrinsics used."""
+    round), and the intrinsics used. ``anchored`` (per link) overrides ``use_anchor``."""
     n = len(state.photos)
     imgs = dict(zip(photo_keys(n), state.photos))
-    anchored = _anchored(state, use_anchor)
+    anchored = _anchored(state, use_anchor) if anchored is None else anchored
     imgs.update({anchor_key(l): a for l, a in enumerate(state.anchors()) if anchored[l]})
     pm = priors.pointmap
     direct = {}
@@ -102,6 +103,45 @@ def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, use
         emit.progress(k + 1, len(todo) + 1, f"pointmaps {i} / {j}")
         out[(i, j)] = pm.pair(imgs[i], imgs[j], K[i], K[j])
     return out, K, size
+
+
+def _align(state: SceneState, pairs, K_work: dict, size_work: dict, anchored: list[bool], cfg: Config, emit: Emitter):
+    """Every view of the tour in photo 0's frame, at the scene resolution: the names in order,
+    their cameras and z-depths, and the alignment's result."""
+    names = view_order(len(state.photos), with_anchors=anchored)
+    size = {k: scene_size(size_work[k], cfg.inputs.scene_long_side) for k in names}
+    K = {k: _scale_K(K_work[k], size_work[k], size[k]) for k in names}
+    index = {k: i for i, k in enumerate(names)}
+    align_pairs = [AlignPair(index[i], index[j], _resize_map(pp.pts_i, size[i]), _resize_map(pp.pts_j, size[j]),
+                             _resize_map(pp.conf_i, size[i]), _resize_map(pp.conf_j, size[j]))
+                   for (i, j), pp in pairs.items()]
+    # focal lengths stay put when known or measured; dense models that imply one refine it
+    # (an anchor's is free when its link's first photo's is)
+    free_focal = {k: state.Ks[photo_index(k) if is_photo_key(k) else anchor_link(k)] is None for k in names}
+    dense = any(pp.info.get("estimates_focal") for pp in pairs.values())
+    views = [AlignView(k, *size[k], K[k], fix_focal=not (dense and free_focal[k])) for k in names]
+    sub = emit.sub(6, 4, 10)
+    result = global_align(views, align_pairs, iters=cfg.coarse.align_iters, lr=cfg.coarse.align_lr,
+                          samples=cfg.coarse.align_samples, seed=state.seed,
+                          progress=lambda i, n: sub.progress(i, n, "global alignment") if i % 25 == 0 else None)
+    cameras = {k: Camera(result.K[i], result.world_to_cam[i], *size[k]) for i, k in enumerate(names)}
+    depths = {k: resize_depth(result.depth[i], size[k]) for i, k in enumerate(names)}
+    return names, cameras, depths, result
+
+
+def _anchors_to_leave_out(state: SceneState, pairs, registration: dict, anchored: list[bool]) -> dict[int, str]:
+    """Links whose anchor failed to register while their photos register to each other through
+    a trusted pair (the anchor only adds to what they show): link -> the anchor's reason."""
+    out = {}
+    for l in range(state.n_links):
+        a, b, anchor = photo_key(l), photo_key(l + 1), anchor_key(l)
+        if not anchored[l] or registration[anchor]["registered"]:
+            continue
+        direct = pairs[(a, b)].info
+        photos_hold = registration[a]["registered"] and registration[b]["registered"]
+        if photos_hold and direct.get("trusted") and direct.get("model") in ("essential", "rotation"):
+            out[l] = registration[anchor]["reason"]
+    return out
 
 
 def _anchored(state: SceneState, use_anchor: bool) -> list[bool]:
@@ -232,45 +272,32 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
         raise RuntimeError(f"the coarse stage needs an anchor for link {missing[0]}: run the bridge stage first")
     n_photos = len(state.photos)
     anchored = _anchored(state, use_anchor)
-    names = view_order(n_photos, with_anchors=anchored)
     t0 = time.perf_counter()
     priors.pointmap.new_scene()  # this scene's pairs, not what a scene before left in the prior
     _first_look(state, priors, cfg, emit)
-    pairs, K_work, size_work = _pointmaps(state, priors, emit, cfg.inputs.focal_guess, use_anchor)
+    pairs, K_work, size_work = _pointmaps(state, priors, emit, cfg.inputs.focal_guess, anchored=anchored)
     t_pairs = time.perf_counter() - t0
-
-    # alignment at the scene resolution
-    size = {k: scene_size(size_work[k], cfg.inputs.scene_long_side) for k in names}
-    K = {k: _scale_K(K_work[k], size_work[k], size[k]) for k in names}
-    index = {k: i for i, k in enumerate(names)}
-    align_pairs = []
-    for (i, j), pp in pairs.items():
-        align_pairs.append(AlignPair(
-            index[i], index[j],
-            _resize_map(pp.pts_i, size[i]), _resize_map(pp.pts_j, size[j]),
-            _resize_map(pp.conf_i, size[i]), _resize_map(pp.conf_j, size[j]),
-        ))
-    # focal lengths stay put when known or measured; dense models that imply one refine it
-    # (an anchor's is free when its link's first photo's is)
-    free_focal = {k: state.Ks[photo_index(k) if is_photo_key(k) else anchor_link(k)] is None for k in names}
-    dense = any(pp.info.get("estimates_focal") for pp in pairs.values())
-    views = [AlignView(k, *size[k], K[k], fix_focal=not (dense and free_focal[k])) for k in names]
-    sub = emit.sub(6, 4, 10)
     t1 = time.perf_counter()
-    result = global_align(views, align_pairs, iters=cfg.coarse.align_iters, lr=cfg.coarse.align_lr,
-                          samples=cfg.coarse.align_samples, seed=state.seed,
-                          progress=lambda i, n: sub.progress(i, n, "global alignment") if i % 25 == 0 else None)
-    t_align = time.perf_counter() - t1
-    cameras = {k: Camera(result.K[i], result.world_to_cam[i], *size[k]) for i, k in enumerate(names)}
-    depths = {k: resize_depth(result.depth[i], size[k]) for i, k in enumerate(names)}
+    names, cameras, depths, result = _align(state, pairs, K_work, size_work, anchored, cfg, emit)
     registration = _registration(pairs, result, cfg, names)
+    left_out = _anchors_to_leave_out(state, pairs, registration, anchored)
+    if left_out:
+        # a generated view that disagrees with photos registered to each other only bends them:
+        # the link goes on without it, aligned again from the photos' own pairs
+        for l, reason in left_out.items():
+            emit.message(f"anchor {l} left out: {reason}; its photos register to each other directly")
+            anchored[l] = False
+        pairs, K_work, size_work = _pointmaps(state, priors, emit, cfg.inputs.focal_guess, anchored=anchored)
+        names, cameras, depths, result = _align(state, pairs, K_work, size_work, anchored, cfg, emit)
+        registration = _registration(pairs, result, cfg, names)
+    t_align = time.perf_counter() - t1
     failed = [v for v, r in registration.items() if not r["registered"]]
     for v in failed:
         emit.message(f"registration failure: {v}: {registration[v]['reason']}")
 
     sources = dict(zip(photo_keys(n_photos), state.photos))
     sources.update({anchor_key(l): a for l, a in enumerate(state.anchors())})
-    images = {k: resize_image(sources[k], size[k]) for k in names}
+    images = {k: resize_image(sources[k], (cameras[k].width, cameras[k].height)) for k in names}
     t2 = time.perf_counter()
     scaffold, scaffold_stats = _scaffold(images, cameras, depths, cfg)
     first = cameras[photo_key(0)]
@@ -292,6 +319,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
     links = _link_reports(state, pairs, cameras, registration, anchored)
     report = {
         "registration": registration,
+        "anchors_left_out": {anchor_key(l): reason for l, reason in left_out.items()},
         "failed": bool(failed),
         "failures": {v: registration[v]["reason"] for v in failed},
         "links": links,
