@@ -21,9 +21,9 @@ import gradio as gr
 import numpy as np
 
 from glados.camera import Camera
-from glados.config import ConfigError
+from glados.settings.config import ConfigError
 from glados.io.images import ImageInputError
-from glados.session import InvalidSessionId, SessionError, UnknownSession
+from glados.sessions.store import InvalidSessionId, SessionError, UnknownSession
 
 from .jobs import QueueFull
 

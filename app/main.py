@@ -46,7 +46,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def _retention_policy(args: argparse.Namespace):
-    from glados.retention import RetentionPolicy
+    from glados.sessions.retention import RetentionPolicy
 
     return RetentionPolicy(args.keep_days * 86400 if args.keep_days > 0 else None,
                            int(args.max_sessions_gb * 1e9) if args.max_sessions_gb > 0 else None)
@@ -54,8 +54,8 @@ def _retention_policy(args: argparse.Namespace):
 
 def start_pruning(root: Path, policy, every_s: float) -> threading.Event:
     """Prune now and every ``every_s`` seconds on a daemon thread; set the event to stop.
-    Running and queued sessions are never touched (glados.retention)."""
-    from glados.retention import prune_sessions
+    Running and queued sessions are never touched (glados.sessions.retention)."""
+    from glados.sessions.retention import prune_sessions
 
     stop = threading.Event()
 
@@ -76,7 +76,7 @@ def start_pruning(root: Path, policy, every_s: float) -> threading.Event:
 def make_app(args: argparse.Namespace):
     os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    from glados.session import SessionStore
+    from glados.sessions.store import SessionStore
 
     from .ui import build_ui
     from .viewer import ViewerPool

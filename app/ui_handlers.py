@@ -17,7 +17,7 @@ import json
 import gradio as gr
 import numpy as np
 
-from glados.session import InvalidSessionId, SessionError, StageStatus
+from glados.sessions.store import InvalidSessionId, SessionError, StageStatus
 
 from .errors import BadRequest, camera_from_json, guarded, path_position as _position, visitor_message, whole_number
 from .layout_map import layout_reading

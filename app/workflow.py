@@ -17,15 +17,15 @@ import numpy as np
 import torch
 
 from glados.camera import Camera, interpolate
-from glados.config_files import load_config
+from glados.settings.files import load_config
 from glados.export import export_scene, latest_gaussians_path, zip_folder, zip_session
 from glados.io.atomic import atomic_write_text
 from glados.io.pixels import to_uint8
 from glados.io.ply import read_ply
 from glados.pipeline import Pipeline
 from glados.render import render
-from glados.retention import folder_bytes
-from glados.session import BUILD_REQUEST, InputSpec, Session, SessionError, SessionFull, SessionStore, StageStatus
+from glados.sessions.retention import folder_bytes
+from glados.sessions.store import BUILD_REQUEST, InputSpec, Session, SessionError, SessionFull, SessionStore, StageStatus
 from glados.stages import STAGES
 from glados.tour import anchor_key, tour_path, view_order
 

@@ -16,15 +16,16 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from .camera import Camera
-    from .config import Config
-    from .config_files import load_config
     from .pipeline import Pipeline
     from .render import render
-    from .session import InputSpec, Session, SessionStore
+    from .sessions.store import InputSpec, Session, SessionStore
+    from .settings.config import Config
+    from .settings.files import load_config
     from .splats import Gaussians
 
-_HOMES = {"Pipeline": "pipeline", "SessionStore": "session", "Session": "session", "InputSpec": "session",
-          "load_config": "config_files", "Config": "config", "render": "render", "Gaussians": "splats",
+_HOMES = {"Pipeline": "pipeline", "SessionStore": "sessions.store", "Session": "sessions.store",
+          "InputSpec": "sessions.store", "load_config": "settings.files", "Config": "settings.config",
+          "render": "render", "Gaussians": "splats",
           "Camera": "camera"}
 __all__ = list(_HOMES)
 

@@ -12,7 +12,7 @@ import os
 import sys
 from pathlib import Path
 
-from .cli_inputs import anchor_choices, input_specs
+from .cli_inputs import anchor_choices, camera_placement, input_specs
 from .stages import STAGES
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INPUT, EXIT_BUSY, EXIT_STAGE, EXIT_INTERRUPT = 0, 1, 2, 3, 4, 5, 130
@@ -73,7 +73,7 @@ class ProgressPrinter:
 
 
 def _config_from_args(args: argparse.Namespace):
-    from .config_files import load_config
+    from .settings.files import load_config
 
     cfg = load_config(args.preset, args.config, args.set, args.prior)
     if args.seed is not None:
@@ -97,7 +97,7 @@ def _export(session, out: Path, video: bool, formats: tuple[str, ...] = (), web:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .session import SessionStore
+    from .sessions.store import SessionStore
 
     from .io.images import ImageInputError
     from .tour import MAX_PHOTOS, MIN_PHOTOS
@@ -107,9 +107,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                         f"(got {len(args.photos)})")
     anchors = anchor_choices(args.anchor, args.link, len(args.photos) - 1)  # bad choices fail first too
     specs = input_specs(args)  # bad --intrinsics fail before anything else
+    placement = camera_placement(args)  # and bad --camera-poses
     cfg = _config_from_args(args)
     store = SessionStore(_sessions_root(args))
-    session = store.create(specs, cfg, seed=args.seed)
+    session = store.create(specs, cfg, seed=args.seed, placement=placement)
     print(f"session {session.id} ({session.path}), {len(specs)} photos", flush=True)
     pipe = _pipeline(session, args.quiet)
     if anchors:
@@ -123,7 +124,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _prune(root: Path, args: argparse.Namespace) -> int:
-    from .retention import RetentionPolicy, parse_age, parse_size, prune_sessions
+    from .sessions.retention import RetentionPolicy, parse_age, parse_size, prune_sessions
 
     if args.older_than is None and args.max_total is None:
         print("glados session prune: say what to remove: --older-than AGE and/or --max-total SIZE", file=sys.stderr)
@@ -142,7 +143,7 @@ def _prune(root: Path, args: argparse.Namespace) -> int:
 
 
 def _cmd_session(args: argparse.Namespace) -> int:
-    from .session import SessionStore
+    from .sessions.store import SessionStore
 
     store = SessionStore(_sessions_root(args))
     if args.action == "prune":
@@ -182,7 +183,7 @@ def _cmd_session(args: argparse.Namespace) -> int:
 
 
 def _cmd_stage(args: argparse.Namespace) -> int:
-    from .session import SessionStore
+    from .sessions.store import SessionStore
 
     session = SessionStore(_sessions_root(args)).open(args.id)
     n_links = session.n_photos - 1
@@ -201,7 +202,7 @@ def _cmd_stage(args: argparse.Namespace) -> int:
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from .export import zip_session
-    from .session import SessionStore
+    from .sessions.store import SessionStore
 
     session = SessionStore(_sessions_root(args)).open(args.id)
     out = Path(args.output or f"out/{session.id}")
@@ -236,8 +237,8 @@ class _SettingsHelp(argparse.Action):
     """``--help-settings [PRESET]``: every setting, its value in the preset and its meaning."""
 
     def __call__(self, parser, namespace, values, option_string=None):
-        from .config import ConfigError
-        from .config_files import describe_settings
+        from .settings.config import ConfigError
+        from .settings.files import describe_settings
 
         try:
             print(describe_settings(values or "cpu"))
@@ -271,6 +272,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "\"convention\": \"opencv\" "
                         "or \"colmap\" (pixel centres at +0.5)}. Views without one use their EXIF focal length")
     r.add_argument("--no-exif", action="store_true", help="ignore the photos' EXIF focal lengths")
+    r.add_argument("--camera-poses", metavar="JSON", help="where each photo was taken: {\"convention\": \"opencv\", "
+                   "\"metric\": false, \"views\": {\"view_0\": {\"world_to_camera\": [[4x4]]}, ...}} "
+                   "(camera_to_world too; view_a/view_b = photos 0 and 1; view_0 needed; others placed by the program)")
     r.add_argument("-q", "--quiet", action="store_true")
     _add_config_args(r)
     r.set_defaults(func=_cmd_run)
@@ -319,6 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                     "view_a,mid_2,view_b (default: view_a, view_b or view_0, view_1, ...)")
     ev.add_argument("--layouts-only", action="store_true",
                     help="run the bridge stage alone and report where each candidate places view B")
+    ev.add_argument("--placement", choices=("inferred", "dataset"), default="inferred",
+                    help="dataset: place the photos by scene.json's poses, as an author's --camera-poses would")
     ev.add_argument("--no-intrinsics", action="store_true",
                     help="ignore the scenes' K, as for photos whose cameras nobody knows")
     ev.add_argument("--pictures-for", metavar="NAMES",
@@ -350,14 +356,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _exit_code(exc: BaseException) -> int:
-    from .config import ConfigError
+    from .settings.config import ConfigError
     from .io.images import ImageInputError
     from .io.intrinsics import IntrinsicsError
-    from .session import InvalidSessionId, SessionBusyError
+    from .io.placement import PlacementError
+    from .sessions.store import InvalidSessionId, SessionBusyError
 
     pipeline = sys.modules.get(f"{__package__}.pipeline")  # a stage can only fail once it is imported
 
-    if isinstance(exc, (ImageInputError, ConfigError, InvalidSessionId, IntrinsicsError)):
+    if isinstance(exc, (ImageInputError, ConfigError, InvalidSessionId, IntrinsicsError, PlacementError)):
         return EXIT_INPUT
     if isinstance(exc, SessionBusyError):
         return EXIT_BUSY

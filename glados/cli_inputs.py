@@ -1,5 +1,5 @@
 """What `glados run` and `glados stage` read off the command line: the photos with their
-intrinsics, and the anchor picked per link."""
+intrinsics, where the author placed them, and the anchor picked per link."""
 
 from __future__ import annotations
 
@@ -7,13 +7,13 @@ import argparse
 import sys
 from pathlib import Path
 
-__all__ = ["input_specs", "anchor_choices"]
+__all__ = ["input_specs", "anchor_choices", "camera_placement"]
 
 
 def input_specs(args: argparse.Namespace) -> list:
     """The photos with their K: ``--intrinsics`` where given, else EXIF (unless --no-exif)."""
     from .io.intrinsics import VIEWS, IntrinsicsError, choose_intrinsics, parse_intrinsics
-    from .session import InputSpec
+    from .sessions.store import InputSpec
     from .tour import photo_key
 
     paths = [Path(p) for p in args.photos]
@@ -35,7 +35,7 @@ def input_specs(args: argparse.Namespace) -> list:
 def anchor_choices(values: list[str] | None, link: int | None, n_links: int) -> dict[int, int]:
     """``--anchor K`` (for ``--link``, default 0) or ``--anchor L:K`` (link L), repeatable ->
     {link: candidate}. Raises SessionError naming the problem."""
-    from .session import SessionError
+    from .sessions.store import SessionError
 
     out: dict[int, int] = {}
     for text in values or []:
@@ -50,3 +50,17 @@ def anchor_choices(values: list[str] | None, link: int | None, n_links: int) -> 
             raise SessionError(f"--anchor: link {l} given more than once")
         out[l] = k
     return out
+
+
+def camera_placement(args: argparse.Namespace):
+    """``--camera-poses FILE`` -> the author's :class:`~glados.io.placement.Placement` (None
+    without it); raises PlacementError naming the problem."""
+    from .io.placement import read_camera_poses
+
+    if getattr(args, "camera_poses", None) is None:
+        return None
+    placement = read_camera_poses(args.camera_poses, len(args.photos))
+    if not args.quiet:
+        print(f"[inputs] placed by the author: photos {', '.join(map(str, placement.placed))}"
+              f"{' (metres)' if placement.metric else ' (positions up to scale)'}", file=sys.stderr, flush=True)
+    return placement

@@ -12,7 +12,7 @@ from .camera import Camera
 from .io.cameras import write_cameras_json
 from .io.ply import write_ply
 from .io.splat import write_splat
-from .session import Session, SessionError, StageStatus
+from .sessions.store import Session, SessionError, StageStatus
 from .stages import STAGES
 from .stages.photo_guard import guard_photos
 from .splats import Gaussians

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from .events import Emitter, Event, EventSink
-from .session import Session, SessionError, StageStatus
+from .sessions.store import Session, SessionError, StageStatus
 from .stages import STAGES, StageSpec, default_stages, stage_seed
 from .stages.common import photo_cameras
 from .stages.photo_guard import guard_photos
@@ -67,7 +67,8 @@ class Pipeline:
     def _base_state(self) -> SceneState:
         s = self.session
         keys = s.photo_keys
-        return SceneState(photos=[s.input_image(k) for k in keys], Ks=[s.input_K(k) for k in keys], seed=s.seed)
+        return SceneState(photos=[s.input_image(k) for k in keys], Ks=[s.input_K(k) for k in keys], seed=s.seed,
+                          placement=s.placement())
 
     def _apply_outputs(self, state: SceneState, names: list[str], with_choices: bool) -> SceneState:
         reports: dict[str, Any] = {}

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from .camera import Camera
+from .io.placement import Placement
 from .splats import Gaussians
 
 __all__ = ["SceneState", "Link", "UserMask", "FIELD_KINDS"]
@@ -70,6 +71,7 @@ class SceneState:
     gaussians: Gaussians | None = None
     reports: dict[str, Any] = field(default_factory=dict)  # per-stage JSON reports
     user_masks: list[UserMask] = field(default_factory=list)
+    placement: Placement | None = None           # where the author says the photos were taken
 
     def __post_init__(self) -> None:
         if len(self.photos) < 2:

@@ -290,7 +290,7 @@ def _check_export_places_b(app, sid, layouts, pick) -> None:
     """The scene built from the picked candidate puts B where its layout says (cameras.json)."""
     from app.layout_map import layout_reading, normalise_layout
     from glados.io.cameras import read_cameras_json
-    from glados.session import SessionStore
+    from glados.sessions.store import SessionStore
 
     cams = dict(read_cameras_json(app["sessions"] / sid / "exports" / "cameras.json"))
     names = SessionStore(app["sessions"]).open(sid).manifest["inputs"]
@@ -311,7 +311,7 @@ def test_the_whole_workflow_in_a_browser(browser, shared_app, tmp_path):
     # picked layout says), download, the viewer's cameras and path (issue 15), reload.
     # The bundled example's photos: a built place, so the layouts are vanishing-point turns;
     # also the picture of the viewer in docs/method.md. One build for all of it: each costs a minute.
-    from glados.session import SessionStore
+    from glados.sessions.store import SessionStore
 
     lap = _laps()
     a, b = EXAMPLE / "view_a.jpg", EXAMPLE / "view_b.jpg"
@@ -384,7 +384,7 @@ def test_a_three_photo_tour_in_a_browser(browser, shared_app, tmp_path):
     anchor for the second link, build, fly to each photo's frustum (where cameras.json puts
     it), export."""
     from glados.io.cameras import read_cameras_json
-    from glados.session import SessionStore
+    from glados.sessions.store import SessionStore
 
     photos = [write(tmp_path / f"room_{i}.png", textured(160, 120, seed=90 + i), format="PNG") for i in range(3)]
     with showing_log(shared_app) as app:
@@ -763,7 +763,7 @@ def _check_viewer_cameras_and_path(page, app, sid, lap=lambda what: None) -> Non
     from glados.export import latest_gaussians_path
     from glados.io.cameras import read_cameras_json
     from glados.render import render
-    from glados.session import SessionStore
+    from glados.sessions.store import SessionStore
 
     frame = page.frame_locator("#viser-frame")
     canvas = frame.locator("canvas").first

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from app.errors import BadRequest, camera_from_json, refusal, visitor_message, whole_number, without_paths
-from glados.session import InvalidSessionId, SessionStore, UnknownSession
+from glados.sessions.store import InvalidSessionId, SessionStore, UnknownSession
 
 GOOD = {"K": [[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]], "world_to_cam": np.eye(4).tolist(), "width": 64, "height": 48}
 

@@ -1,9 +1,9 @@
 """app/workflow.py without Gradio: what the panels call, on real session folders."""
 
-from glados.config import preset
+from glados.settings.config import preset
 from glados.io.ply import read_ply
 from glados.pipeline import Pipeline
-from glados.session import SessionStore
+from glados.sessions.store import SessionStore
 
 from app.workflow import SCENE_CACHE_SIZE, Workflow
 from glados.workers import EmbeddedWorkers
@@ -82,7 +82,7 @@ def test_builds_taken_on_before_a_restart_run_after_it_in_the_order_asked(tmp_pa
     import threading
 
     from app.workflow import BUILD_REQUEST, QueueFull
-    from glados.session import StageStatus
+    from glados.sessions.store import StageStatus
 
     store = SessionStore(tmp_path / "sessions")
     sids = []
@@ -149,7 +149,7 @@ def test_a_session_over_its_size_bound_takes_no_more_writes_and_says_why(tmp_pat
     import pytest
 
     from glados.camera import look_at
-    from glados.session import SessionFull
+    from glados.sessions.store import SessionFull
 
     store = SessionStore(tmp_path / "sessions")
     s, pipe = _built_session(store, tmp_path, seed=0)

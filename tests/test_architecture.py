@@ -10,6 +10,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "glados"
 MAX_LINES = 400
+# the modules at the package's root: its public surface and what drives the subsystems; the rest
+# lives in a subsystem's folder (sessions, settings, fitting, stages, priors, ...)
+ROOT_MODULES = {"__init__", "camera", "cli", "cli_inputs", "events", "export", "pipeline", "splats", "state", "tour"}
 
 
 def _module_name(path: Path) -> str:
@@ -118,3 +121,11 @@ def test_no_module_is_over_the_size_limit():
     long = {str(p.relative_to(ROOT)): n for p in [*PACKAGE.rglob("*.py"), *(ROOT / "app").rglob("*.py")]
             if (n := len(p.read_text().splitlines())) > MAX_LINES}
     assert not long, f"modules over {MAX_LINES} lines: {long}"
+
+
+def test_the_package_root_holds_only_its_surface_and_every_module_sits_in_a_subsystem():
+    loose = {p.stem for p in PACKAGE.glob("*.py")} - ROOT_MODULES
+    assert not loose, f"modules loose at glados/'s root (put them in a subsystem's folder): {sorted(loose)}"
+    for folder in (p for p in PACKAGE.iterdir() if p.is_dir() and p.name != "__pycache__" and any(p.glob("*.py"))):
+        doc = ast.get_docstring(ast.parse((folder / "__init__.py").read_text())) if (folder / "__init__.py").exists() else None
+        assert doc, f"glados/{folder.name}/ says in its __init__ docstring what it holds"

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from glados.camera import Camera
-from glados.config_files import load_config
+from glados.settings.files import load_config
 from glados.eval.between import between_photos
 from glados.eval.protocol import load_scene
 from glados.export import export_scene
@@ -21,7 +21,7 @@ from glados.io.images import save_png
 from glados.io.ply import read_ply
 from glados.pipeline import Pipeline
 from glados.render import render
-from glados.session import InputSpec, SessionStore
+from glados.sessions.store import InputSpec, SessionStore
 from glados.stages import STAGES
 
 from helpers.synthetic_scene import textured_room, three_cameras

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from glados.config import preset
+from glados.settings.config import preset
 from glados.geometry.matching import match, sift, verify
 from glados.io.pixels import to_uint8
 from glados.io.images import load_image, resize_long_side
@@ -14,7 +14,7 @@ from glados.priors.classical.anchor import PanoramicBridge, compose_anchor, fov_
 from glados.priors.classical.judge import ClassicalJudge
 from glados.priors.classical.prompt import ClassicalPromptWriter
 from glados.geometry.panorama import default_K
-from glados.session import SessionStore
+from glados.sessions.store import SessionStore
 
 from helpers.images import textured, write_pair
 

@@ -7,11 +7,11 @@ import pytest
 import torch
 
 from glados.camera import rotation_angle_deg
-from glados.config import preset
-from glados.config_files import load_config
+from glados.settings.config import preset
+from glados.settings.files import load_config
 from glados.pipeline import Pipeline
 from glados.render import render
-from glados.session import InputSpec, SessionStore
+from glados.sessions.store import InputSpec, SessionStore
 from glados.splats import Provenance
 from glados.stages.common import psnr, resize_image
 

@@ -2,8 +2,8 @@ import pytest
 
 import dataclasses
 
-from glados.config import Config, ConfigError, preset
-from glados.config_files import describe_settings, iter_settings, load_config
+from glados.settings.config import Config, ConfigError, preset
+from glados.settings.files import describe_settings, iter_settings, load_config
 
 
 def test_presets_differ_where_they_should():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from glados.config_files import load_config
+from glados.settings.files import load_config
 from glados.priors import PriorError, build_priors
 from glados.priors.adapters.dust3r import dust3r_preprocess, uncrop_map
 from glados.priors.classical.depth import popup_depth

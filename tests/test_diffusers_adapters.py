@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from glados.config_files import load_config
+from glados.settings.files import load_config
 from glados.priors import build_priors
 from glados.priors.classical.anchor import compose_anchor, fov_layouts
 from glados.geometry.panorama import default_K

@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from glados.config import preset
-from glados.config_files import load_config
+from glados.settings.config import preset
+from glados.settings.files import load_config
 from glados.events import Emitter
 from glados.pipeline import Pipeline
 from glados.priors import build_priors
 from glados.priors.classical.denoiser import ClassicalDenoiser, lcm_timesteps
 from glados.render import render
-from glados.session import SessionStore
+from glados.sessions.store import SessionStore
 from glados.stages import mcs as mcs_stage
 from glados.stages.expand import aligned_depth, clean_holes, pick_next_view
 

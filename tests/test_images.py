@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from glados.config import preset
+from glados.settings.config import preset
 from glados.io.images import ImageInputError, load_image
-from glados.session import SessionStore
+from glados.sessions.store import SessionStore
 
 from helpers.images import textured, write
 

@@ -14,11 +14,11 @@ import pytest
 from PIL import Image, ImageOps
 
 from glados import cli
-from glados.config_files import load_config
+from glados.settings.files import load_config
 from glados.io.exif import focal_from_exif, oriented_size
 from glados.io.images import load_image
 from glados.io.intrinsics import IntrinsicsError, check_K, choose_intrinsics, parse_intrinsics
-from glados.session import InputSpec, SessionStore
+from glados.sessions.store import InputSpec, SessionStore
 
 from helpers.images import textured, write_pair
 

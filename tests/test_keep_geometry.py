@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from glados.camera import look_at
-from glados.optim import FitConfig, Frame, fit
+from glados.fitting.fit import FitConfig, Frame, fit
 from glados.splats import Gaussians, Provenance
 from glados.stages.keep_geometry import photo_bounds
 

@@ -4,7 +4,7 @@ import numpy as np
 import torch
 
 from glados.camera import Camera
-from glados.config import preset
+from glados.settings.config import preset
 from glados.render import render
 from glados.splats import Gaussians, Provenance
 from glados.stages.expand import probe_alphas, with_added

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from glados.camera import look_at
-from glados.optim import FitConfig, Frame, fit, ssim
+from glados.fitting.fit import FitConfig, Frame, fit, ssim
 from glados.render import render
 from glados.splats import Gaussians, Provenance
 
@@ -100,7 +100,7 @@ def test_ssim_map_is_kornias():
     # our one-pass SSIM against an independent implementation of the same definition
     from kornia.metrics import ssim as kornia_ssim
 
-    from glados.optim import ssim_map
+    from glados.fitting.fit import ssim_map
 
     gen = torch.Generator().manual_seed(3)
     for h, w in ((48, 64), (19, 23)):
@@ -115,7 +115,7 @@ def test_ssim_map_is_kornias():
 
 @pytest.mark.parametrize("fused", [True, False])
 def test_the_fits_adam_steps_as_torchs(fused, monkeypatch):
-    from glados.adam import Adam
+    from glados.fitting.adam import Adam
 
     if not fused:
         monkeypatch.delattr(torch, "_fused_adam_")
@@ -135,7 +135,7 @@ def test_the_fits_adam_steps_as_torchs(fused, monkeypatch):
 def test_the_fits_adam_reads_a_strided_gradient_as_it_is():
     """A gradient that is a slice of a bigger one (the backward of a concatenation gives such):
     torch's fused kernel alone reads its memory as if it were dense."""
-    from glados.adam import Adam
+    from glados.fitting.adam import Adam
 
     gen = torch.Generator().manual_seed(6)
     whole = torch.randn(40, 4, 3, generator=gen)

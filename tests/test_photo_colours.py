@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from glados.camera import Camera, look_at
-from glados.optim import Frame
+from glados.fitting.fit import Frame
 from glados.render import render
 from glados.splats import Gaussians, Provenance
 from glados.stages.common import psnr

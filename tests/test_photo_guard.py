@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from glados.config import preset
+from glados.settings.config import preset
 from glados.export import export_scene
 from glados.io.cameras import read_cameras_json
 from glados.io.ply import read_ply
 from glados.pipeline import Pipeline
 from glados.render import blend_weights, render
-from glados.session import SessionStore
+from glados.sessions.store import SessionStore
 from glados.splats import Gaussians, Provenance
 from glados.stages import default_stages
 from glados.stages.common import psnr

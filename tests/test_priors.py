@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 import torch
 
-from glados.config import preset
-from glados.config_files import load_config
+from glados.settings.config import preset
+from glados.settings.files import load_config
 from glados.priors import PriorError, build_priors
 from glados.priors.manager import ModelManager, offline
 

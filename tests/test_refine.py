@@ -6,15 +6,15 @@ import pytest
 import torch
 
 from glados.camera import trajectory
-from glados.config import preset
-from glados.config_files import load_config
+from glados.settings.config import preset
+from glados.settings.files import load_config
 from glados.pipeline import Pipeline
 from glados.priors import build_priors
 from glados.priors.adapters.grid_diffusion import cell_permutations, permute_cells, unpermute_cells
 from glados.priors.classical.grid import ClassicalGridInpainter
 from glados.priors.classical.upscale import LanczosUpscaler
 from glados.render import render
-from glados.session import SessionStore
+from glados.sessions.store import SessionStore
 from glados.splats import Provenance
 from glados.stages.common import psnr
 from glados.stages.refine import grid_pairs, noise_schedule

@@ -77,7 +77,7 @@ def _subpixel_picture(noise: float, seed: int):
 def test_a_fit_in_both_conventions_makes_them_agree_and_keeps_the_photo():
     """A picture made of splats smaller than a pixel (as our scenes are): dimmed in the
     antialiased convention until the fit in both grows what it must."""
-    from glados.optim import Frame
+    from glados.fitting.fit import Frame
     from glados.stages.both_conventions import fit_both_conventions
     from glados.stages.common import psnr
 
@@ -112,7 +112,7 @@ def test_the_fit_in_both_conventions_goes_on_while_a_photo_is_under_36_db():
     min(its start, 36 dB)) left it at 34.3 dB. The fit goes on to its most steps: 35.5 dB
     (35.1 with the squared term, which chases the picture's noise too: it weighs overlapping
     photos only)."""
-    from glados.optim import Frame
+    from glados.fitting.fit import Frame
     from glados.stages import both_conventions as bc
     from glados.stages.both_conventions import fit_both_conventions
 
@@ -129,7 +129,7 @@ def test_the_agreement_weight_buys_agreement_where_the_photo_cannot_be_met():
     alone leave the two conventions apart, a weight on their difference brings them together
     (at least 3 dB in 10 steps; 2.2 where the squared terms weigh the photo more, which they do
     for overlapping photos only)."""
-    from glados.optim import Frame
+    from glados.fitting.fit import Frame
     from glados.stages.both_conventions import fit_both_conventions
 
     cam = _camera(48, 32, 40.0)
@@ -219,7 +219,7 @@ def test_overlapping_photos_that_disagree_in_colour_are_both_met_with_view_depen
     overlapping photos disagree so, and in their depths): one colour per splat meets neither,
     a colour per direction (degree-1 harmonics, ``view_dependent``) meets both."""
     from glados.camera import look_at
-    from glados.optim import Frame
+    from glados.fitting.fit import Frame
     from glados.stages.both_conventions import fit_both_conventions
 
     g, cam, photo = _subpixel_picture(0.0, seed=6)
@@ -244,7 +244,7 @@ def test_the_fit_in_both_conventions_moves_only_the_photos_splats_and_guards_the
     """Generated splats behind the photo's show through its cracks: the fit leaves them as they
     are (it fits the photos' own splats), and what the guard flags goes during the fit, so the
     fit makes up for it (with its Adam moments carried over for the rest)."""
-    from glados.optim import Frame
+    from glados.fitting.fit import Frame
     from glados.splats import Provenance
     from glados.stages.both_conventions import fit_both_conventions
 
@@ -276,7 +276,7 @@ def test_where_photos_overlap_the_first_steps_fit_the_classic_convention_alone(m
     CLASSIC_FIRST steps draw the classic convention alone (half a step's cost), the rest both;
     disjoint photos are fitted in both from the first step."""
     from glados.camera import look_at
-    from glados.optim import Frame
+    from glados.fitting.fit import Frame
     from glados.stages import both_conventions as bc
 
     g, cam, photo = _subpixel_picture(0.0, seed=8)
@@ -309,7 +309,7 @@ def test_a_path_view_that_asks_to_stay_covered_has_the_fit_close_the_cracks_it_s
     as sharpening leaves cracks on a tour's path); with that view asking to stay opaque
     (``coverage``) the fit closes them (measured: 59 % of that side's pixels, then none)."""
     from glados.camera import look_at
-    from glados.optim import Frame
+    from glados.fitting.fit import Frame
     from glados.stages.both_conventions import fit_both_conventions
 
     g, cam, _ = _subpixel_picture(0.0, seed=5)

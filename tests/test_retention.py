@@ -1,4 +1,4 @@
-"""Retention: old and surplus sessions go, running and queued ones never (glados.retention,
+"""Retention: old and surplus sessions go, running and queued ones never (glados.sessions.retention,
 ``glados session prune``, the app's scheduled prune). Real session folders on disk whose
 dates and sizes the tests set."""
 
@@ -12,8 +12,8 @@ import time
 import pytest
 
 from glados.cli import main as glados_main
-from glados.config import preset
-from glados.retention import (
+from glados.settings.config import preset
+from glados.sessions.retention import (
     RetentionPolicy,
     SessionOnDisk,
     parse_age,
@@ -21,7 +21,7 @@ from glados.retention import (
     plan_prune,
     prune_sessions,
 )
-from glados.session import BUILD_REQUEST, SessionStore
+from glados.sessions.store import BUILD_REQUEST, SessionStore
 
 from helpers.images import textured, write
 
@@ -127,7 +127,7 @@ def test_prune_command_dry_run_then_for_real(store, tmp_path, capsys):
 def test_a_session_locked_by_another_process_is_never_removed(store, tmp_path):
     held = _session(store, tmp_path, 100, seed=7)
     holder = subprocess.Popen([sys.executable, "-c", (
-        "import sys, time; from glados.session import SessionStore; "
+        "import sys, time; from glados.sessions.store import SessionStore; "
         f"s = SessionStore({str(store.root)!r}).open({held.id!r}); "
         "cm = s.locked(); cm.__enter__(); print('locked', flush=True); time.sleep(60)")],
         stdout=subprocess.PIPE, text=True)

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from glados.config import preset
+from glados.settings.config import preset
 from glados.pipeline import Pipeline, StageFailed
-from glados.session import (
+from glados.sessions.store import (
     InvalidSessionId,
     SessionBusyError,
     SessionError,
@@ -147,7 +147,7 @@ def test_picking_another_anchor_redoes_only_what_follows(store, photos):
 def test_lock_refuses_a_second_runner(store, photos):
     s = store.create(list(photos), _cfg())
     code = (
-        "import sys, time; from glados.session import SessionStore\n"
+        "import sys, time; from glados.sessions.store import SessionStore\n"
         f"s = SessionStore({str(store.root)!r}).open({s.id!r})\n"
         "with s.locked():\n    print('locked', flush=True); time.sleep(30)\n"
     )
@@ -277,7 +277,7 @@ def test_the_session_zip_holds_everything_but_its_own_exports(tmp_path, photos):
 
 def test_new_ids_never_start_with_a_dash_so_a_command_line_takes_them(monkeypatch):
     """A CLI run failed once on "unrecognized arguments: -7MBdaOMYZ4BC5LkpbHW4g"."""
-    import glados.session as session_module
+    import glados.sessions.store as session_module
 
     tokens = iter(["-7MBdaOMYZ4BC5LkpbHW4g", "-abcdefghijklmnopqrstu", "A7MBdaOMYZ4BC5LkpbHW4g"])
     monkeypatch.setattr(session_module.secrets, "token_urlsafe", lambda n: next(tokens))

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from glados.config import preset
+from glados.settings.config import preset
 from glados.export import export_scene
 from glados.io.cameras import read_cameras_json
 from glados.pipeline import Pipeline
-from glados.session import SessionStore
-from glados.session_migrate import migrate_manifest
+from glados.sessions.store import SessionStore
+from glados.sessions.migrate import migrate_manifest
 
 from helpers.images import write_pair
 from helpers.v1_session import to_v1_layout

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 import torch
 
-from glados.config_files import load_config
+from glados.settings.files import load_config
 from glados.eval import metrics as M
 from glados.eval.export_check import photo_views_as_others_see_them
 from glados.eval.layouts import best_candidate, layout_table
 from glados.export import export_scene
 from glados.io.images import save_png
 from glados.pipeline import Pipeline
-from glados.session import InputSpec, SessionStore
+from glados.sessions.store import InputSpec, SessionStore
 from glados.stages.common import resize_image
 
 from helpers.box_room import camera_R, intrinsics, render_room
@@ -114,7 +114,7 @@ def test_photos_that_overlap_are_linked_by_their_own_geometry(tmp_path):
     hundreds of verified matches, so the bridge makes no anchor for them and the coarse stage
     places them by their measured geometry alone."""
     from glados.render import render as render_scene
-    from glados.session import SessionError
+    from glados.sessions.store import SessionError
 
     from helpers.synthetic_scene import textured_room, three_cameras
 

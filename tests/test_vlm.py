@@ -5,7 +5,7 @@ import base64
 import pytest
 import torch
 
-from glados.config_files import load_config
+from glados.settings.files import load_config
 from glados.priors import build_priors
 from glados.priors.vlm import ChatClient, VLMError, VLMJudge, VLMPromptWriter, parse_json_answer
 

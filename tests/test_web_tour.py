@@ -31,10 +31,10 @@ NEEDS_CHROMIUM = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian'
 def exported(tmp_path_factory):
     """The bundled pair built at the test preset and exported: (export folder, session); its
     photos fitted in both antialiasing conventions at the end, as the cpu preset does (fewer steps)."""
-    from glados.config import preset
+    from glados.settings.config import preset
     from glados.export import export_scene
     from glados.pipeline import Pipeline
-    from glados.session import SessionStore
+    from glados.sessions.store import SessionStore
 
     root = tmp_path_factory.mktemp("web")
     cfg = preset("test")

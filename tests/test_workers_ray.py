@@ -16,10 +16,10 @@ import torch
 
 ray = pytest.importorskip("ray", reason="the ray extra is not installed (pip install 'glados[ray]')")
 
-from glados.config_files import load_config  # noqa: E402
+from glados.settings.files import load_config  # noqa: E402
 from glados.export import latest_gaussians_path  # noqa: E402
 from glados.io.ply import read_ply  # noqa: E402
-from glados.session import SessionStore  # noqa: E402
+from glados.sessions.store import SessionStore  # noqa: E402
 from glados.workers import EmbeddedWorkers  # noqa: E402
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "static" / "examples" / "tum_office_desk"

@@ -14,11 +14,11 @@ from pathlib import Path
 import torch
 
 from ..camera import look_at
-from ..config_files import load_config
-from ..optim import FitConfig, Frame, fit
+from ..settings.files import load_config
+from ..fitting.fit import FitConfig, Frame, fit
 from ..pipeline import Pipeline
 from ..render import render
-from ..session import SessionStore
+from ..sessions.store import SessionStore
 from ..stages import STAGES
 from .bench import Table
 from .bench_render import benchmark_scene

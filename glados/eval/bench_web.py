@@ -16,12 +16,12 @@ from pathlib import Path
 
 import torch
 
-from ..config_files import load_config
+from ..settings.files import load_config
 from ..export import export_scene
 from ..io.ply import read_ply
 from ..pipeline import Pipeline
 from ..render import render
-from ..session import SessionStore
+from ..sessions.store import SessionStore
 from ..stages.common import psnr, resize_image
 from ..web.formats import FORMATS, convert, to_ply
 from .bench import Table

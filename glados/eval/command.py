@@ -8,8 +8,8 @@ import sys
 import time
 from pathlib import Path
 
-from ..config_files import load_config
-from ..session import SessionStore
+from ..settings.files import load_config
+from ..sessions.store import SessionStore
 from ..workers import make_workers
 from .bench import git_commit, machine_description
 from .protocol import evaluate_layouts, evaluate_scene, find_scenes
@@ -43,6 +43,8 @@ def run_eval(args: argparse.Namespace) -> int:
     except FileNotFoundError as exc:
         print(f"glados eval: {exc}", file=sys.stderr)
         return 3
+    for scene in scenes:
+        scene.placed = getattr(args, "placement", "inferred") == "dataset"
     if not scenes:
         print(f"glados eval: no scene folders (with view_a and view_b, or view_0, view_1, ...) under "
               f"{args.scenes_dir}", file=sys.stderr)
@@ -65,7 +67,9 @@ def run_eval(args: argparse.Namespace) -> int:
               "command": "glados " + " ".join(sys.argv[1:]), "preset": args.preset, "machine": machine_description(),
               "commit": commit, "wall time": f"{wall / 60:.1f} min for {len(scenes)} scenes",
               "intrinsics": "dropped (--no-intrinsics): every focal estimated from the photos, else the focal guess"
-              if args.no_intrinsics else "from scene.json where given (views whose K is unknown use the focal guess)"}
+              if args.no_intrinsics else "from scene.json where given (views whose K is unknown use the focal guess)",
+              "placement": "the dataset's poses, as an author's --camera-poses" if getattr(args, "placement", None)
+              == "dataset" else "inferred by the program (layout hypotheses, the pairs' geometry)"}
     pictures = set(args.pictures_for.split(",")) if args.pictures_for is not None else None
     if pictures is not None:
         header["pictures"] = f"contact sheets and videos only for {', '.join(sorted(pictures)) or 'no scene'} (licences)"

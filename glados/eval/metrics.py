@@ -8,7 +8,7 @@ import torch
 
 from ..camera import Camera, rotation_angle_deg
 from ..geometry.consistency import consistency_error
-from ..optim import ssim as _ssim
+from ..fitting.fit import ssim as _ssim
 from ..render import render
 from ..splats import Gaussians, Provenance, rgb_to_sh
 from ..stages.common import psnr  # one PSNR for stages, tests and the report (optionally masked)

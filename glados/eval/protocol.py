@@ -22,11 +22,11 @@ import numpy as np
 import torch
 
 from ..camera import Camera
-from ..config import Config
+from ..settings.config import Config
 from ..events import Emitter
 from ..pipeline import Pipeline
 from ..render import render
-from ..session import InputSpec, SessionStore
+from ..sessions.store import InputSpec, SessionStore
 from ..stages import STAGES, stage_seed
 from ..splats import SH_C0, Gaussians, Provenance
 from ..stages import coarse as coarse_stage
@@ -55,6 +55,18 @@ class SceneData:
     sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
     mids: list[tuple[str, Path]] = field(default_factory=list)
     meta: dict[str, Any] = field(default_factory=dict)
+    placed: bool = False  # ``--placement dataset``: the photos placed by the dataset's poses, as an author would
+
+    def placement(self):
+        """The dataset's poses of the photos as the author's placement (None unless ``placed``
+        and photo 0 and another photo have poses)."""
+        from ..io.placement import Placement
+
+        known = {i: self.poses[k] for i, k in enumerate(self.keys) if k in self.poses}
+        if not self.placed or 0 not in known or len(known) < 2:
+            return None
+        to_first = np.linalg.inv(known[0])
+        return Placement({i: T @ to_first for i, T in known.items()})
 
     @property
     def keys(self) -> list[str]:
@@ -257,7 +269,8 @@ def _layouts(pipe: Pipeline, bridge: SceneState, coarse: SceneState, scene: Scen
 
 
 def _create(scene: SceneData, store: SessionStore, cfg: Config, seed: int):
-    return store.create([InputSpec(p, scene.K.get(k)) for k, p in zip(scene.keys, scene.photos)], cfg, seed=seed)
+    return store.create([InputSpec(p, scene.K.get(k)) for k, p in zip(scene.keys, scene.photos)], cfg, seed=seed,
+                        placement=scene.placement())
 
 
 def evaluate_layouts(scene: SceneData, store: SessionStore, cfg: Config, *, seed: int = 0,

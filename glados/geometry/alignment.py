@@ -21,7 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..adam import Adam
+from ..fitting.adam import Adam
 from .two_view import pixel_rays
 
 __all__ = ["AlignView", "AlignPair", "AlignResult", "global_align", "umeyama"]

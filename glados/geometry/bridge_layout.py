@@ -20,7 +20,8 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from .panorama import warp_rotation
 
-__all__ = ["RotationLayout", "anchor_view", "best_frame", "optical_axis_angle_deg", "MAX_ANCHOR_HALF_FOV_DEG"]
+__all__ = ["RotationLayout", "anchor_view", "best_frame", "optical_axis_angle_deg", "placed_layout",
+           "MAX_ANCHOR_HALF_FOV_DEG"]
 
 MAX_ANCHOR_HALF_FOV_DEG = 72.0   # wider pinholes need too many pixels at their edges
 MIN_OVERLAP_DEG = 18.0           # of each photo's field of view inside the anchor
@@ -44,6 +45,8 @@ class RotationLayout:
         side = "right" if self.yaw_deg > 0 else "left"
         turn = "B faces the same way as A" if abs(self.yaw_deg) < 2 else \
             f"B is turned {abs(self.yaw_deg):.0f}° {side} of A"
+        if self.source == "placement":
+            return f"{turn}, where the author placed it"
         return f"{turn}, standing where A stood"
 
     def to_dict(self) -> dict[str, Any]:
@@ -174,3 +177,23 @@ def manhattan_layouts(image_a: np.ndarray, image_b: np.ndarray, K_a: np.ndarray 
     if overlapping:
         report["photos_would_overlap_for_yaw_deg"] = overlapping
     return layouts, report
+
+
+def placed_layout(b_in_a: np.ndarray, K_a: np.ndarray, K_b: np.ndarray, size_a: tuple[int, int],
+                  size_b: tuple[int, int]) -> RotationLayout | None:
+    """The layout of a link whose photos the author placed: B's world-to-camera ``b_in_a``
+    (4x4, A's camera as the world), its anchor turned half-way at A's spot. None when no
+    anchor overlaps both photos (B nearly behind A). A baseline is carried in the notes
+    (``centre_b``); the anchor is composed by the rotation alone, so B's parallax is left
+    to the coarse stage, which holds B where the author put it."""
+    R_b = np.asarray(b_in_a, float)[:3, :3]
+    centre = -R_b.T @ np.asarray(b_in_a, float)[:3, 3]
+    view = anchor_view(R_b, K_a, K_b, size_a, size_b)
+    if view is None:
+        return None
+    z_b = R_b.T @ np.array([0.0, 0.0, 1.0])
+    yaw = math.degrees(math.atan2(z_b[0], z_b[2]))
+    notes = {"centre_b": np.round(centre, 8).tolist(), "baseline": round(float(np.linalg.norm(centre)), 8),
+             "view_overlap": round(view_overlap(R_b, K_a, K_b, size_a, size_b), 3)}
+    return RotationLayout(R_b, np.asarray(K_a, float), np.asarray(K_b, float), view[1], view[0], view[2], yaw,
+                          "placement", notes)

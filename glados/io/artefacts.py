@@ -4,7 +4,7 @@ text -> .txt, json -> .json, images -> PNGs, cameras -> JSON, arrays -> .npz,
 gaussians -> our .ply, links -> links.json + each link's candidate PNGs, masks -> PNG +
 camera JSON. Every write is atomic.
 
-Entries of a version-1 session (two photos, see ``glados.session_migrate``) read through
+Entries of a version-1 session (two photos, see ``glados.sessions.migrate``) read through
 the same function: ``legacy_keys`` renames view_a / view_b / anchor to a tour's names, and
 kind ``links_v1`` makes the one link out of the old bridge stage's separate fields.
 """

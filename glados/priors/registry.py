@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Generic, TypeVar, cast
 
-from ..config import PRIOR_ROLES, Config
+from ..settings.config import PRIOR_ROLES, Config
 from .base import (AnchorGenerator, AnchorJudge, ConsistencyDenoiser, DepthEstimator, GridInpainter, Inpainter,
                    PointmapModel, PriorError, PromptWriter, Upscaler)
 from .manager import MODELS, ModelManager

@@ -39,9 +39,9 @@ from typing import Callable
 
 import torch
 
-from ..adam import Adam
+from ..fitting.adam import Adam
 from ..camera import Camera
-from ..optim import Frame
+from ..fitting.fit import Frame
 from ..render import default_backend, render_modes, visible
 from ..splats import Gaussians, Provenance
 from .photo_colours import colours_from_photos

@@ -14,18 +14,34 @@ import time
 import numpy as np
 import torch
 
-from ..config import Config
+from ..settings.config import Config
 from ..events import Emitter
-from ..geometry.bridge_layout import manhattan_layouts
+from ..geometry.bridge_layout import manhattan_layouts, placed_layout
+from ..geometry.panorama import default_K
 from ..geometry.matching import verified_matches
 from ..io.pixels import to_uint8
 from .contract import StageSpec
 from ..state import Link, SceneState
 
 
-def bridge_link(view_a, view_b, K_a, K_b, request: Link, priors, cfg: Config, emit: Emitter) -> tuple[Link, dict]:
+def _placed_layouts(view_a, view_b, K_a, K_b, b_in_a: np.ndarray, cfg: Config):
+    """M candidates of the author's placement (each inpainted with its own draw), or none
+    when no anchor can overlap both photos there."""
+    sizes = [(v.shape[1], v.shape[0]) for v in (view_a, view_b)]
+    Ks = [np.asarray(K, float) if K is not None else default_K(*size, cfg.inputs.focal_guess)
+          for K, size in zip((K_a, K_b), sizes)]
+    layout = placed_layout(b_in_a, Ks[0], Ks[1], *sizes)
+    report = {"placement": "the author's", "anchor": layout is not None}
+    if layout is None:
+        report["reason"] = "B faces nearly away from A where it was placed: no anchor view overlaps both"
+    return ([layout] * cfg.bridge.m if layout is not None else []), report
+
+
+def bridge_link(view_a, view_b, K_a, K_b, request: Link, priors, cfg: Config, emit: Emitter,
+                b_in_a: np.ndarray | None = None) -> tuple[Link, dict]:
     """One link's bridge: its prompt, M candidates (one per layout hypothesis when both photos
-    show a Manhattan frame) and the judge's pick, drawn from ``request.seed``."""
+    show a Manhattan frame; all of the author's placement ``b_in_a``, B's world-to-camera in
+    A's frame, when given) and the judge's pick, drawn from ``request.seed``."""
     seed = request.seed
     torch.manual_seed(seed)  # each link draws from its own seed, whatever ran before it
     np.random.seed(seed % (2**32))
@@ -41,9 +57,14 @@ def bridge_link(view_a, view_b, K_a, K_b, request: Link, priors, cfg: Config, em
     emit.message(f"prompt ({source}): {prompt}")
 
     t = time.perf_counter()
-    layouts, frame_report = manhattan_layouts(to_uint8(view_a), to_uint8(view_b), K_a, K_b, seed=seed)
+    if b_in_a is not None:
+        layouts, frame_report = _placed_layouts(view_a, view_b, K_a, K_b, b_in_a, cfg)
+    else:
+        layouts, frame_report = manhattan_layouts(to_uint8(view_a), to_uint8(view_b), K_a, K_b, seed=seed)
     timings["layouts_s"] = round(time.perf_counter() - t, 3)
-    if layouts:
+    if b_in_a is not None:
+        emit.message("B where the author placed it" + ("" if layouts else f": {frame_report['reason']}"))
+    elif layouts:
         emit.message(f"Manhattan frame in both photos: {len(layouts)} layouts of B")
     else:
         emit.message(f"{frame_report.get('reason', 'no frame')}: field-of-view layouts")
@@ -131,7 +152,8 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
                               seed=request.seed, overlap=overlap))
             reports.append({"overlap": overlap, "seed": request.seed})
             continue
-        link, report = bridge_link(view_a, view_b, K_a, K_b, request, priors, cfg, sub)
+        placed = state.placement.relative(l, l + 1) if state.placement is not None else None
+        link, report = bridge_link(view_a, view_b, K_a, K_b, request, priors, cfg, sub, b_in_a=placed)
         links.append(link)
         reports.append(report)
     # link 0's report at the top level, as for a pair; every link's under "links"

@@ -20,12 +20,12 @@ import numpy as np
 import torch
 
 from ..camera import Camera, rotation_angle_deg
-from ..config import Config
+from ..settings.config import Config
 from ..events import Emitter
 from ..geometry.alignment import AlignPair, AlignView, global_align
 from ..geometry.depth import resize_depth
 from ..geometry.panorama import default_K
-from ..optim import fit
+from ..fitting.fit import fit
 from .contract import StageSpec
 from .keep_geometry import photo_bounds
 from ..render import render
@@ -119,14 +119,33 @@ def _align(state: SceneState, pairs, K_work: dict, size_work: dict, anchored: li
     # (an anchor's is free when its link's first photo's is)
     free_focal = {k: state.Ks[photo_index(k) if is_photo_key(k) else anchor_link(k)] is None for k in names}
     dense = any(pp.info.get("estimates_focal") for pp in pairs.values())
-    views = [AlignView(k, *size[k], K[k], fix_focal=not (dense and free_focal[k])) for k in names]
+    pinned = _placed_poses(state)
+    views = [AlignView(k, *size[k], K[k], fix_focal=not (dense and free_focal[k]), world_to_cam=pinned.get(k))
+             for k in names]
     sub = emit.sub(6, 4, 10)
     result = global_align(views, align_pairs, iters=cfg.coarse.align_iters, lr=cfg.coarse.align_lr,
                           samples=cfg.coarse.align_samples, seed=state.seed,
                           progress=lambda i, n: sub.progress(i, n, "global alignment") if i % 25 == 0 else None)
-    cameras = {k: Camera(result.K[i], result.world_to_cam[i], *size[k]) for i, k in enumerate(names)}
-    depths = {k: resize_depth(result.depth[i], size[k]) for i, k in enumerate(names)}
+    # the author's positions count up to scale: the scene keeps photo 0's median depth at 1,
+    # as an alignment of the pairs alone does
+    unit = float(np.median(result.depth[0])) if pinned else 1.0
+    cameras = {k: _rescaled(Camera(result.K[i], result.world_to_cam[i], *size[k]), unit) for i, k in enumerate(names)}
+    depths = {k: resize_depth(result.depth[i], size[k]) / unit for i, k in enumerate(names)}
     return names, cameras, depths, result
+
+
+def _placed_poses(state: SceneState) -> dict[str, np.ndarray]:
+    """The photos the author placed (photo 0's camera as the world), pinned in the alignment."""
+    if state.placement is None or len(state.placement.placed) < 2:
+        return {}
+    return {photo_key(i): T for i, T in state.placement.world_to_camera.items() if i > 0}
+
+
+def _rescaled(cam: Camera, unit: float) -> Camera:
+    """``cam`` in a world ``unit`` times smaller (about photo 0's centre, the origin)."""
+    T = cam.world_to_cam.copy()
+    T[:3, 3] /= unit
+    return Camera(cam.K, T, cam.width, cam.height)
 
 
 def _anchors_to_leave_out(state: SceneState, pairs, registration: dict, anchored: list[bool]) -> dict[int, str]:
@@ -320,6 +339,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
     report = {
         "registration": registration,
         "anchors_left_out": {anchor_key(l): reason for l, reason in left_out.items()},
+        "placed_by_author": sorted(_placed_poses(state)),
         "failed": bool(failed),
         "failures": {v: registration[v]["reason"] for v in failed},
         "links": links,

@@ -9,13 +9,13 @@ import numpy as np
 import torch
 
 from ..camera import Camera
-from ..optim import Frame
+from ..fitting.fit import Frame
 from ..render import blend_weights, footprint_box, render, visible
 from ..splats import Gaussians, Provenance
 from ..tour import TourPath, anchor_key, photo_keys, tour_path
 
 if TYPE_CHECKING:
-    from ..config import Config
+    from ..settings.config import Config
     from ..state import SceneState
 
 __all__ = ["scene_size", "resize_image", "occludes_views", "psnr", "seen_by", "prune_visible_in", "unobserved_mask",

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Callable
 
 if TYPE_CHECKING:
-    from ..config import Config
+    from ..settings.config import Config
     from ..events import Emitter
     from ..state import SceneState
 

@@ -32,11 +32,11 @@ import numpy as np
 import torch
 
 from ..camera import Camera
-from ..config import Config
+from ..settings.config import Config
 from ..events import Emitter
 from ..geometry.depth import aligned_depth, depth_edges
 from ..io.pixels import to_uint8
-from ..optim import Frame, fit, scene_extent
+from ..fitting.fit import Frame, fit, scene_extent
 from ..render import coverage, render
 from ..splats import Gaussians, Provenance
 from ..state import SceneState

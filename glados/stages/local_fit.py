@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from ..camera import Camera
-from ..optim import FitConfig, Frame, fit
+from ..fitting.fit import FitConfig, Frame, fit
 from ..render.conventions import NEAR
 from ..splats import Gaussians
 

@@ -25,11 +25,11 @@ import numpy as np
 import torch
 
 from ..camera import Camera
-from ..config import Config
+from ..settings.config import Config
 from ..events import Emitter
 from ..geometry.consistency import consistency_error
 from ..io.pixels import to_uint8
-from ..optim import Frame, fit
+from ..fitting.fit import Frame, fit
 from ..render import blend_weights, render_many
 from ..splats import Gaussians
 from ..state import SceneState

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import torch
 
-from ..optim import Frame
+from ..fitting.fit import Frame
 from ..render import blend_weights, render, view_directions
 from ..render.sh import C0, eval_sh
 from ..splats import Gaussians

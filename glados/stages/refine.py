@@ -28,9 +28,9 @@ import numpy as np
 import torch
 
 from ..camera import Camera
-from ..config import Config
+from ..settings.config import Config
 from ..events import Emitter
-from ..optim import Frame, fit
+from ..fitting.fit import Frame, fit
 from ..geometry.depth import aligned_depth
 from ..render import coverage, render
 from ..splats import Gaussians, Provenance

@@ -70,7 +70,7 @@ class EmbeddedWorkers:
     def run_build(self, root: Path, session_id: str, on_event: EventSink | None = None,
                   priors: Any = None) -> list[str]:
         from ..pipeline import Pipeline
-        from ..session import SessionStore
+        from ..sessions.store import SessionStore
 
         return Pipeline(SessionStore(root).open(session_id), priors=priors, on_event=on_event).run_all()
 

@@ -55,7 +55,7 @@ class StageWorker:
 
     def run_stage(self, root: str, session_id: str, stage: str, events) -> str:
         from ..pipeline import Pipeline
-        from ..session import SessionStore
+        from ..sessions.store import SessionStore
 
         session = SessionStore(root).open(session_id)
         sink = (lambda ev: events.put(_portable(ev))) if events is not None else None
@@ -146,7 +146,7 @@ class RayWorkers:
         """Every unfinished stage of the session, each on the same free actor (``priors``
         are the caller's and stay here: the actor has its own)."""
         from ..pipeline import Pipeline
-        from ..session import SessionStore
+        from ..sessions.store import SessionStore
 
         root = Path(root).resolve()
         slot = self._free.get()

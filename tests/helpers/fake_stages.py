@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from glados.camera import look_at
-from glados.optim import FitConfig, Frame, fit
+from glados.fitting.fit import FitConfig, Frame, fit
 from glados.stages import StageSpec, default_stages
 from glados.splats import Gaussians, Provenance
 from glados.state import Link
@@ -101,7 +101,7 @@ def main() -> None:
     import sys
 
     from glados.pipeline import Pipeline
-    from glados.session import SessionStore
+    from glados.sessions.store import SessionStore
 
     root, sid = sys.argv[1], sys.argv[2]
     session = SessionStore(root).open(sid)

@@ -20,10 +20,10 @@ sys.path[:0] = [str(ROOT)]
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from glados.config_files import load_config  # noqa: E402
+from glados.settings.files import load_config  # noqa: E402
 from glados.pipeline import Pipeline  # noqa: E402
 from glados.render import render  # noqa: E402
-from glados.session import InputSpec, SessionStore  # noqa: E402
+from glados.sessions.store import InputSpec, SessionStore  # noqa: E402
 from glados.splats import Gaussians, Provenance  # noqa: E402
 from glados.stages.common import psnr, resize_image  # noqa: E402
 

@@ -2,7 +2,7 @@
 (256 px), ``quality`` (1024 px), ``paper`` and ``test`` presets.
 
 ``Config.to_dict()`` is what a session records and ``Config.from_dict`` reads it back;
-TOML files and ``--set`` overrides are parsed by :mod:`glados.config_files`.
+TOML files and ``--set`` overrides are parsed by :mod:`glados.settings.files`.
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ import typing
 from dataclasses import dataclass
 from typing import Any
 
-from .fit_config import FitConfig
-from .setting import section, setting
+from .fit import FitConfig
+from .fields import section, setting
 
 __all__ = [
     "Config", "VLMConfig", "InputConfig", "BridgeConfig", "CoarseConfig", "ExpandConfig", "MCSConfig", "RefineConfig",

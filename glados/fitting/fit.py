@@ -16,10 +16,10 @@ import torch
 import torch.nn.functional as F
 
 from .adam import Adam
-from .fit_config import FitConfig
-from .camera import Camera
-from .render import render, visible
-from .splats import Gaussians
+from ..settings.fit import FitConfig
+from ..camera import Camera
+from ..render import render, visible
+from ..splats import Gaussians
 
 __all__ = ["Frame", "FitConfig", "FitReport", "Bounds", "fit", "image_loss", "ssim"]
 

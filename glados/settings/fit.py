@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .setting import setting
+from .fields import setting
 
 __all__ = ["FitConfig"]
 

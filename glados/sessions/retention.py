@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .session_basics import BUILD_REQUEST, ID_RE
+from .basics import BUILD_REQUEST, ID_RE
 
 __all__ = ["RetentionPolicy", "SessionOnDisk", "PruneResult", "plan_prune", "prune_sessions", "scan_sessions",
            "parse_age", "parse_size"]

@@ -10,7 +10,7 @@ __all__ = ["SessionError", "SessionBusyError", "SessionFull", "InvalidSessionId"
            "new_session_id", "validate_session_id", "ID_RE", "BUILD_REQUEST"]
 
 ID_RE = re.compile(r"^[A-Za-z0-9_-]{22}$")
-# in a session's folder while the app has a build of it waiting or running (see glados.session)
+# in a session's folder while the app has a build of it waiting or running (see glados.sessions.store)
 BUILD_REQUEST = "build-requested"
 
 

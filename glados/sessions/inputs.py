@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .camera import Camera
-from .io.images import LoadedImage, resize_long_side, save_png
+from ..camera import Camera
+from ..io.images import LoadedImage, resize_long_side, save_png
 
 __all__ = ["InputSpec", "write_input"]
 

@@ -1,7 +1,7 @@
 """Settings from the outside: a preset, a TOML file, ``--set key=value``, ``--prior role=spec``.
 
 ``load_config("cpu", toml_path, ["expand.fit_steps=64"], ["depth=onnx:/m.onnx"])`` builds
-a :class:`~glados.config.Config`; ``describe_settings()`` lists every setting with its
+a :class:`~glados.settings.config.Config`; ``describe_settings()`` lists every setting with its
 meaning and default (``glados --help-settings``).
 """
 

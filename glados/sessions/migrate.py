@@ -14,7 +14,7 @@ from __future__ import annotations
 import copy
 from typing import Any
 
-from .tour import LEGACY_KEYS
+from ..tour import LEGACY_KEYS
 
 __all__ = ["MANIFEST_VERSION", "migrate_manifest", "candidates_per_link"]
 

@@ -17,7 +17,7 @@ last finished stage. Folders the manifest does not name are removed on the next 
 The manifest names photos by index, in the tour's order (``view_0``, ``view_1``, ...);
 the user's choices are per link (``choices["links"][l]``: prompt, anchor, bridge seed).
 Sessions of manifest version 1 (two photos, ``view_a`` / ``view_b``) open through
-``glados.session_migrate``; their files are not rewritten.
+``glados.sessions.migrate``; their files are not rewritten.
 """
 
 from __future__ import annotations
@@ -35,16 +35,16 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from .camera import Camera
-from .config import Config
-from .io.atomic import atomic_write_text, fsync_dir
-from .io.images import LoadedImage, load_image, read_png, save_png
-from .session_basics import (BUILD_REQUEST, ID_RE, InvalidSessionId, SessionBusyError, SessionError, SessionFull,
+from ..camera import Camera
+from ..settings.config import Config
+from ..io.atomic import atomic_write_text, fsync_dir
+from ..io.images import LoadedImage, load_image, read_png, save_png
+from .basics import (BUILD_REQUEST, ID_RE, InvalidSessionId, SessionBusyError, SessionError, SessionFull,
                              StageStatus, UnknownSession, new_session_id, validate_session_id)
-from .session_inputs import InputSpec, write_input
-from .session_migrate import MANIFEST_VERSION, candidates_per_link, migrate_manifest
-from .stages.contract import STAGES
-from .tour import MAX_PHOTOS, MIN_PHOTOS, photo_key
+from .inputs import InputSpec, write_input
+from .migrate import MANIFEST_VERSION, candidates_per_link, migrate_manifest
+from ..stages.contract import STAGES
+from ..tour import MAX_PHOTOS, MIN_PHOTOS, photo_key
 
 __all__ = [
     "SessionStore", "Session", "SessionError", "SessionBusyError", "SessionFull", "InvalidSessionId", "UnknownSession",
@@ -111,13 +111,19 @@ class Session:
 
     # --- inputs --------------------------------------------------------------------
     def input_image(self, key: str):
-        from .io.pixels import from_uint8
+        from ..io.pixels import from_uint8
 
         return from_uint8(read_png(self.path / self.manifest["inputs"][key]["working"]))
 
     def input_K(self, key: str) -> np.ndarray | None:
         K = self.manifest["inputs"][key].get("K")
         return None if K is None else np.array(K, dtype=np.float64)
+
+    def placement(self):
+        """The author's placement of the photos (``--camera-poses``), or None."""
+        from ..io.placement import Placement
+
+        return Placement.from_dict(self.manifest.get("placement"))
 
     # --- locking -------------------------------------------------------------------
     @contextmanager
@@ -183,7 +189,7 @@ class Session:
         self._require_lock()
         run = f"r{secrets.token_hex(4)}"
         folder = self.path / "stages" / name / run
-        from .io.artefacts import write_field
+        from ..io.artefacts import write_field
 
         entries = {f: write_field(kind, folder, f, value) for f, (kind, value) in outputs.items()}
         fsync_dir(folder)
@@ -225,7 +231,7 @@ class Session:
         if not st.get("run"):
             return {}
         folder = self.path / "stages" / name / st["run"]
-        from .io.artefacts import read_field
+        from ..io.artefacts import read_field
 
         return {f: read_field(folder, entry) for f, entry in st["outputs"].items()}
 
@@ -234,7 +240,7 @@ class Session:
         st = self.stage(name)
         if not st.get("run") or field not in st.get("outputs", {}):
             return None
-        from .io.artefacts import read_field
+        from ..io.artefacts import read_field
 
         return read_field(self.path / "stages" / name / st["run"], st["outputs"][field])
 
@@ -341,13 +347,16 @@ class SessionStore:
         photos: list[InputSpec | str | os.PathLike],
         config: Config,
         seed: int | None = None,
+        placement=None,
     ) -> Session:
         """Validate and copy the photos (the tour's order), then create the session in one rename.
+        ``placement`` (a :class:`~glados.io.placement.Placement`) is where the author says the
+        photos were taken.
 
         Every input problem raises :class:`~glados.io.images.ImageInputError` before
         anything appears under the root.
         """
-        from .io.images import ImageInputError
+        from ..io.images import ImageInputError
 
         if not MIN_PHOTOS <= len(photos) <= MAX_PHOTOS:
             raise ImageInputError("photos", f"a session takes {MIN_PHOTOS} to {MAX_PHOTOS} photos, got {len(photos)}")
@@ -375,6 +384,8 @@ class SessionStore:
                 "stages": {n: {"status": StageStatus.PENDING, "run": None, "outputs": {}, "started": None,
                                "finished": None, "seconds": None, "error": None} for n in STAGES},
             }
+            if placement is not None:  # (absent otherwise: read with .get, as older manifests lack it)
+                manifest["placement"] = placement.to_dict()
             atomic_write_text(tmp / "manifest.json", json.dumps(manifest, indent=2))
             fsync_dir(tmp)
             os.rename(tmp, self.root / session_id)
