@@ -193,7 +193,18 @@ def _support(pp) -> int:
     return int(min((pp.conf_i > 0.5).sum(), (pp.conf_j > 0.5).sum()))
 
 
-def _registration(pairs, result, cfg: Config, names: list[str]) -> dict:
+def _held_by_author(state: SceneState) -> set[str]:
+    """Views whose place the author gave: the placed photos, and the anchors of links whose two
+    photos are both placed (their alignment follows from those)."""
+    if state.placement is None or len(state.placement.placed) < 2:
+        return set()
+    placed = set(state.placement.placed)
+    return {photo_key(i) for i in placed} | {anchor_key(l) for l in range(state.n_links) if {l, l + 1} <= placed}
+
+
+def _registration(pairs, result, cfg: Config, names: list[str], held: set[str] = frozenset()) -> dict:
+    """Per view: registered or why not. A view ``held`` by the author's placement is not failed
+    for disagreeing with the pairs (the author's word stands; the report keeps the figure)."""
     report = {}
     for v_idx, v in enumerate(names):
         best = 0
@@ -207,12 +218,12 @@ def _registration(pairs, result, cfg: Config, names: list[str]) -> dict:
         reasons = []
         if best < cfg.coarse.min_matches:
             reasons.append(f"only {best} verified correspondences with the other views (need {cfg.coarse.min_matches})")
-        if not np.isfinite(residual) or residual > cfg.coarse.max_residual:
+        if (not np.isfinite(residual) or residual > cfg.coarse.max_residual) and v not in held:
             reasons.append(f"aligned pointmaps disagree by {100 * residual:.1f}% of depth "
                            f"(limit {100 * cfg.coarse.max_residual:.0f}%)")
         report[v] = {"registered": not reasons, "reason": "; ".join(reasons) or None, "residual": round(residual, 5),
                      "residual_dense": round(result.residual_dense[v_idx], 5),
-                     "best_matches": best, "pair_models": models}
+                     "best_matches": best, "pair_models": models, "held_by_author": v in held}
     return report
 
 
@@ -298,7 +309,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
     t_pairs = time.perf_counter() - t0
     t1 = time.perf_counter()
     names, cameras, depths, result = _align(state, pairs, K_work, size_work, anchored, cfg, emit)
-    registration = _registration(pairs, result, cfg, names)
+    registration = _registration(pairs, result, cfg, names, _held_by_author(state))
     left_out = _anchors_to_leave_out(state, pairs, registration, anchored)
     if left_out:
         # a generated view that disagrees with photos registered to each other only bends them:
@@ -308,7 +319,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
             anchored[l] = False
         pairs, K_work, size_work = _pointmaps(state, priors, emit, cfg.inputs.focal_guess, anchored=anchored)
         names, cameras, depths, result = _align(state, pairs, K_work, size_work, anchored, cfg, emit)
-        registration = _registration(pairs, result, cfg, names)
+        registration = _registration(pairs, result, cfg, names, _held_by_author(state))
     t_align = time.perf_counter() - t1
     failed = [v for v, r in registration.items() if not r["registered"]]
     for v in failed:
