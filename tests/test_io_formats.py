@@ -31,6 +31,8 @@ def test_ply_layout_is_the_inria_one(tmp_path):
     path = write_ply(tmp_path / "s.ply", g)
     head = path.read_bytes()[:2000].split(b"end_header")[0].decode()
     assert "format binary_little_endian 1.0" in head
+    # how it is meant to be drawn, as Brush writes it and splat-transform >= 3.2 reads it
+    assert "\ncomment SplatRenderMode: default\n" in head
     ply = PlyData.read(str(path))
     props = ply["vertex"].properties
     assert [p.name for p in props] == ply_property_names(3)

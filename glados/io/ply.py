@@ -5,7 +5,9 @@ Binary little-endian, one ``vertex`` element, every property float32, in the ord
 optimiser values (log-scales, logit opacity, wxyz quaternion) and channel-major
 ``f_rest``. Provenance follows as one extra float32 property that other readers ignore
 (float32 rather than an integer type, because some readers assume every property is a
-4-byte float).
+4-byte float). The header says how the splats are meant to be drawn, as Brush writes it and
+PlayCanvas's splat-transform (3.2 on) reads it: ``comment SplatRenderMode: default`` (classic
+3DGS: EWA splatting, no anti-aliasing filter).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from .atomic import atomic_open
 __all__ = ["write_ply", "read_ply", "PlyFormatError", "ply_property_names", "IMPORTED_PROVENANCE"]
 
 IMPORTED_PROVENANCE = 250  # Gaussians from a file without our provenance property
+RENDER_MODE_COMMENT = "SplatRenderMode: default"  # classic 3DGS, what every scene of ours is fitted for
 
 
 class PlyFormatError(ValueError):
@@ -67,7 +70,8 @@ def write_ply(path: str | os.PathLike, gaussians: Gaussians) -> Path:
     for i, nm in enumerate(names):
         vertex[nm] = data[:, i]
     with atomic_open(path) as fh:
-        PlyData([PlyElement.describe(vertex, "vertex")], text=False, byte_order="<").write(fh)
+        PlyData([PlyElement.describe(vertex, "vertex")], text=False, byte_order="<",
+                comments=[RENDER_MODE_COMMENT]).write(fh)
     return path
 
 
