@@ -1,6 +1,7 @@
 """The app's named API endpoints through gradio_client, against the real server."""
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -166,7 +167,14 @@ def test_a_full_queue_says_so(tmp_path):
     with running_app(tmp_path / "sessions", extra=queue) as small:
         clients = [_client(small) for _ in range(3)]
         sids = [c.predict([], api_name="/use_example")[0] for c in clients]
-        jobs = [c.submit(sid, "", api_name="/generate_anchors") for c, sid in zip(clients, sids)]
+        # the first visitor's build must be running before the others ask: submitted at once,
+        # the three arrive in any order, and two may find the one waiting place taken
+        first = clients[0].submit(sids[0], "", api_name="/generate_anchors")
+        deadline = time.monotonic() + 120
+        while first.status().code.value not in ("PROCESSING", "PROGRESS", "ITERATING", "FINISHED") \
+                and time.monotonic() < deadline:
+            time.sleep(0.1)
+        jobs = [first] + [c.submit(sid, "", api_name="/generate_anchors") for c, sid in zip(clients[1:], sids[1:])]
         outcomes = []
         for job in jobs:
             try:
