@@ -1,4 +1,4 @@
-"""The settings of a fit (``optim.fit``), apart from the fit itself: the config, the CLI
+"""The settings of a fit (``glados.fitting.fit.fit``), apart from the fit itself: the config, the CLI
 and the session list read them without importing torch."""
 
 from __future__ import annotations
