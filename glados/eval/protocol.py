@@ -65,8 +65,7 @@ class SceneData:
         known = {i: self.poses[k] for i, k in enumerate(self.keys) if k in self.poses}
         if not self.placed or 0 not in known or len(known) < 2:
             return None
-        to_first = np.linalg.inv(known[0])
-        return Placement({i: T @ to_first for i, T in known.items()})
+        return Placement.from_world_poses(known)
 
     @property
     def keys(self) -> list[str]:

@@ -62,6 +62,12 @@ class Placement:
                           for i, T in sorted(self.world_to_camera.items())}}
 
     @classmethod
+    def from_world_poses(cls, world_to_camera: dict[int, np.ndarray], metric: bool = False) -> "Placement":
+        """Poses in any world frame (OpenCV axes, photo 0 among them) -> photo 0's frame."""
+        to_first = np.linalg.inv(world_to_camera[0])
+        return cls({i: np.asarray(T, float) @ to_first for i, T in world_to_camera.items()}, metric)
+
+    @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> "Placement | None":
         if not data:
             return None
@@ -132,10 +138,7 @@ def parse_camera_poses(data: Any, n_photos: int) -> Placement:
         # photo 0's camera is the scene's world frame: the others are placed relative to it
         raise PlacementError("--camera-poses: place view_0 (the first photo) as well: the others are placed "
                              "relative to it" if poses else "--camera-poses: no photo is placed")
-    to_first = np.linalg.inv(poses[0])  # photo 0's camera frame as the world
-    metric = bool(data.get("metric", False))
-    relative = {i: T @ to_first for i, T in poses.items()}
-    return Placement(relative, metric)
+    return Placement.from_world_poses(poses, bool(data.get("metric", False)))
 
 
 def read_camera_poses(path: str | Path, n_photos: int) -> Placement:

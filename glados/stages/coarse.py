@@ -145,7 +145,7 @@ def _rescaled(cam: Camera, unit: float) -> Camera:
     """``cam`` in a world ``unit`` times smaller (about photo 0's centre, the origin)."""
     T = cam.world_to_cam.copy()
     T[:3, 3] /= unit
-    return Camera(cam.K, T, cam.width, cam.height)
+    return cam.with_pose(T)
 
 
 def _anchors_to_leave_out(state: SceneState, pairs, registration: dict, anchored: list[bool]) -> dict[int, str]:
@@ -196,9 +196,10 @@ def _support(pp) -> int:
 def _held_by_author(state: SceneState) -> set[str]:
     """Views whose place the author gave: the placed photos, and the anchors of links whose two
     photos are both placed (their alignment follows from those)."""
-    if state.placement is None or len(state.placement.placed) < 2:
+    pinned = _placed_poses(state)
+    if not pinned:
         return set()
-    placed = set(state.placement.placed)
+    placed = {0} | {photo_index(k) for k in pinned}
     return {photo_key(i) for i in placed} | {anchor_key(l) for l in range(state.n_links) if {l, l + 1} <= placed}
 
 
