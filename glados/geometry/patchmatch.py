@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..camera import Camera
 from .patchmatch_kernels import initialise_planes, sweep_planes
 
 __all__ = ["PatchMatchSettings", "StereoDepth", "dense_stereo", "dense_stereo_pair"]
@@ -124,12 +125,6 @@ def _grey(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     if (g.shape[1], g.shape[0]) != size:
         g = cv2.resize(g, size, interpolation=cv2.INTER_AREA)
     return g.astype(np.float32) / 255.0
-
-
-def _scaled_K(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
-    """K of the image resampled by (sx, sy); pixel centres at integers: c' = (c + .5) s - .5."""
-    S = np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1]])
-    return S @ K
 
 
 def _work_size(shape: tuple[int, ...], max_size: int) -> tuple[int, int]:
@@ -332,8 +327,9 @@ def dense_stereo_pair(image_i: np.ndarray, image_j: np.ndarray, K_i: np.ndarray,
     """
     K_i, K_j, R, t = _check_inputs(image_i, image_j, K_i, K_j, R, t, depth_range)
     size_i, size_j = _work_size(image_i.shape, settings.max_size), _work_size(image_j.shape, settings.max_size)
-    Kw_i = _scaled_K(K_i, size_i[0] / image_i.shape[1], size_i[1] / image_i.shape[0])
-    Kw_j = _scaled_K(K_j, size_j[0] / image_j.shape[1], size_j[1] / image_j.shape[0])
+    # each view's K at its working size (pixel centres at integers)
+    Kw_i = Camera(K_i, np.eye(4), image_i.shape[1], image_i.shape[0]).resized(*size_i).K
+    Kw_j = Camera(K_j, np.eye(4), image_j.shape[1], image_j.shape[0]).resized(*size_j).K
     rng = _depth_range(Kw_i, t, depth_range, settings)
     g_i, g_j = _grey(image_i, size_i), _grey(image_j, size_j)
     a = _patchmatch(g_i, Kw_i, g_j, Kw_j, R, t, rng, settings, seed, guides[0])

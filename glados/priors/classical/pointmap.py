@@ -30,7 +30,7 @@ from ...geometry.two_view import TwoView, estimate_shared_focal, pixel_rays, ray
 from ..base import PairPointmaps, PointmapModel
 from .depth import popup_depth
 from .memo import content_key
-from .stereo_depth import agree_with_other, fuse_stereo, pair_stereo
+from .stereo_depth import agree_with_other, fuse_stereo, pair_stereo, shrunk_view
 
 __all__ = ["ClassicalPointmaps", "asift"]
 
@@ -197,16 +197,7 @@ class ClassicalPointmaps(PointmapModel):
 
     # --- depth ------------------------------------------------------------------------------------
     def _small(self, img: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        H, W = img.shape[:2]
-        s = min(1.0, self.depth_long_side / max(H, W))
-        w, h = max(8, round(W * s)), max(8, round(H * s))
-        small = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
-        Ks = K.copy()
-        Ks[0, 0] *= w / W
-        Ks[1, 1] *= h / H
-        Ks[0, 2] = (K[0, 2] + 0.5) * w / W - 0.5
-        Ks[1, 2] = (K[1, 2] + 0.5) * h / H - 0.5
-        return small, Ks, w / W
+        return shrunk_view(img, K, self.depth_long_side)
 
     def _dense_from_sparse(self, img: np.ndarray, K: np.ndarray, pts: np.ndarray, z: np.ndarray) -> np.ndarray:
         small, Ks, s = self._small(img, K)

@@ -17,11 +17,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ...camera import Camera
 from ...geometry.depth import align_scale_shift, densify_edge_aware, resize_depth
 from ...geometry.patchmatch import PatchMatchSettings, StereoDepth, dense_stereo_pair
 from .depth import popup_depth
 
-__all__ = ["FusedDepth", "pair_stereo", "fuse_stereo", "MIN_STEREO_SHARE"]
+__all__ = ["FusedDepth", "pair_stereo", "fuse_stereo", "shrunk_view", "MIN_STEREO_SHARE"]
 
 MIN_STEREO_SHARE = 0.02  # below this share of a view's pixels, stereo found nothing to trust
 
@@ -52,6 +53,16 @@ def pair_stereo(image_i: np.ndarray, image_j: np.ndarray, K_i: np.ndarray, K_j: 
         return None
 
 
+def shrunk_view(image: np.ndarray, K: np.ndarray, long_side: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """``image`` resampled (area) to at most ``long_side`` px, its K for those pixels (centres at
+    integers, as K is), and the horizontal scale."""
+    H, W = image.shape[:2]
+    s = min(1.0, long_side / max(H, W))
+    w, h = max(8, round(W * s)), max(8, round(H * s))
+    small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
+    return small, Camera(np.asarray(K, np.float64), np.eye(4), W, H).resized(w, h).K, w / W
+
+
 def fuse_stereo(image: np.ndarray, K: np.ndarray, stereo: StereoDepth, long_side: int = 256,
                 fill_confidence: float = 0.05, prior: np.ndarray | None = None) -> FusedDepth | None:
     """``image``'s depth: stereo where valid; elsewhere ``prior`` (a depth in the pair's units,
@@ -62,14 +73,8 @@ def fuse_stereo(image: np.ndarray, K: np.ndarray, stereo: StereoDepth, long_side
     if valid.mean() < MIN_STEREO_SHARE:
         return None
     H, W = image.shape[:2]
-    s = min(1.0, long_side / max(H, W))
-    w, h = max(8, round(W * s)), max(8, round(H * s))
-    small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
-    Ks = K.astype(np.float64).copy()
-    Ks[0, 0] *= w / W
-    Ks[1, 1] *= h / H
-    Ks[0, 2] = (K[0, 2] + 0.5) * w / W - 0.5  # pixel centres at integers (OpenCV), as K is
-    Ks[1, 2] = (K[1, 2] + 0.5) * h / H - 0.5
+    small, Ks, _ = shrunk_view(image, K, long_side)
+    h, w = small.shape[:2]
     # a small pixel is measured when most of what it covers is
     share = cv2.resize(valid.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
     depth_sum = cv2.resize(np.where(valid, stereo.depth, 0).astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
