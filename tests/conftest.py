@@ -55,3 +55,14 @@ def shared_scenes() -> Path:
 def _seed():
     torch.manual_seed(0)
     np.random.seed(0)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """The modules with the most slow tests first: two xdist workers taking whole modules
+    (``--dist loadfile``, in this order: ``--no-loadscope-reorder``) then end together, not
+    one of them alone on a long module at the end. Within a module the order is kept."""
+    cost: dict[str, int] = {}
+    for item in items:
+        cost[item.nodeid.split("::")[0]] = cost.get(item.nodeid.split("::")[0], 0) + \
+            (20 if item.get_closest_marker("slow") else 1)
+    items.sort(key=lambda item: -cost[item.nodeid.split("::")[0]])  # a stable sort: modules stay whole
