@@ -91,7 +91,8 @@ def anchors_panel() -> SimpleNamespace:
 
 
 def scene_panel() -> SimpleNamespace:
-    """3 · Scene: the build button, its bars, the 3D view and the latest preview; provenance colours."""
+    """3 · Scene: the build button, its bars, the 3D view and the latest preview; annotations for
+    the tour page (a label, then a click in the view); provenance colours."""
     ui = SimpleNamespace()
     with gr.Group(elem_id="panel-build"):
         gr.Markdown("### 3 · Scene")
@@ -102,6 +103,10 @@ def scene_panel() -> SimpleNamespace:
                 ui.viewer = gr.HTML(elem_id="viewer")
             with gr.Column(scale=1, min_width=220):
                 ui.preview = gr.Image(label="Latest preview", interactive=False, elem_id="preview", height=240)
+                # beside the 3D view: the author types a label, presses, clicks the thing in the view
+                ui.note_label = gr.Textbox(label="Annotation for the tour page", placeholder="South-facing window",
+                                           elem_id="note-label")
+                ui.note_btn = gr.Button("Add: then click its point in the 3D view", elem_id="add-note")
         with gr.Row(equal_height=True):  # the legend says what the toggle's colours mean, beside it
             ui.prov = gr.Checkbox(label="Colour the Gaussians by provenance", elem_id="provenance", scale=1)
             ui.legend = gr.Markdown(elem_id="legend")
@@ -133,7 +138,11 @@ def export_panel() -> SimpleNamespace:
             ui.dl_ply = gr.DownloadButton("Download scene.ply", interactive=False, elem_id="download-ply")
             ui.video_btn = gr.Button("Render the path video (mp4)", elem_id="video-button")
             ui.web_btn = gr.Button("Tour page to publish (zip)", elem_id="web-page")
+        ui.names = gr.Textbox(label="The photos' names on the tour page (comma-separated, in the tour's order)",
+                              placeholder="Living room, Kitchen", elem_id="photo-names")
         ui.files = gr.File(label="Downloads", file_count="multiple", elem_id="downloads")
+        ui.embed = gr.Textbox(label="Embed the tour page in your listing (once it is on your site)", lines=2,
+                              elem_id="embed", interactive=False, buttons=["copy"])
         ui.video = gr.Video(label="The path through the photos", elem_id="path-video")
     return ui
 
@@ -184,11 +193,14 @@ def wire_anchors(h: Handlers, ui: SimpleNamespace) -> None:
 
 
 def wire_scene(h: Handlers, ui: SimpleNamespace) -> None:
-    """3 · Scene: the build, and the provenance colours."""
+    """3 · Scene: the build, annotations, and the provenance colours."""
     # the click only queues the build with the workers and follows it: it holds no slot of the page's queue
     ui.build.click(h.build_scene, [ui.session_id], [ui.progress, ui.preview, ui.status], api_name="build_scene",
                    concurrency_limit=None, js=SCENE_INTO_VIEW)
     ui.prov.change(h.toggle_provenance, [ui.session_id, ui.prov], [ui.legend], api_visibility="private")
+    # waits for the author's click in the 3D view: holds no slot other visitors need
+    ui.note_btn.click(h.add_annotation, [ui.session_id, ui.note_label], [ui.status], api_name="add_annotation",
+                      concurrency_limit=None)
 
 
 def wire_holes(h: Handlers, ui: SimpleNamespace) -> None:
@@ -203,4 +215,4 @@ def wire_export(h: Handlers, ui: SimpleNamespace) -> None:
     """5 · Export: the files, the path video and the tour page."""
     ui.export_btn.click(h.export, [ui.session_id], [ui.files, ui.dl_ply, ui.status], api_name="export")
     ui.video_btn.click(h.path_video, [ui.session_id], [ui.video, ui.status], api_name="path_video", **GPU)
-    ui.web_btn.click(h.web_page, [ui.session_id], [ui.files, ui.status], api_name="web_page", **GPU)
+    ui.web_btn.click(h.web_page, [ui.session_id, ui.names], [ui.files, ui.status, ui.embed], api_name="web_page", **GPU)

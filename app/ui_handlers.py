@@ -287,7 +287,43 @@ class Handlers:
         return str(paths["video"]), "Rendered the path through the photos (200 poses from each to the next)."
 
     @guarded
-    def web_page(self, sid: str):
-        archive, scene = self.workflow.web_page(self._need(sid))
+    def web_page(self, sid: str, names: str = ""):
+        from glados.sessions.publishing import parse_names
+
+        sid = self._need(sid)
+        if (names or "").strip():
+            self.workflow.name_photos(sid, parse_names(names))
+        archive, scene = self.workflow.web_page(sid)
         return [str(archive)], (f"Tour page: {archive.name}, a folder to put on any web server (index.html, "
-                                f"{scene}, the cameras, the path and the Spark viewer). It starts at the first photo.")
+                                f"{scene}, the cameras, the path, the plan and the Spark viewer). It starts at the "
+                                "first photo. To show it in your listing, paste the snippet below into its page."), \
+            embed_snippet(archive.stem)
+
+    @guarded
+    def add_annotation(self, sid: str, label: str, request: gr.Request):
+        """Wait for the author's click in the 3D view and label the scene's point there."""
+        sid = self._need(sid)
+        if not (label or "").strip():
+            raise gr.Error("Type the annotation's label first, then press the button and click its point in the 3D view.",
+                           print_exception=False)
+        viewer = self.pool.existing(request.session_hash) if request is not None else None
+        if viewer is None or viewer.last is None:
+            raise gr.Error("Build the scene first: an annotation is a point of it, clicked in the 3D view.",
+                           print_exception=False)
+        point = viewer.pick_point(PICK_SECONDS)
+        if point is None:
+            raise gr.Error(f"No point of the scene was clicked within {PICK_SECONDS} s (a click on the background "
+                           "meets nothing): press the button again and click on the scene.", print_exception=False)
+        items = self.workflow.annotate(sid, label, point)
+        viewer.show_annotations(items)
+        return (f"Annotation \"{items[-1].label}\" added at ({', '.join(f'{v:.2f}' for v in point)}); the tour page "
+                f"shows {len(items)}.")
+
+
+PICK_SECONDS = 120  # how long "Add annotation" waits for the click in the 3D view
+
+
+def embed_snippet(folder: str) -> str:
+    """The iframe a listing site pastes in to show the tour page (once uploaded as ``folder``)."""
+    return (f'<iframe src="https://YOUR-SITE/{folder}/index.html" title="3D tour" allow="fullscreen" '
+            'style="width: 100%; aspect-ratio: 4 / 3; border: 0;" loading="lazy"></iframe>')

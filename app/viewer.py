@@ -243,6 +243,32 @@ class Viewer:
         for name, (_, handle) in self.frusta.items():
             handle.visible = self.cameras_shown and name not in inside
 
+    def pick_point(self, timeout: float = 120.0) -> np.ndarray | None:
+        """Wait for the next click in the 3D view (any browser of this viewer): the scene's
+        point under it, or None (no click within ``timeout`` s, or a click on the background)."""
+        from .viewer_data import point_on_ray
+
+        clicked = threading.Event()
+        ray: dict = {}
+
+        def on_click(event) -> None:
+            ray["origin"], ray["direction"] = event.ray_origin, event.ray_direction
+            clicked.set()
+
+        self.server.scene.on_click()(on_click)  # only while waiting: the view orbits as usual otherwise
+        try:
+            clicked.wait(timeout)
+        finally:
+            self.server.scene.remove_pointer_callback()
+        if not ray or self.last is None:
+            return None
+        return point_on_ray(self.last, ray["origin"], ray["direction"])
+
+    def show_annotations(self, items: list) -> None:
+        """The author's annotations as labels in the 3D view (``items``: publishing.Annotation)."""
+        for k, a in enumerate(items):
+            self.server.scene.add_label(f"/annotations/{k}", a.label, position=tuple(float(v) for v in a.position))
+
     def camera(self, long_side: int) -> Camera | None:
         """What the browser that moved its camera last shows: its pose, vertical field of view
         and canvas aspect, ``long_side`` pixels on the long side (None: nobody connected)."""

@@ -10,7 +10,7 @@ from glados.camera import Camera, median_depth as camera_median_depth
 from glados.splats import Gaussians, Provenance
 
 __all__ = ["provenance_colours", "splat_arrays", "chunk_slices", "median_depth", "long_side_size", "camera_from_viser",
-           "VIEWER_BACKGROUND", "MAX_VIEWER_SPLATS", "CHUNK_SPLATS", "frustum_rgb"]
+           "VIEWER_BACKGROUND", "MAX_VIEWER_SPLATS", "CHUNK_SPLATS", "frustum_rgb", "point_on_ray"]
 
 VIEWER_BACKGROUND = (1.0, 1.0, 1.0)  # viser's canvas: what "Capture view" renders behind the scene
 NOTICE_MIN_S = 1.5  # the "loading N splats…" notice shows at least this long
@@ -122,3 +122,22 @@ def camera_from_viser(wxyz, position, fov_y: float, width: int, height: int) -> 
     f = 0.5 * height / np.tan(0.5 * fov_y)
     K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
     return Camera(K, np.linalg.inv(c2w), width, height)
+
+
+def point_on_ray(g: Gaussians, origin, direction, min_opacity: float = 0.3, cone: float = 0.01) -> np.ndarray | None:
+    """The scene's point a click's ray meets: the nearest splat (opacity >= ``min_opacity``)
+    within the ray's reach, its own size or ``cone`` (radians) of the distance, whichever is
+    larger; None where the ray meets nothing (the background)."""
+    o = np.asarray(origin, np.float64)
+    d = np.asarray(direction, np.float64)
+    d = d / max(float(np.linalg.norm(d)), 1e-12)
+    means = g.means.detach().double().numpy()
+    rel = means - o
+    t = rel @ d
+    off = np.linalg.norm(rel - t[:, None] * d, axis=1)
+    size = g.scales().detach().double().amax(-1).numpy()
+    near = (t > 0) & (g.opacities().detach().numpy() >= min_opacity) & (off <= np.maximum(size, cone * t))
+    if not near.any():
+        return None
+    k = np.flatnonzero(near)[np.argmin(t[near])]
+    return o + t[k] * d  # on the ray, at the splat's depth: the point the visitor pointed at

@@ -317,6 +317,23 @@ class Workflow:
             paths["zip"] = zip_session(s, out / f"glados-session-{s.id}.zip")
         return paths
 
+    def name_photos(self, session_id: str, names: list[str]) -> list[str]:
+        """The photos' names on the tour page (one per photo, in the tour's order)."""
+        from glados.sessions.publishing import set_photo_names
+
+        s = self._room(self.open(session_id))
+        with s.locked():
+            return set_photo_names(s, names)
+
+    def annotate(self, session_id: str, label: str, point) -> list:
+        """Add a labelled point of the scene for the tour page; every annotation of the session."""
+        from glados.sessions.publishing import add_annotation, annotations
+
+        s = self._room(self.open(session_id))
+        with s.locked():
+            add_annotation(s, label, point)
+        return annotations(s)
+
     def web_page(self, session_id: str) -> tuple[Path, str]:
         """The tour page of the scene as a zip to publish, and what to say of it (the page
         loads a .ply, larger, where splat-transform is not installed)."""

@@ -12,7 +12,7 @@ import os
 import sys
 from pathlib import Path
 
-from .cli_inputs import anchor_choices, camera_placement, input_specs
+from .cli_inputs import add_page_args, anchor_choices, apply_page_args, camera_placement, input_specs, page_names
 from .stages import STAGES
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INPUT, EXIT_BUSY, EXIT_STAGE, EXIT_INTERRUPT = 0, 1, 2, 3, 4, 5, 130
@@ -87,19 +87,19 @@ def _pipeline(session, quiet: bool = False):
     return Pipeline(session, on_event=None if quiet else ProgressPrinter())
 
 
-def _export(session, out: Path, video: bool, formats: tuple[str, ...] = (), web: str | None = None) -> None:
+def _export(session, out: Path, video: bool, formats: tuple[str, ...] = (), web: str | None = None,
+            mesh: bool = False) -> None:
     from .export import export_scene
 
-    paths = export_scene(session, out, video=video, formats=formats, web=web)
+    paths = export_scene(session, out, video=video, formats=formats, web=web, mesh=mesh)
     stage = paths.pop("stage")
     for kind, p in paths.items():
         print(f"wrote {p}  ({kind}, scene after the {stage} stage)")
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .sessions.store import SessionStore
-
     from .io.images import ImageInputError
+    from .sessions.store import SessionStore
     from .tour import MAX_PHOTOS, MIN_PHOTOS
 
     if not MIN_PHOTOS <= len(args.photos) <= MAX_PHOTOS:
@@ -107,10 +107,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                         f"(got {len(args.photos)})")
     anchors = anchor_choices(args.anchor, args.link, len(args.photos) - 1)  # bad choices fail first too
     specs = input_specs(args)  # bad --intrinsics fail before anything else
-    placement = camera_placement(args)  # and bad --camera-poses
+    placement, _ = camera_placement(args), page_names(args, len(args.photos))  # and bad --camera-poses, --names
     cfg = _config_from_args(args)
-    store = SessionStore(_sessions_root(args))
-    session = store.create(specs, cfg, seed=args.seed, placement=placement)
+    session = SessionStore(_sessions_root(args)).create(specs, cfg, seed=args.seed, placement=placement)
+    apply_page_args(session, args)
     print(f"session {session.id} ({session.path}), {len(specs)} photos", flush=True)
     pipe = _pipeline(session, args.quiet)
     if anchors:
@@ -205,8 +205,9 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from .sessions.store import SessionStore
 
     session = SessionStore(_sessions_root(args)).open(args.id)
+    apply_page_args(session, args)
     out = Path(args.output or f"out/{session.id}")
-    _export(session, out, args.video, tuple(args.format), args.web)
+    _export(session, out, args.video, tuple(args.format), args.web, args.mesh)
     if args.zip:
         print(f"wrote {zip_session(session, out / f'session-{session.id}.zip')}  (zip of the session)")
     return EXIT_OK
@@ -276,6 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "\"metric\": false, \"views\": {\"view_0\": {\"world_to_camera\": [[4x4]]}, ...}} "
                    "(camera_to_world too; view_a/view_b = photos 0 and 1; view_0 needed; others placed by the program)")
     r.add_argument("-q", "--quiet", action="store_true")
+    add_page_args(r)
     _add_config_args(r)
     r.set_defaults(func=_cmd_run)
 
@@ -311,6 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also a web-sized scene (repeatable), written by splat-transform (npm)")
     e.add_argument("--web", metavar="DIR", help="also a tour page to publish: a static folder that opens from any "
                                                 "web server, starts at view A and plays the path to view B")
+    e.add_argument("--mesh", action="store_true", help="also scene_mesh.glb (vertex-coloured) and scene_collider.glb: "
+                                                       "the surfaces of the views' depth maps, at most 200k triangles")
+    add_page_args(e, annotations=True)
     e.set_defaults(func=_cmd_export)
 
     ev = sub.add_parser("eval", help="the benchmark protocol on folders of photos with known cameras")

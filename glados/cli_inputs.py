@@ -1,5 +1,6 @@
-"""What `glados run` and `glados stage` read off the command line: the photos with their
-intrinsics, where the author placed them, and the anchor picked per link."""
+"""What `glados run`, `glados stage` and `glados export` read off the command line: the
+photos with their intrinsics, where the author placed them, the anchor picked per link, and
+the tour page's names and annotations."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import argparse
 import sys
 from pathlib import Path
 
-__all__ = ["input_specs", "anchor_choices", "camera_placement"]
+__all__ = ["input_specs", "anchor_choices", "camera_placement", "add_page_args", "page_names", "apply_page_args"]
 
 
 def input_specs(args: argparse.Namespace) -> list:
@@ -64,3 +65,51 @@ def camera_placement(args: argparse.Namespace):
         print(f"[inputs] placed by the author: photos {', '.join(map(str, placement.placed))}"
               f"{' (metres)' if placement.metric else ' (positions up to scale)'}", file=sys.stderr, flush=True)
     return placement
+
+
+def add_page_args(parser: argparse.ArgumentParser, annotations: bool = False) -> None:
+    """``--names`` (and, for export, ``--annotation``): what the tour page shows."""
+    parser.add_argument("--names", metavar="NAMES", help="the photos' names on the tour page, comma-separated in "
+                                                         "the tour's order: \"Living room,Kitchen\"")
+    if annotations:
+        parser.add_argument("--annotation", action="append", default=[], metavar="LABEL@X,Y,Z",
+                            help="add a labelled point (scene.ply's frame) to the tour page; repeatable")
+
+
+def page_names(args: argparse.Namespace, n_photos: int) -> list[str] | None:
+    """``--names`` checked against the tour's length (before any work); None without it."""
+    from .sessions.publishing import parse_names
+    from .sessions.store import SessionError
+
+    if getattr(args, "names", None) is None:
+        return None
+    names = parse_names(args.names)
+    if len(names) != n_photos or not all(names):
+        raise SessionError(f"--names {args.names!r}: give {n_photos} names, comma-separated, one per photo in the "
+                           "tour's order")
+    return names
+
+
+def apply_page_args(session, args: argparse.Namespace) -> None:
+    """Record ``--names`` and ``--annotation`` in ``session`` (they change no stage)."""
+    from .sessions.publishing import add_annotation, set_photo_names
+    from .sessions.store import SessionError
+
+    names = page_names(args, len(session.photo_keys))
+    marks = []
+    for text in getattr(args, "annotation", None) or []:
+        label, sep, xyz = str(text).rpartition("@")
+        try:
+            point = [float(v) for v in xyz.split(",")]
+        except ValueError:
+            point = []
+        if not sep or len(point) != 3:
+            raise SessionError(f"--annotation {text!r}: give LABEL@X,Y,Z (a point in scene.ply's frame)")
+        marks.append((label, point))
+    if names is None and not marks:
+        return
+    with session.locked():
+        if names is not None:
+            set_photo_names(session, names)
+        for label, point in marks:
+            add_annotation(session, label, point)

@@ -8,6 +8,8 @@ import os
 import zipfile
 from pathlib import Path
 
+import numpy as np
+
 from .camera import Camera
 from .io.cameras import write_cameras_json
 from .io.ply import write_ply
@@ -19,7 +21,7 @@ from .splats import Gaussians
 from .tour import TourPath, is_photo_key, photo_index, tour_path
 
 __all__ = ["latest_gaussians", "latest_gaussians_path", "export_scene", "zip_session", "coarse_cameras",
-           "scene_cameras", "write_web_page", "zip_folder"]
+           "scene_cameras", "write_web_page", "write_meshes", "zip_folder"]
 
 
 def latest_gaussians_path(session: Session) -> tuple[Path, str]:
@@ -85,10 +87,12 @@ def guarded(session: Session, gaussians: Gaussians, cams: dict[str, Camera] | No
 
 
 def export_scene(session: Session, out_dir: str | os.PathLike, *, video: bool = False, video_frames: int = 200,
-                 formats: tuple[str, ...] = (), web: str | os.PathLike | None = None) -> dict[str, Path]:
+                 formats: tuple[str, ...] = (), web: str | os.PathLike | None = None,
+                 mesh: bool = False) -> dict[str, Path]:
     """The scene as files in ``out_dir``: scene.ply, scene.splat, cameras.json; ``video``: the
     path through every photo as path.mp4 (``video_frames`` per link); ``formats``: web formats (keys of ``glados.web.formats.FORMATS``,
-    through splat-transform); ``web``: a tour page folder (see :func:`write_web_page`)."""
+    through splat-transform); ``web``: a tour page folder (see :func:`write_web_page`);
+    ``mesh``: scene_collider.glb and scene_mesh.glb (see :func:`write_meshes`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     gaussians, stage = latest_gaussians(session)
@@ -111,6 +115,8 @@ def export_scene(session: Session, out_dir: str | os.PathLike, *, video: bool = 
 
         for fmt in formats:
             paths[fmt] = convert(paths["ply"], out / f"scene{FORMATS[fmt]}", fmt)
+    if mesh:
+        paths.update(write_meshes(session, out))
     if web is not None:
         page = write_web_page(session, web, paths["ply"], gaussians, coarse)
         paths["web"], paths["web_scene"] = page.folder, page.scene
@@ -121,8 +127,13 @@ def export_scene(session: Session, out_dir: str | os.PathLike, *, video: bool = 
 def write_web_page(session: Session, folder: str | os.PathLike, ply: Path, gaussians: Gaussians,
                    cameras: dict[str, Camera] | None = None):
     """The tour page of ``session``'s scene (the exported ``ply``) in ``folder``: it starts at
-    the first photo, plays the path through every photo and orbits around what the first sees."""
+    the first photo, plays the path through every photo and orbits around what the first sees;
+    its plan and hotspots carry the photos' names, its labels the author's annotations, and
+    walk mode stops at the scene's collider (written into the folder)."""
     from .camera import median_depth
+    from .io.pixels import to_uint8
+    from .sessions.publishing import annotations, photo_names
+    from .stages.common import resize_image
     from .web.tour import write_tour_page
 
     cams = photo_cameras_of(session, cameras)
@@ -131,7 +142,52 @@ def write_web_page(session: Session, folder: str | os.PathLike, ply: Path, gauss
     inputs = session.manifest["inputs"]
     photos = [(inputs[k]["original_name"], c) for k, c in zip(session.photo_keys, cams)]  # as cameras.json names them
     look_at = median_depth(gaussians.means.detach().double().numpy(), cams[0])
-    return write_tour_page(folder, ply, photos, tour_path(cams, 200).cameras, look_at=look_at)
+    folder = Path(folder)
+    collider = write_meshes(session, folder, coloured=False)["collider"]
+    poster = to_uint8(resize_image(session.input_image(session.photo_keys[0]), (cams[0].width, cams[0].height)))
+    return write_tour_page(folder, ply, photos, tour_path(cams, 200).cameras, look_at=look_at,
+                           names=photo_names(session), annotations=[a.to_dict() for a in annotations(session)],
+                           collider=collider, poster=poster)
+
+
+def write_meshes(session: Session, out_dir: str | os.PathLike,
+                 max_triangles: int | None = None, coloured: bool = True) -> dict[str, Path]:
+    """The surfaces of the coarse stage's depth maps (the photos' first, then the anchors'),
+    merged into one mesh of at most ``max_triangles`` (200k by default): ``scene_mesh.glb``
+    with the views' colours and ``scene_collider.glb``, the same triangles without them, for
+    a page to walk against (``coloured=False``: that one only). Their frame: :mod:`glados.io.glb`."""
+    from .geometry.surface_mesh import MAX_TRIANGLES, merged_surface
+    from .io.glb import write_glb
+    from .pipeline import Pipeline
+
+    if session.status("coarse") != StageStatus.DONE:
+        raise SessionError("a mesh needs the coarse stage's depth maps: run at least the coarse stage")
+    state = Pipeline(session).load_state("expand")
+    mesh = merged_surface(surface_views(state), max_triangles or MAX_TRIANGLES)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"mesh": write_glb(out / "scene_mesh.glb", mesh)} if coloured else {}
+    paths["collider"] = write_glb(out / "scene_collider.glb", mesh, coloured=False)
+    return paths
+
+
+def surface_views(state) -> list:
+    """Each view of the coarse stage with its depth map, camera and picture: photos first."""
+    from .geometry.surface_mesh import SurfaceView
+    from .stages.common import resize_image
+    from .tour import anchor_key, photo_key
+
+    sources = {photo_key(i): p for i, p in enumerate(state.photos)}
+    sources.update({anchor_key(l): a for l, a in enumerate(state.anchors()) if a is not None})
+    keys = sorted(state.depths or {}, key=lambda k: (0, photo_index(k)) if is_photo_key(k) else (1, k))
+    views = []
+    for k in keys:
+        cam = state.cameras[k]
+        image = sources.get(k)
+        if image is not None:
+            image = resize_image(image, (cam.width, cam.height)).numpy()
+        views.append(SurfaceView(np.asarray(state.depths[k]), cam, image))
+    return views
 
 
 def zip_session(session: Session, out_path: str | os.PathLike) -> Path:

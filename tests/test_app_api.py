@@ -77,13 +77,25 @@ def test_the_whole_flow_through_the_api(app, tmp_path):
 
     from glados.web.formats import find_splat_transform
 
-    files, status = c.predict(sid, api_name="/web_page")
-    names = set(zipfile.ZipFile(files[0]).namelist())
+    files, status, embed = c.predict(sid, "Living room, Kitchen", api_name="/web_page")
+    archive = zipfile.ZipFile(files[0])
+    names = set(archive.namelist())
     root = f"glados-tour-{sid}/"
     scene = "scene.sog" if find_splat_transform() else "scene.ply"
-    assert {root + n for n in ("index.html", "tour.js", "tour.json", "cameras.json", "path.json", scene,
+    assert {root + n for n in ("index.html", "tour.js", "plan.js", "walk.js", "labels.js", "tour.json", "cameras.json",
+                               "path.json", scene, "scene_collider.glb", "poster.jpg",
                                "vendor/spark/LICENSE", "vendor/spark/spark.module.min.js")} <= names, names
     assert scene in status and "the first photo" in status
+    tour = json.loads(archive.read(root + "tour.json"))
+    assert tour["names"] == ["Living room", "Kitchen"] and tour["collider"] == "scene_collider.glb", tour
+    assert embed.startswith("<iframe ") and f"glados-tour-{sid}/index.html" in embed, embed
+    # an annotation needs its label, and a scene in this visitor's viewer to click on (none here)
+    from gradio_client.exceptions import AppError
+
+    for label, want in (("", "label"), ("Oven", "Build the scene first")):
+        with pytest.raises(AppError) as err:
+            c.predict(sid, label, api_name="/add_annotation")
+        assert want in str(err.value), str(err.value)
 
 
 @pytest.mark.parametrize("kind", ["text", "truncated", "huge"])
@@ -216,7 +228,7 @@ def test_an_unknown_session_id_is_refused_without_the_servers_paths(app):
     c = _client(app)
     calls = {"/generate_anchors": (UNKNOWN_ID, ""), "/choose_anchor": (UNKNOWN_ID, 0), "/build_scene": (UNKNOWN_ID,),
              "/capture_view": (UNKNOWN_ID, 0.5), "/fill": (UNKNOWN_ID, None, "{}"), "/export": (UNKNOWN_ID,),
-             "/web_page": (UNKNOWN_ID,)}
+             "/web_page": (UNKNOWN_ID, ""), "/add_annotation": (UNKNOWN_ID, "Oven")}
     root = str(app["sessions"])
     for api_name, args in calls.items():
         with pytest.raises(AppError) as err:

@@ -305,6 +305,35 @@ def _check_export_places_b(app, sid, layouts, pick) -> None:
     assert err < 15.0, (err, others, R_rel.round(3).tolist(), np.round(want, 3).tolist())
 
 
+def _check_annotation_by_click(page, app, sid) -> None:
+    """Issue 42: a label typed in the export panel, then a click on the scene in the 3D view: the
+    session keeps the labelled point, where the scene is under the click."""
+    from glados.sessions.publishing import annotations
+    from glados.sessions.store import SessionStore
+
+    page.locator("#note-label textarea").fill("Desk lamp")
+    toasts = len(page.evaluate(f"() => {_TOASTS}"))
+    page.click("#add-note")
+    canvas = page.frame_locator("#viser-frame").locator("canvas").first
+    canvas.scroll_into_view_if_needed()  # (pressing the button may have scrolled the page)
+    box = canvas.bounding_box()
+    assert 0 <= box["y"] + box["height"] / 2 <= 800, box  # the view's middle on screen: a user clicks what they see
+    # the server listens for the click once the request reaches it (seconds on a busy machine):
+    # click until it has (a click before then does nothing in the view)
+    for _ in range(20):
+        page.mouse.click(box["x"] + box["width"] * 0.5, box["y"] + box["height"] * 0.5)
+        try:
+            page.wait_for_function(f"""() => document.querySelector('#status').textContent.includes('Annotation')
+                || {_TOASTS}.length > {toasts}""", timeout=3_000)
+            break
+        except Exception:
+            continue
+    said = page.locator("#status").inner_text()
+    assert "Annotation" in said, (said, page.evaluate(f"() => {_TOASTS}"))
+    items = annotations(SessionStore(app["sessions"]).open(sid))
+    assert [a.label for a in items] == ["Desk lamp"] and np.isfinite(items[0].position).all(), items
+
+
 def test_the_whole_workflow_in_a_browser(browser, shared_app, tmp_path):
     # Upload, candidates with their layouts ("where is view B?"), pick a layout, build with the
     # 3D view on screen (first splats in time), capture, paint, fill, export (B placed as the
@@ -363,6 +392,8 @@ def test_the_whole_workflow_in_a_browser(browser, shared_app, tmp_path):
         page.evaluate(SHOW_VIEWER_JS)
         _check_viewer_cameras_and_path(page, app, sid, lap)
         lap("viewer checked")
+        _check_annotation_by_click(page, app, sid)
+        lap("annotated")
         # a reload with the session id resumes where it was
         page.reload()
         page.locator("#status").filter(has_text=sid).wait_for(timeout=60_000)

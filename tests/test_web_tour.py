@@ -1,10 +1,14 @@
 """Issue 16: the web formats through splat-transform, the tour page with its vendored renderer
 (Spark on three.js) in headless Chromium, and that renderer against our own, in both of its
-antialiasing conventions."""
+antialiasing conventions. Issue 42: the page's plan, walk mode against the scene's collider,
+names and annotations, a phone's screen and a listing's iframe (off a local static server,
+as `python -m http.server` serves it); the meshes of `glados export --mesh`, read by trimesh
+and by three.js's GLTFLoader."""
 
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +16,7 @@ import pytest
 import torch
 
 from glados.io.cameras import read_cameras_json
+from glados.io.glb import read_glb
 from glados.io.ply import read_ply
 from glados.render import render
 from glados.stages.common import psnr
@@ -66,6 +71,8 @@ def test_the_vendored_renderer_is_npms_own_copy():
         "three/LICENSE": "three/LICENSE",
         "three/addons/controls/OrbitControls.js": "three/examples/jsm/controls/OrbitControls.js",
         "three/addons/postprocessing/Pass.js": "three/examples/jsm/postprocessing/Pass.js",
+        "three/addons/loaders/GLTFLoader.js": "three/examples/jsm/loaders/GLTFLoader.js",
+        "three/addons/utils/BufferGeometryUtils.js": "three/examples/jsm/utils/BufferGeometryUtils.js",
     }
     for ours, npm in pairs.items():
         assert (VENDOR_DIR / ours).read_bytes() == (NODE_MODULES / npm).read_bytes(), ours
@@ -286,3 +293,154 @@ def test_without_splat_transform_the_command_says_how_to_get_it(exported, tmp_pa
                  "--format", "spz"])
     err = capsys.readouterr().err
     assert code == 1 and "npm ci --prefix web" in err and "Traceback" not in err, err
+
+
+@pytest.fixture(scope="module")
+def site(exported, tmp_path_factory):
+    """Issue 42: the exported session named and annotated, exported with its meshes and its
+    tour page (through the command line, as an author does)."""
+    from glados.cli import main
+
+    _, session = exported
+    root = tmp_path_factory.mktemp("tour-page")
+    cams = session.read_output("coarse", "cameras")
+    a = cams["view_0"]
+    scene = read_ply(session.output_path("refine", "gaussians"))
+    from glados.camera import median_depth
+
+    look = median_depth(scene.means.double().numpy(), a)
+    point = a.center + look * a.forward  # what view A looks at, in its middle
+    code = main(["--sessions", str(session.path.parent), "export", session.id, "-o", str(root / "out"), "--mesh",
+                 "--web", str(root / "site"), "--names", "Office,Desk corner",
+                 "--annotation", f"Monitor@{point[0]},{point[1]},{point[2]}"])
+    assert code == 0
+    return root / "site", root / "out", session
+
+
+@pytest.mark.slow
+def test_the_meshes_read_back_in_trimesh_within_the_budget(site):
+    import trimesh
+
+    _, out, session = site
+    for name in ("scene_mesh.glb", "scene_collider.glb"):
+        mesh = trimesh.load(str(out / name), force="mesh", process=False)
+        print(f"{name}: {len(mesh.faces)} triangles, {len(mesh.vertices)} vertices, bounds {np.round(mesh.bounds, 3).tolist()}")
+        assert 1000 < len(mesh.faces) <= 200_000
+    coloured = trimesh.load(str(out / "scene_mesh.glb"), force="mesh", process=False)
+    assert np.ptp(np.asarray(coloured.visual.vertex_colors)[:, :3], axis=0).max() > 50  # the photos' colours
+    # in the scene's frame the mesh lies where photo 0's depth map says: its centre pixel
+    cams, depths = session.read_output("coarse", "cameras"), session.read_output("coarse", "depths")
+    a, depth = cams["view_0"], depths["view_0"]
+    tri = read_glb(out / "scene_collider.glb")
+    hit = _ray_distance(tri, a.center, a.forward)
+    assert abs(hit - depth[a.height // 2, a.width // 2]) < 0.05 * depth[a.height // 2, a.width // 2], hit
+
+
+def _ray_distance(mesh, origin, direction) -> float:
+    """The nearest hit of a ray on ``mesh`` (Moller-Trumbore in numpy: not the page's code)."""
+    v = mesh.vertices.astype(np.float64)[mesh.faces]
+    o, d = np.asarray(origin, float), np.asarray(direction, float) / np.linalg.norm(direction)
+    e1, e2 = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]
+    p = np.cross(d, e2)
+    det = (e1 * p).sum(1)
+    ok = np.abs(det) > 1e-12
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = o - v[:, 0]
+    u = (s * p).sum(1) * inv
+    q = np.cross(s, e1)
+    w = (q @ d) * inv
+    t = (e2 * q).sum(1) * inv
+    hit = ok & (u >= 0) & (w >= 0) & (u + w <= 1) & (t > 0)
+    return float(t[hit].min()) if hit.any() else float("inf")
+
+
+@NEEDS_CHROMIUM
+@pytest.mark.slow
+@pytest.mark.browser
+def test_the_plan_flies_to_a_photo_and_walking_stops_at_the_wall(site, browser):
+    folder, out, session = site
+    tour = json.loads((folder / "tour.json").read_text())
+    assert tour["names"] == ["Office", "Desk corner"] and tour["collider"] == "scene_collider.glb"
+    scene = read_ply(folder / "scene.ply") if (folder / "scene.ply").exists() else read_ply(out / "scene.ply")
+    cams = read_cameras_json(folder / "cameras.json")
+    shutil.copyfile(out / "scene_mesh.glb", folder / "scene_mesh.glb")
+    with static_server(folder) as url:
+        page = _open(browser, url, size=(480, 460))
+        api = page.evaluate("() => ({w: window.glados.width, h: window.glados.height, collider: window.glados.collider})")
+        assert api["collider"]["triangles"] > 1000, api
+        # names on the plan's hotspots; the annotation over what view A looks at
+        assert page.locator(".hotspot").all_text_contents() == ["Office", "Desk corner"]
+        note = page.locator(".annotation").first
+        assert note.text_content() == "Monitor" and note.is_visible()
+        box, canvas = note.bounding_box(), page.locator("#scene").bounding_box()
+        mid = (box["x"] + box["width"] / 2 - canvas["x"], box["y"] + box["height"] - canvas["y"])
+        assert abs(mid[0] / canvas["width"] - 0.5) < 0.1 and abs(mid[1] / canvas["height"] - 0.5) < 0.1, (mid, canvas)
+        # a click on photo 2's spot on the plan flies there
+        x, y = page.evaluate("() => window.glados.planSpot(1)")
+        page.mouse.click(x, y)
+        page.wait_for_function("() => document.body.dataset.arrived === '1'", timeout=60_000)
+        b = cams[1][1]
+        pose = page.evaluate("() => window.glados.pose()")
+        assert np.linalg.norm(np.array(pose["position"]) - b.center) < 1e-4
+        ncc = _ncc(canvas_pixels(page), (_ours(scene, b.resized(api["w"], api["h"])).numpy() * 255).astype(np.uint8))
+        print(f"after the plan's click: NCC {ncc:.3f} against our render at photo 2")
+        assert ncc >= 0.95, ncc
+        # walk mode from view A: pushed far beyond the wall ahead, the visitor stays on this side
+        page.click("#view-a")
+        page.wait_for_function("() => document.body.dataset.arrived === '0'", timeout=60_000)
+        page.click("#walk")
+        a = cams[0][1]
+        wall = _ray_distance(read_glb(folder / "scene_collider.glb"), a.center, a.forward)
+        look = tour["look_at"]
+        moved = page.evaluate(f"() => window.glados.walk({wall + 5 * look})")
+        pose = np.array(page.evaluate("() => window.glados.pose()")["position"])
+        ahead = float((pose - a.center) @ a.forward)
+        print(f"walked {moved:.3f} of {wall + 5 * look:.3f} asked; the wall {wall:.3f} ahead (a numpy ray cast)")
+        assert 0.3 * wall < ahead < wall and abs(ahead - moved) < 1e-3 * look, (ahead, moved, wall)
+        # and the keys walk too (W held), still on this side
+        page.click("#view-a")
+        page.wait_for_function("() => document.body.dataset.arrived === '0'", timeout=60_000)
+        page.keyboard.down("w")
+        page.wait_for_timeout(1200)
+        page.keyboard.up("w")
+        pose = np.array(page.evaluate("() => window.glados.pose()")["position"])
+        assert 0 < float((pose - a.center) @ a.forward) < wall
+        # three.js's GLTFLoader reads both meshes (the coloured one copied beside the page)
+        counts = page.evaluate("""async () => { const { GLTFLoader } = await import('three/addons/loaders/GLTFLoader.js');
+            const out = [];
+            for (const name of ['scene_collider.glb', 'scene_mesh.glb']) {
+              const g = await new GLTFLoader().loadAsync(name); let n = 0, coloured = false;
+              g.scene.traverse(o => { if (o.isMesh) { n += o.geometry.index.count / 3; coloured = coloured || Boolean(o.geometry.attributes.color); } });
+              out.push([n, coloured]); }
+            return out; }""")
+        assert counts == [[api["collider"]["triangles"], False], [len(read_glb(out / "scene_mesh.glb")), True]], counts
+        page.close()
+
+
+@NEEDS_CHROMIUM
+@pytest.mark.slow
+@pytest.mark.browser
+def test_the_page_draws_on_a_phone_and_inside_a_listings_iframe(site, browser, tmp_path):
+    folder, _, _ = site
+    with static_server(folder) as url:
+        page = _open(browser, url, size=(375, 667))
+        w, h = page.evaluate("() => [window.glados.width, window.glados.height]")
+        assert w <= 375 and page.evaluate("() => document.documentElement.scrollWidth") <= 375
+        pixels = canvas_pixels(page)
+        assert pixels.std() > 10, pixels.std()  # the scene drawn, not a blank canvas
+        plan = page.locator("#plan").bounding_box()
+        assert plan["x"] + plan["width"] <= 375 and plan["width"] >= 90
+        page.close()
+        # the embed snippet of the app's export panel, pointing at the page
+        from app.ui_handlers import embed_snippet
+
+        snippet = embed_snippet("tour").replace("https://YOUR-SITE/tour/", url)
+        (tmp_path / "listing.html").write_text(f"<!doctype html><h1>Flat for sale</h1>{snippet}")
+        with static_server(tmp_path) as listing:
+            parent = browser.new_page(viewport={"width": 480, "height": 600})
+            parent.goto(f"{listing}listing.html")
+            frame = parent.frame_locator("iframe")
+            frame.locator("body[data-ready='1']").wait_for(timeout=120_000)
+            inner = parent.frames[1]
+            assert inner.evaluate("() => window.glados.width") > 100
+            parent.close()

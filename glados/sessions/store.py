@@ -153,7 +153,7 @@ class Session:
             fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
             fh.close()
 
-    def _require_lock(self) -> None:
+    def require_lock(self) -> None:
         if self._lock_fh is None:
             raise SessionError("modifying a session needs its lock (use `with session.locked():`)")
 
@@ -177,7 +177,7 @@ class Session:
 
     # --- stage bookkeeping -----------------------------------------------------------
     def begin_stage(self, name: str) -> None:
-        self._require_lock()
+        self.require_lock()
         st = self.stage(name)
         st.update(status=StageStatus.RUNNING, started=_now(), error=None)
         st.pop("note", None)
@@ -186,7 +186,7 @@ class Session:
     def commit_stage(self, name: str, outputs: dict[str, tuple[str, Any]], seconds: float, report: Any = None) -> None:
         """Write ``outputs`` ({field: (kind, value)}) into a new run folder, then point the
         manifest at it and mark every later finished stage stale."""
-        self._require_lock()
+        self.require_lock()
         run = f"r{secrets.token_hex(4)}"
         folder = self.path / "stages" / name / run
         from ..io.artefacts import write_field
@@ -203,7 +203,7 @@ class Session:
             shutil.rmtree(self.path / "stages" / name / old_run, ignore_errors=True)
 
     def fail_stage(self, name: str, error: str) -> None:
-        self._require_lock()
+        self.require_lock()
         st = self.stage(name)
         st.update(status=StageStatus.FAILED if st.get("run") is None else StageStatus.STALE,
                   error=error, finished=_now())
@@ -219,7 +219,7 @@ class Session:
 
     def invalidate_from(self, name: str) -> None:
         """Mark ``name`` and every later stage as needing a run (outputs are kept)."""
-        self._require_lock()
+        self.require_lock()
         for stage in STAGES[STAGES.index(name):]:
             st = self.stage(stage)
             if st["status"] in (StageStatus.DONE, StageStatus.FAILED):
@@ -254,7 +254,7 @@ class Session:
     # --- user choices ------------------------------------------------------------------
     def set_choice(self, key: str, value: Any, link: int = 0) -> None:
         """Record a user choice for one link of the tour and mark what it invalidates."""
-        self._require_lock()
+        self.require_lock()
         first_affected = {"prompt": "bridge", "bridge_seed": "bridge", "anchor": "coarse"}.get(key)
         if first_affected is None:
             raise SessionError(f"unknown choice {key!r}")
@@ -277,7 +277,7 @@ class Session:
         self.save()
 
     def add_user_mask(self, camera: Camera, mask: np.ndarray) -> str:
-        self._require_lock()
+        self.require_lock()
         mask_id = f"m{len(self.choices['masks'])}_{secrets.token_hex(3)}"
         folder = self.path / "choices"
         save_png(folder / f"{mask_id}.png", (mask.astype(bool) * 255).astype(np.uint8))
