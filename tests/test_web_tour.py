@@ -444,3 +444,32 @@ def test_the_page_draws_on_a_phone_and_inside_a_listings_iframe(site, browser, t
             inner = parent.frames[1]
             assert inner.evaluate("() => window.glados.width") > 100
             parent.close()
+
+
+@pytest.mark.slow
+def test_the_supersplat_viewers_own_validator_accepts_settings_json(site, tmp_path):
+    """settings.json in the SuperSplat viewer's schema, checked by that viewer's own code
+    (npm @playcanvas/supersplat-viewer's validateSettings, with its authoring limits)."""
+    import shutil as sh
+    import subprocess
+
+    node = sh.which("node")
+    if node is None or not (NODE_MODULES / "@playcanvas" / "supersplat-viewer").is_dir():
+        pytest.skip("node or web/node_modules is absent (npm ci --prefix web; the README's test command runs it)")
+    folder, _, session = site
+    check = ("import { validateSettings } from '@playcanvas/supersplat-viewer/settings';"
+             "import { readFileSync } from 'node:fs';"
+             "validateSettings(JSON.parse(readFileSync(process.argv[1], 'utf8')), { limits: true });"
+             "console.log('valid');")
+    # run in web/, so that node finds web/node_modules
+    done = subprocess.run([node, "--input-type=module", "-e", check, str(folder / "settings.json")],
+                          cwd=ROOT / "web", capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and "valid" in done.stdout, done.stderr
+    settings = json.loads((folder / "settings.json").read_text())
+    cams = read_cameras_json(folder / "cameras.json")
+    assert np.allclose(settings["cameras"][0]["initial"]["position"], cams[0][1].center)
+    assert np.isclose(settings["cameras"][0]["initial"]["fov"], np.degrees(cams[0][1].fov_y))
+    track = settings["animTracks"][0]["keyframes"]
+    assert len(track["values"]["position"]) == 3 * len(track["times"]) and track["times"][-1] == 199
+    assert np.allclose(track["values"]["position"][-3:], cams[1][1].center)  # the path ends at photo 2
+    assert [a["title"] for a in settings["annotations"]] == ["Office", "Desk corner", "Monitor"]

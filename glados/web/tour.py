@@ -7,6 +7,7 @@ a photo's spot from the plan or its hotspot, read the author's annotations and w
 ``scene_collider.glb`` where the folder has one). ``tour.json`` says what the page shows:
 the scene file, the photos' names, the annotations (points in the scene's frame), the
 collider, the walking plane's up direction, the poster shown while the scene loads.
+``settings.json`` beside it says the same to PlayCanvas's SuperSplat viewer.
 Cameras are in ``cameras.json``'s layout (INRIA's, with ``cx, cy`` in the pixel-centre
 +0.5 convention WebGL uses; see :mod:`glados.io.cameras`); ``path.json`` has the same
 entries for every pose of the path. Spark is set to the classic 3DGS conventions the scene
@@ -28,6 +29,7 @@ from ..camera import Camera
 from ..io.atomic import atomic_write_text
 from ..io.cameras import cameras_to_json, write_cameras_json
 from .formats import SplatTransformMissing, convert
+from .supersplat import supersplat_settings
 
 __all__ = ["TourPage", "write_tour_page", "photos_up", "PAGE_DIR", "VENDOR_DIR"]
 
@@ -100,6 +102,10 @@ def write_tour_page(out_dir: str | os.PathLike, ply: str | os.PathLike, cameras:
         Image.fromarray(np.asarray(poster, np.uint8)).save(out / "poster.jpg", quality=88)
         tour["poster"] = "poster.jpg"
     atomic_write_text(out / "tour.json", json.dumps(tour, indent=2))
+    # the same tour for PlayCanvas's SuperSplat viewer (see glados.web.supersplat)
+    rgb = tuple(int(background.lstrip("#")[k:k + 2], 16) / 255 for k in (0, 2, 4))
+    settings = supersplat_settings([c for _, c in cameras], photo_names, path, list(annotations), look_at, rgb)
+    atomic_write_text(out / "settings.json", json.dumps(settings, indent=2))
     return TourPage(folder=out, scene=scene, compressed=compressed, note=note)
 
 
