@@ -146,3 +146,30 @@ def test_the_fits_adam_reads_a_strided_gradient_as_it_is():
     theirs.grad = grad.clone()
     torch.optim.Adam([theirs], lr=0.1).step()
     assert torch.allclose(ours, theirs.detach(), atol=1e-6)
+
+
+def test_a_fit_keeps_base_colours_that_8_bit_formats_hold(tmp_path):
+    """A photo brighter than its half-opaque splats can draw asks their colours above 1: with
+    colour_range (the default) the fit keeps each splat's base colour within [0, 1], so the
+    .splat file (8-bit colours, clipped at 1) draws the fitted scene as the .ply does; without
+    it the colours leave that range and the .splat draws something else."""
+    from glados.io.splat import read_splat, write_splat
+    from glados.render.sh import C0
+
+    start = random_gaussians(400, seed=21)
+    start.opacity_logits[:] = -1.0  # ~27 % opaque each: a white photo needs colours above 1
+    cams = _ring_cameras(2)
+    frames = [Frame(torch.full((c.height, c.width, 3), 0.97), c) for c in cams]
+    scores = {}
+    for on in (True, False):
+        cfg = FitConfig(steps=60, lr_colour=5e-2, lr_opacity=0.0, lr_means=0.0, lr_scales=0.0, lr_rotation=0.0,
+                        random_background=False, colour_range=on)
+        fitted, _ = fit(start, frames, cfg)
+        base = C0 * fitted.sh[:, 0] + 0.5
+        path = write_splat(tmp_path / f"colour-range-{on}.splat", fitted)
+        with torch.no_grad():
+            ours = render(fitted, cams[0]).rgb
+            eight_bit = render(read_splat(path), cams[0]).rgb
+        scores[on] = (float(base.max()), psnr(eight_bit, ours))
+    assert scores[True][0] <= 1.0 + 1e-6 and scores[True][1] >= 45.0, scores
+    assert scores[False][0] > 1.2 and scores[False][1] < scores[True][1] - 10, scores

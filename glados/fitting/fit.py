@@ -19,6 +19,7 @@ from .adam import Adam
 from ..settings.fit import FitConfig
 from ..camera import Camera
 from ..render import render, visible
+from ..render.sh import keep_colours_in_range
 from ..splats import Gaussians
 
 __all__ = ["Frame", "FitConfig", "FitReport", "Bounds", "fit", "image_loss", "ssim"]
@@ -294,6 +295,8 @@ def _fit_selective(g0: Gaussians, mask: torch.Tensor, frames: list[Frame], cfg: 
                 values["log_scales"].copy_(torch.maximum(values["log_scales"], floor[:, None]))
         if bounds is not None:
             bounds.apply_(values["means"], values["log_scales"], train_idx)
+        if cfg.colour_range:
+            keep_colours_in_range(values["sh"])
     tensors = g0.tensors()  # the trainable splats go back to their places among the frozen ones
     for k, v in values.items():
         tensors[k][train_idx] = v
@@ -355,6 +358,9 @@ def _fit_densifying(g0: Gaussians, mask: torch.Tensor, frames: list[Frame], cfg:
         if cfg.scale_floor:
             with torch.no_grad():
                 params["scales"].data = torch.maximum(params["scales"].data, params["scale_floor"].data[:, None])
+        if cfg.colour_range:  # the trainable splats' only: frozen content stays exactly as it was
+            live = params["trainable"].data
+            params["sh"].data[live] = keep_colours_in_range(params["sh"].data[live])
         strategy.step_post_backward(params, optimizers, state, step, out.meta, packed=False)
         report.losses.append(float(loss.detach()))
         if progress is not None:

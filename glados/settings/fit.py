@@ -33,6 +33,9 @@ class FitConfig:
     seed: int = setting(0, "seed of the fit's random backgrounds (each stage sets its own)")
     backend: str | None = setting(None, "render backend (set from render_backend)")
     scale_floor: float | None = setting(None, "no axis may shrink below this fraction of its size at the start")
+    # .splat, SPZ and Spark's packed splats hold a colour in 8 bits and clip it at 1
+    colour_range: bool = setting(True, "keep every splat's base (DC) colour within [0, 1] after each "
+                                       "step, so 8-bit web formats draw the scene as the .ply does")
     coverage_weight: float = setting(0.3, "weight of the coverage loss on the coverage cameras")
     coverage_every: int = setting(4, "a coverage render every this many steps")
     crop: int | None = setting(None, "each step fits a random crop of its frame with this long side "

@@ -40,6 +40,7 @@ from typing import Callable
 import torch
 
 from ..fitting.adam import Adam
+from ..render.sh import keep_colours_in_range
 from ..camera import Camera
 from ..fitting.fit import Frame
 from ..render import default_backend, render_modes, visible
@@ -120,7 +121,7 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
                          agreement_weight: float = AGREEMENT_WEIGHT, view_dependent: bool = False,
                          guard: Callable[[Gaussians], torch.Tensor] | None = None,
                          progress=None, coverage: list[Camera] | None = None,
-                         coverage_weight: float = 0.0, bounds=None) -> tuple[Gaussians, dict]:
+                         coverage_weight: float = 0.0, bounds=None, colour_range: bool = True) -> tuple[Gaussians, dict]:
     """At most ``steps`` Adam steps on the photos' own splats (those no frame sees get no
     gradient; the rest of the scene is drawn as it is) against ``frames`` (the photos)
     rendered in the classic convention and in Spark's default (see :func:`other_convention`),
@@ -135,7 +136,8 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
     ``coverage_weight`` times the mean of 1 - alpha of its classic render, so the photos'
     splats close the cracks a path view sees between them instead of opening them as they
     sharpen. ``bounds`` (``keep_geometry.SplatBounds`` of ``g``): where the splats may go, applied
-    after every step."""
+    after every step. ``colour_range``: every splat's base (DC) colour kept within [0, 1] after every step
+    (see :func:`glados.render.sh.keep_colours_in_range`)."""
     if steps <= 0 or not frames or len(g) == 0:
         return g, {"steps": 0}
     before = _rounded(_agreement(g, frames, backend))
@@ -194,6 +196,8 @@ def fit_both_conventions(g: Gaussians, frames: list[Frame], steps: int, *, backe
             logits[own] = logits[own].clamp(max=MAX_OPACITY_LOGIT)
             if bounds is not None:
                 bounds.apply_(params["means"], params["log_scales"])
+            if colour_range:  # (the photos' own splats: the rest stay exactly as they were)
+                params["sh"][own] = keep_colours_in_range(params["sh"][own])
         loss_value = float(loss.detach())
         if progress is not None:
             progress(step + 1, steps, loss_value)

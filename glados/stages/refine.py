@@ -255,7 +255,8 @@ def _photo_fit(state: SceneState, cfg: Config, emit: Emitter, g: Gaussians, gt: 
                                       coverage=[c.scaled(0.5) for c in path],
                                       coverage_weight=rc.both_conventions_coverage,
                                       # (this fit grows the splats on purpose: room for that)
-                                      bounds=photo_bounds(g, observed_cams, rc.keep_depth, grow=4.0))
+                                      bounds=photo_bounds(g, observed_cams, rc.keep_depth, grow=4.0),
+                                      colour_range=cfg.fit.colour_range)
         emit.preview_gaussians(g, "both conventions")
     return g, both
 
