@@ -109,7 +109,7 @@ def test_each_web_format_is_smaller_and_reads_back_close_to_the_ply(exported, tm
         assert len(got) == len(scene)
         assert out.stat().st_size < 0.5 * ply.stat().st_size
         scores[fmt] = score
-    # quantised formats: 46.0 (spz), 57.5 (sog), 45.4 dB (compressed-ply) measured on this
+    # quantised formats: 47.0 (spz), 56.4 (sog), 44.4 dB (compressed-ply) measured on this
     # 64-px scene; a turned axis or a misread field scores below 15
     assert min(scores.values()) >= 30.0, scores
 
@@ -241,7 +241,7 @@ def test_the_tour_page_starts_at_view_a_and_plays_the_path_to_view_b(exported, b
         ncc = _ncc(first, ours)
         score = psnr(torch.from_numpy(first / 255.0).float(), torch.from_numpy(ours / 255.0).float())
         print(f"tour page's first frame ({w} x {h}, {tour.scene.name}): {score:.1f} dB, NCC {ncc:.3f} against our render of view A")
-        assert score >= 30.0, (score, ncc)  # 47.5 dB measured at 480 x 360
+        assert score >= 30.0, (score, ncc)  # 47.5 dB measured at 480 x 360 (splat-transform 2.7.1), 39.4 with 3.13.1's SOG
         page.click("#play")
         page.wait_for_function("() => document.body.dataset.played === '1'", timeout=120_000)
         pose = page.evaluate("() => window.glados.pose()")
@@ -386,6 +386,7 @@ def test_the_plan_flies_to_a_photo_and_walking_stops_at_the_wall(site, browser):
         print(f"after the plan's click: NCC {ncc:.3f} against our render at photo 2")
         assert ncc >= 0.95, ncc
         # walk mode from view A: pushed far beyond the wall ahead, the visitor stays on this side
+        page.evaluate("() => { document.body.dataset.arrived = ''; }")  # (it says 0 from before)
         page.click("#view-a")
         page.wait_for_function("() => document.body.dataset.arrived === '0'", timeout=60_000)
         page.click("#walk")
@@ -398,6 +399,7 @@ def test_the_plan_flies_to_a_photo_and_walking_stops_at_the_wall(site, browser):
         print(f"walked {moved:.3f} of {wall + 5 * look:.3f} asked; the wall {wall:.3f} ahead (a numpy ray cast)")
         assert 0.3 * wall < ahead < wall and abs(ahead - moved) < 1e-3 * look, (ahead, moved, wall)
         # and the keys walk too (W held), still on this side
+        page.evaluate("() => { document.body.dataset.arrived = ''; }")  # (it says 0 from before)
         page.click("#view-a")
         page.wait_for_function("() => document.body.dataset.arrived === '0'", timeout=60_000)
         page.keyboard.down("w")
@@ -473,3 +475,54 @@ def test_the_supersplat_viewers_own_validator_accepts_settings_json(site, tmp_pa
     assert len(track["values"]["position"]) == 3 * len(track["times"]) and track["times"][-1] == 199
     assert np.allclose(track["values"]["position"][-3:], cams[1][1].center)  # the path ends at photo 2
     assert [a["title"] for a in settings["annotations"]] == ["Office", "Desk corner", "Monitor"]
+
+
+@NEEDS_TOOL
+@NEEDS_CHROMIUM
+@pytest.mark.slow
+@pytest.mark.browser
+def test_spark_loads_our_spz_and_draws_it_as_the_ply(exported, browser, tmp_path):
+    """The .spz splat-transform writes (SPZ version 3, what Spark 2.4 reads) drawn by Spark at
+    view A, against our render of the .ply there, and of the .ply turned into SPZ's own axes
+    (180 degrees about x: what a reader that did not turn it back would show)."""
+    from glados.web.formats import convert
+
+    folder, _ = exported
+    page_dir = _tour(folder, tmp_path / "page", compress=False).folder
+    convert(folder / "scene.ply", page_dir / "scene.spz", "spz")
+    tour = json.loads((page_dir / "tour.json").read_text())
+    (page_dir / "tour.json").write_text(json.dumps({**tour, "scene": "scene.spz"}))
+    scene = read_ply(folder / "scene.ply")
+    cams = read_cameras_json(folder / "cameras.json")[:1]
+    seen = _spark_at_views(browser, page_dir, cams, "classic")[0]
+    turned = cams[0][1].with_pose(cams[0][1].world_to_cam @ np.diag([1.0, -1.0, -1.0, 1.0]))
+    as_is, as_turned = psnr(seen, _ours(scene, cams[0][1])), psnr(seen, _ours(scene, turned))
+    print(f"Spark with scene.spz at view A: {as_is:.1f} dB against our render of the .ply, {as_turned:.1f} dB "
+          "against it in SPZ's axes")
+    assert as_is >= 35.0 and as_turned < 15.0, (as_is, as_turned)  # 44.9 and 6.4 dB measured
+
+
+@NEEDS_TOOL
+def test_splat_transform_reads_our_ply_as_classic_and_keeps_it_in_the_sog(exported, tmp_path):
+    """The pinned splat-transform says how our files are meant to be drawn: the .ply's header
+    comment (`SplatRenderMode: default`) is the classic model, carried into the .sog; the same
+    file saying `mip` reads as antialiased (the comment, not a default, decides)."""
+    import gzip
+    import struct
+    import subprocess
+
+    from glados.web.formats import PINNED, convert, find_splat_transform, splat_model
+
+    folder, _ = exported
+    tool = find_splat_transform()
+    said = subprocess.run([*tool, "--version"], capture_output=True, text=True)
+    assert f"v{PINNED}" in said.stdout + said.stderr, said
+    ply = folder / "scene.ply"
+    assert splat_model(ply) == "default"
+    assert splat_model(convert(ply, tmp_path / "scene.sog", "sog")) == "default"
+    mip = tmp_path / "mip.ply"
+    mip.write_bytes(ply.read_bytes().replace(b"SplatRenderMode: default", b"SplatRenderMode: mip", 1))
+    assert splat_model(mip) == "antialiased"
+    spz = convert(ply, tmp_path / "scene.spz", "spz")
+    magic, version = struct.unpack("<4sI", gzip.open(spz).read(8))
+    assert magic == b"NGSP" and version == 3, (magic, version)  # what Spark 2.4 reads

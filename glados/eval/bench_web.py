@@ -23,7 +23,7 @@ from ..pipeline import Pipeline
 from ..render import render
 from ..sessions.store import SessionStore
 from ..stages.common import psnr, resize_image
-from ..web.formats import FORMATS, convert, to_ply
+from ..web.formats import FORMATS, PINNED, convert, to_ply
 from .bench import Table
 from .bench_pipeline import default_pair
 
@@ -66,7 +66,7 @@ def run_web(a: Path | None = None, b: Path | None = None, preset: str = "cpu") -
                          f"{psnr(anti, photo):.1f} dB antialiased, {psnr(spark, photo):.1f} dB Spark's default")
     notes = [f"- scene: {len(scene):,} splats at {cams[0].width} x {cams[0].height} ({preset} preset), "
              f"photos {a.name} / {b.name}",
-             "- PSNR: our renderer on the file as splat-transform 2.7.1 decodes it, against the exported .ply's render",
+             f"- PSNR: our renderer on the file as splat-transform {PINNED} decodes it, against the exported .ply's render",
              *[f"- {m}" for m in modes]]
     return Table(title=f"Web formats and antialiasing conventions ({preset} preset)",
                  header=["format", "size (MB)", "view A (dB)", "view B (dB)", "write (s)"], rows=rows, notes=notes)
