@@ -91,8 +91,7 @@ def anchors_panel() -> SimpleNamespace:
 
 
 def scene_panel() -> SimpleNamespace:
-    """3 · Scene: the build button, its bars, the 3D view and the latest preview; annotations for
-    the tour page (a label, then a click in the view); provenance colours."""
+    """3 · Scene: the build button, its bars, the 3D view and the latest preview; provenance colours."""
     ui = SimpleNamespace()
     with gr.Group(elem_id="panel-build"):
         gr.Markdown("### 3 · Scene")
@@ -103,10 +102,6 @@ def scene_panel() -> SimpleNamespace:
                 ui.viewer = gr.HTML(elem_id="viewer")
             with gr.Column(scale=1, min_width=220):
                 ui.preview = gr.Image(label="Latest preview", interactive=False, elem_id="preview", height=240)
-                # beside the 3D view: the author types a label, presses, clicks the thing in the view
-                ui.note_label = gr.Textbox(label="Annotation for the tour page", placeholder="South-facing window",
-                                           elem_id="note-label")
-                ui.note_btn = gr.Button("Add: then click its point in the 3D view", elem_id="add-note")
         with gr.Row(equal_height=True):  # the legend says what the toggle's colours mean, beside it
             ui.prov = gr.Checkbox(label="Colour the Gaussians by provenance", elem_id="provenance", scale=1)
             ui.legend = gr.Markdown(elem_id="legend")
@@ -129,7 +124,8 @@ def holes_panel() -> SimpleNamespace:
 
 
 def export_panel() -> SimpleNamespace:
-    """5 · Export: the scene's files, the path video and the tour page, to download."""
+    """5 · Export: the scene's files, the path video and the tour page, to download; the photos'
+    names and the annotations (a label, then a click in the 3D view) the page shows."""
     ui = SimpleNamespace()
     with gr.Group(elem_id="panel-export"):
         gr.Markdown("### 5 · Export")
@@ -138,8 +134,14 @@ def export_panel() -> SimpleNamespace:
             ui.dl_ply = gr.DownloadButton("Download scene.ply", interactive=False, elem_id="download-ply")
             ui.video_btn = gr.Button("Render the path video (mp4)", elem_id="video-button")
             ui.web_btn = gr.Button("Tour page to publish (zip)", elem_id="web-page")
-        ui.names = gr.Textbox(label="The photos' names on the tour page (comma-separated, in the tour's order)",
-                              placeholder="Living room, Kitchen", elem_id="photo-names")
+        with gr.Row(equal_height=True):
+            ui.names = gr.Textbox(label="The photos' names on the tour page (comma-separated, in the tour's order)",
+                                  placeholder="Living room, Kitchen", elem_id="photo-names", scale=2)
+            ui.note_label = gr.Textbox(label="An annotation for the tour page", placeholder="South-facing window",
+                                       elem_id="note-label", scale=2)
+            # the view is above: press, then click the thing in it
+            ui.note_btn = gr.Button("Add the annotation: then click its point in the 3D view", elem_id="add-note",
+                                    scale=1)
         ui.files = gr.File(label="Downloads", file_count="multiple", elem_id="downloads")
         ui.embed = gr.Textbox(label="Embed the tour page in your listing (once it is on your site)", lines=2,
                               elem_id="embed", interactive=False, buttons=["copy"])
