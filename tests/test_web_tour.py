@@ -526,3 +526,43 @@ def test_splat_transform_reads_our_ply_as_classic_and_keeps_it_in_the_sog(export
     spz = convert(ply, tmp_path / "scene.spz", "spz")
     magic, version = struct.unpack("<4sI", gzip.open(spz).read(8))
     assert magic == b"NGSP" and version == 3, (magic, version)  # what Spark 2.4 reads
+
+
+PLAYCANVAS = NODE_MODULES / "playcanvas" / "build" / "playcanvas.mjs"
+
+
+def playcanvas_at(browser, ply: Path, cam, folder: Path, **params) -> torch.Tensor:
+    """What PlayCanvas's engine (npm playcanvas, WebGL2, its gsplat component) draws of ``ply``
+    at ``cam``, on a canvas of the camera's size (tests/helpers/playcanvas_page.html)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(PLAYCANVAS, folder / "playcanvas.mjs")
+    shutil.copyfile(Path(__file__).parent / "helpers" / "playcanvas_page.html", folder / "index.html")
+    shutil.copyfile(ply, folder / "scene.ply")
+    arg = {"position": cam.center.tolist(), "rotation": cam.R.T.tolist(), "fx": cam.fx, "fy": cam.fy, "height": cam.height}
+    query = "&".join([f"w={cam.width}", f"h={cam.height}", f"cam={json.dumps(arg)}", *(f"{k}={v}" for k, v in params.items())])
+    with static_server(folder) as url:
+        page = browser.new_page(viewport={"width": cam.width + 20, "height": cam.height + 20})
+        page.goto(f"{url}index.html?{query}")
+        page.wait_for_function("() => document.body.dataset.ready === '1' || document.body.dataset.error", timeout=120_000)
+        assert not page.evaluate("() => document.body.dataset.error"), page.evaluate("() => document.body.dataset.error")
+        seen = torch.from_numpy(canvas_pixels(page, "#c").astype(np.float32) / 255)
+        page.close()
+    return seen
+
+
+@NEEDS_CHROMIUM
+@pytest.mark.slow
+@pytest.mark.browser
+def test_playcanvas_draws_our_export_as_we_do(exported, browser, tmp_path):
+    """PlayCanvas's engine culls splats below a minimum pixel size, and ours are mostly smaller
+    than a pixel: its default gsplat component at view A against our classic render. (The
+    bundled pair at the cpu preset, 512 px: 41.5 / 39.9 dB at views A / B; its unified renderer
+    40.6 / 38.5, 40.7 / 38.8 with minPixelSize 0: `python tests/tools/playcanvas_views.py EXPORT`.)"""
+    if not PLAYCANVAS.is_file():
+        pytest.skip("web/node_modules is absent (npm ci --prefix web; the README's test command runs it)")
+    folder, _ = exported
+    cam = read_cameras_json(folder / "cameras.json")[0][1]
+    seen = playcanvas_at(browser, folder / "scene.ply", cam, tmp_path / "pc")
+    score = psnr(seen, _ours(read_ply(folder / "scene.ply"), cam))
+    print(f"PlayCanvas at view A: {score:.1f} dB against our classic render")
+    assert score >= 32.0, score  # 34.9 dB on this 64-px test-preset scene; turned axes score below 15
