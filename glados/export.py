@@ -53,8 +53,13 @@ def scene_cameras(session: Session, cams: dict[str, Camera] | None = None) -> li
     cams = coarse_cameras(session) if cams is None else cams
     inputs = session.manifest["inputs"]
     names = {k: inputs[k]["original_name"] for k in session.photo_keys}
-    order = sorted(cams, key=lambda k: (0, photo_index(k), "") if is_photo_key(k) else (1, 0, k))
+    order = sorted(cams, key=_photos_first)
     return [(names.get(k, f"{k}.png"), cams[k]) for k in order]
+
+
+def _photos_first(key: str) -> tuple:
+    """Sort key of view keys: the photos in the tour's order, then the anchors."""
+    return (0, photo_index(key), "") if is_photo_key(key) else (1, 0, key)
 
 
 def photo_cameras_of(session: Session, cams: dict[str, Camera] | None = None) -> list[Camera] | None:
@@ -175,11 +180,9 @@ def surface_views(state) -> list:
     """Each view of the coarse stage with its depth map, camera and picture: photos first."""
     from .geometry.surface_mesh import SurfaceView
     from .stages.common import resize_image
-    from .tour import anchor_key, photo_key
 
-    sources = {photo_key(i): p for i, p in enumerate(state.photos)}
-    sources.update({anchor_key(l): a for l, a in enumerate(state.anchors()) if a is not None})
-    keys = sorted(state.depths or {}, key=lambda k: (0, photo_index(k)) if is_photo_key(k) else (1, k))
+    sources = state.view_images()
+    keys = sorted(state.depths or {}, key=_photos_first)
     views = []
     for k in keys:
         cam = state.cameras[k]

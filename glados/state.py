@@ -96,6 +96,15 @@ class SceneState:
         overlap)."""
         return [ln.anchor for ln in self.links] if self.links else [None] * self.n_links
 
+    def view_images(self) -> dict[str, torch.Tensor]:
+        """Every view's picture by key: the photos ("view_0", ...) and each link's picked
+        anchor ("anchor_0", ...) where it has one."""
+        from .tour import anchor_key, photo_key
+
+        images = {photo_key(i): p for i, p in enumerate(self.photos)}
+        images.update({anchor_key(l): a for l, a in enumerate(self.anchors()) if a is not None})
+        return images
+
     def prompt_of(self, link: int) -> str:
         return (self.links[link].prompt if self.links else None) or ""
 

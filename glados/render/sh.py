@@ -53,13 +53,12 @@ def eval_sh(sh: torch.Tensor, dirs: torch.Tensor | None, degree: int) -> torch.T
     )
 
 
-
-def keep_colours_in_range(sh: torch.Tensor, degree: int = 0) -> torch.Tensor:
+def keep_colours_in_range(sh: torch.Tensor) -> torch.Tensor:
     """``sh`` [N, K, 3] changed in place (and returned) so that every splat's base colour (the
     DC term, 0.5 + C0 * sh[:, 0]) lies in [0, 1]. Formats that store that colour in 8 bits
     (.splat, SPZ, Spark's packed splats) clip it at 0 and 1; the higher terms they store apart
-    (SPZ, Spark) or not at all (.splat), so only the DC term needs to fit. ``degree`` is
-    accepted for symmetry with :func:`eval_sh`; the higher terms are left as they are."""
+    (SPZ, Spark) or not at all (.splat), so only the DC term needs to fit; they are left as
+    they are."""
     with torch.no_grad():
         sh[:, 0] = ((C0 * sh[:, 0] + 0.5).clamp(0.0, 1.0) - 0.5) / C0
     return sh

@@ -326,8 +326,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
     for v in failed:
         emit.message(f"registration failure: {v}: {registration[v]['reason']}")
 
-    sources = dict(zip(photo_keys(n_photos), state.photos))
-    sources.update({anchor_key(l): a for l, a in enumerate(state.anchors())})
+    sources = state.view_images()
     images = {k: resize_image(sources[k], (cameras[k].width, cameras[k].height)) for k in names}
     t2 = time.perf_counter()
     scaffold, scaffold_stats = _scaffold(images, cameras, depths, cfg)

@@ -80,13 +80,6 @@ async function fetchWithProgress(url, onProgress) {
   return bytes;
 }
 
-function meanUp(cameras) {
-  // the photos' mean up (-y of each camera, in the world): the walking plane's normal
-  const up = new THREE.Vector3();
-  for (const c of cameras) up.add(new THREE.Vector3(-c.rotation[0][1], -c.rotation[1][1], -c.rotation[2][1]));
-  return up.normalize().toArray();
-}
-
 function slerpPose(camera, from, to, t) {
   camera.position.lerpVectors(from.position, to.position, t);
   camera.quaternion.slerpQuaternions(from.quaternion, to.quaternion, t);
@@ -108,9 +101,8 @@ export async function start(canvas, options = {}) {
   const cameras = await fetchJson(tour.cameras);
   const path = await fetchJson(tour.path);
   const first = cameras[0];
-  const names = cameras.map((c, i) => (tour.names || [])[i] || c.img_name || `Photo ${i + 1}`);
-  const annotations = tour.annotations || [];
-  const up = tour.up || meanUp(cameras);
+  // (written with this page by glados/web/tour.py: the photos' mean up is the walking plane's normal)
+  const { names, annotations, up } = tour;
 
   // the first photo's shape, as large as the window allows (?width=&height= for a fixed size)
   const reserved = options.reservedHeight ?? 48;
