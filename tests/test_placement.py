@@ -10,6 +10,9 @@ from glados.camera import rotation_angle_deg
 from glados.settings.config import preset
 from glados.io.placement import PlacementError, parse_camera_poses, read_camera_poses
 from glados.pipeline import Pipeline
+from glados.priors.base import DepthEstimator
+from glados.priors.classical.depth import PopupDepth
+from glados.priors.registry import build_priors
 from glados.sessions.store import SessionStore
 
 from helpers.images import write_pair
@@ -100,10 +103,9 @@ def test_the_command_line_refuses_a_bad_placement_before_making_a_session(tmp_pa
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("centre_b", [(0.0, 0.0, 0.0), (0.6, 0.0, 0.2)])
-def test_a_placed_pair_is_bridged_and_held_where_the_author_put_it(tmp_path, centre_b):
-    """Two made-up photos that share nothing, B turned 75 degrees right: at A's spot (the
-    layouts' own guess would be a Manhattan turn) and with a baseline (no layout proposes one)."""
+def test_a_placed_pair_at_one_spot_is_bridged_and_held_where_the_author_put_it(tmp_path):
+    """Two made-up photos that share nothing, B turned 75 degrees right at A's spot (the
+    layouts' own guess would be a Manhattan turn)."""
     from glados.io.placement import Placement
 
     a, b = write_pair(tmp_path, 256, 192, seed=31)
@@ -111,7 +113,7 @@ def test_a_placed_pair_is_bridged_and_held_where_the_author_put_it(tmp_path, cen
     cfg.prior_settings.pointmap.affine_features = False
     cfg.inputs.working_long_side = 256
     cfg.coarse.fit_steps = 20
-    placed = _pose(75, centre=centre_b)
+    placed = _pose(75)
     session = SessionStore(tmp_path / "s").create([a, b], cfg, seed=1, placement=Placement({0: np.eye(4), 1: placed}))
     assert session.placement().placed == [0, 1]
     pipe = Pipeline(session)
@@ -119,20 +121,84 @@ def test_a_placed_pair_is_bridged_and_held_where_the_author_put_it(tmp_path, cen
     layouts = links[0].layouts
     assert len(layouts) == cfg.bridge.m and all(lay["source"] == "placement" for lay in layouts)
     assert rotation_angle_deg(np.array(layouts[0]["R_b"]), placed[:3, :3]) < 1e-6
-    assert "where the author placed it" in layouts[0]["layout"]
+    assert "where the author placed it" in layouts[0]["layout"] and "anchor_in_a" not in links[0].layout
     state = pipe.run_stage("coarse")
     rep = state.reports["coarse"]
     assert not rep["failed"], rep["failures"]
     assert rep["placed_by_author"] == ["view_1"]
     cam_a, cam_b = state.cameras["view_0"], state.cameras["view_1"]
     assert rotation_angle_deg(cam_b.R @ cam_a.R.T, placed[:3, :3]) < 1e-6
-    centre = cam_b.center - cam_a.center
-    if np.linalg.norm(centre_b) == 0:
-        assert np.linalg.norm(centre) < 1e-9
-    else:  # the author's direction; the length in the scene's units (photo 0's median depth is 1)
-        want = np.asarray(centre_b) / np.linalg.norm(centre_b)
-        assert np.degrees(np.arccos(np.clip(centre @ want / np.linalg.norm(centre), -1, 1))) < 1e-4
-        assert abs(float(np.median(state.depths["view_0"])) - 1.0) < 0.02
+    assert np.linalg.norm(cam_b.center - cam_a.center) < 1e-9
+
+
+class _KnownDepth(DepthEstimator):
+    """The room's own depth of the photos (a depth model that knows them well), the pop-up's
+    of anything else: the made-up room's colours defeat the pop-up's floor line."""
+
+    def __init__(self, photos, depths):
+        self.photos, self.depths = photos, depths
+        self.fallback = PopupDepth()
+
+    def depth(self, image, K=None):
+        for photo, d in zip(self.photos, self.depths):
+            if photo.shape == image.shape and float((photo - image).abs().mean()) < 2 / 255:
+                return d
+        return self.fallback.depth(image, K)
+
+
+@pytest.mark.slow
+def test_a_pair_placed_apart_is_bridged_from_the_middle_of_its_baseline(tmp_path):
+    """Two views of the synthetic room 1.4 units apart, turned 33 degrees, placed by their
+    poses (in the room's units, metric): the anchor is made half-way along the baseline and
+    held there with the photos."""
+    import torch
+
+    from glados.camera import look_at
+    from glados.io.images import save_png
+    from glados.io.placement import Placement
+    from glados.render import render
+    from glados.sessions.store import InputSpec
+
+    from helpers.synthetic_scene import textured_room
+
+    room = textured_room(seed=3)
+    cams = [look_at([-0.7, -0.2, 0.0], [-1.2, 0.0, 3.0], width=256, height=192, fov_y_deg=55),
+            look_at([0.7, -0.2, 0.0], [1.8, 0.0, 2.5], width=256, height=192, fov_y_deg=55)]
+    paths, depths, photos = [], [], []
+    for name, cam in zip("ab", cams):
+        with torch.no_grad():
+            out = render(room, cam)
+        save_png(tmp_path / f"{name}.png", (255 * out.rgb.clamp(0, 1).numpy()).round().astype(np.uint8))
+        paths.append(tmp_path / f"{name}.png")
+        depths.append(torch.where(out.depth > 0, out.depth, out.depth.max()))
+        photos.append(out.rgb.clamp(0, 1))
+    cfg = preset("test")
+    cfg.prior_settings.pointmap.affine_features = False
+    cfg.inputs.working_long_side = 256
+    cfg.coarse.fit_steps = 20
+    cfg.bridge.overlap_links = False  # they share a little of the back wall: bridged all the same
+    cfg.prior_settings.pointmap.pair_min_matches = 30  # the made-up room has ~90 SIFT features a view
+    placement = Placement.from_world_poses({0: cams[0].world_to_cam, 1: cams[1].world_to_cam}, metric=True)
+    session = SessionStore(tmp_path / "s").create([InputSpec(p, c.K) for p, c in zip(paths, cams)], cfg, seed=1,
+                                                  placement=placement)
+    pipe = Pipeline(session, priors=build_priors(cfg, overrides={"depth": _KnownDepth(photos, depths)}))
+    link = pipe.run_stage("bridge").links[0]
+    layout = link.layout
+    assert "anchor_in_a" in layout and layout["scale"] == "metric placement"
+    assert layout["seen"] > 0.5, layout["seen"]  # the photos' pixels cover most of it before filling
+    state = pipe.run_stage("coarse")
+    rep = state.reports["coarse"]
+    assert not rep["failed"], rep["failures"]
+    assert rep["placed_by_author"] == ["anchor_0", "view_1"]
+    cam_a, cam_b, anchor = (state.cameras[k] for k in ("view_0", "view_1", "anchor_0"))
+    truth = placement.relative(0, 1)
+    assert rotation_angle_deg(cam_b.R @ cam_a.R.T, truth[:3, :3]) < 1e-3
+    centre, want = cam_b.center - cam_a.center, -truth[:3, :3].T @ truth[:3, 3]
+    cosine = centre @ want / np.linalg.norm(centre) / np.linalg.norm(want)
+    assert np.degrees(np.arccos(np.clip(cosine, -1, 1))) < 1e-2
+    assert abs(float(np.median(state.depths["view_0"])) - 1.0) < 0.02  # the scene's unit: photo 0's median depth
+    middle = 0.5 * (cam_a.center + cam_b.center)
+    assert np.linalg.norm(anchor.center - middle) < 1e-4 * np.linalg.norm(centre)
 
 
 def test_the_eval_places_a_scenes_photos_by_its_poses_only_when_asked(tmp_path):

@@ -21,7 +21,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from .panorama import warp_rotation
 
 __all__ = ["RotationLayout", "anchor_view", "best_frame", "optical_axis_angle_deg", "placed_layout",
-           "MAX_ANCHOR_HALF_FOV_DEG"]
+           "widened_view", "MAX_ANCHOR_HALF_FOV_DEG", "MIN_OVERLAP_DEG"]
 
 MAX_ANCHOR_HALF_FOV_DEG = 72.0   # wider pinholes need too many pixels at their edges
 MIN_OVERLAP_DEG = 18.0           # of each photo's field of view inside the anchor
@@ -40,6 +40,7 @@ class RotationLayout:
     yaw_deg: float                   # + = B turned right of A
     source: str                      # "manhattan" (vanishing points) or "field of view"
     notes: dict[str, Any] = field(default_factory=dict)
+    b_in_a: np.ndarray | None = None  # the author's placement of B (4x4, A = world), when placed
 
     def describe(self) -> str:
         side = "right" if self.yaw_deg > 0 else "left"
@@ -90,12 +91,19 @@ def anchor_view(R_b: np.ndarray, K_a: np.ndarray, K_b: np.ndarray, size_a: tuple
         return R_anchor, np.asarray(K_a, float).copy(), tuple(size_a)
     if need > MAX_ANCHOR_HALF_FOV_DEG:
         return None
-    edge = math.radians(need - MIN_OVERLAP_DEG / 2)   # where the photos sit in the anchor
-    f = float(K_a[0, 0]) * math.cos(edge) ** 2
-    w = int(2 * math.ceil(f * math.tan(math.radians(need))))
-    h = size_a[1]
-    K = np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]])
-    return R_anchor, K, (w, h)
+    return (R_anchor, *widened_view(K_a, size_a, need))
+
+
+def widened_view(K: np.ndarray, size: tuple[int, int], half_fov_deg: float) -> tuple[np.ndarray, tuple[int, int]]:
+    """(K, size) of a centred pinhole of ``half_fov_deg`` across that keeps the photo's
+    height, and its pixel size where the photos land in it, near its sides (a pinhole
+    magnifies its edges by 1 / cos^2 of the angle): its focal shrinks by that factor and its
+    width grows until the field of view fits."""
+    edge = math.radians(half_fov_deg - MIN_OVERLAP_DEG / 2)   # where the photos sit in the anchor
+    f = float(K[0, 0]) * math.cos(edge) ** 2
+    w = int(2 * math.ceil(f * math.tan(math.radians(half_fov_deg))))
+    h = size[1]
+    return np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]]), (w, h)
 
 
 MAX_VIEW_OVERLAP = 0.2   # photos without verified matches cannot share more of A's view than this
@@ -180,20 +188,27 @@ def manhattan_layouts(image_a: np.ndarray, image_b: np.ndarray, K_a: np.ndarray 
 
 
 def placed_layout(b_in_a: np.ndarray, K_a: np.ndarray, K_b: np.ndarray, size_a: tuple[int, int],
-                  size_b: tuple[int, int]) -> RotationLayout | None:
+                  size_b: tuple[int, int], metric: bool = False) -> RotationLayout | None:
     """The layout of a link whose photos the author placed: B's world-to-camera ``b_in_a``
-    (4x4, A's camera as the world), its anchor turned half-way at A's spot. None when no
-    anchor overlaps both photos (B nearly behind A). A baseline is carried in the notes
-    (``centre_b``); the anchor is composed by the rotation alone, so B's parallax is left
-    to the coarse stage, which holds B where the author put it."""
+    (4x4, A's camera as the world), its anchor turned half-way, with the field of view that
+    overlaps both photos from one spot. None when no such view exists (B nearly behind A)
+    and B stands at A's spot; with a baseline, the widest view then.
+    The baseline is carried in the notes (``centre_b``, ``baseline``; ``metric`` when the
+    author's units are metres); where it is not zero the anchor generator stands the anchor
+    half-way along it (``priors.classical.placed_anchor``), else at A's spot."""
     R_b = np.asarray(b_in_a, float)[:3, :3]
     centre = -R_b.T @ np.asarray(b_in_a, float)[:3, 3]
     view = anchor_view(R_b, K_a, K_b, size_a, size_b)
+    if view is None and np.linalg.norm(centre) > 0:
+        # from the baseline's middle the photos' content may still be in sight: the widest
+        # view, which the anchor generator turns towards it
+        R_half = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([np.eye(3), R_b])))([0.5]).as_matrix()[0]
+        view = (R_half, *widened_view(np.asarray(K_a, float), size_a, MAX_ANCHOR_HALF_FOV_DEG))
     if view is None:
         return None
     z_b = R_b.T @ np.array([0.0, 0.0, 1.0])
     yaw = math.degrees(math.atan2(z_b[0], z_b[2]))
     notes = {"centre_b": np.round(centre, 8).tolist(), "baseline": round(float(np.linalg.norm(centre)), 8),
-             "view_overlap": round(view_overlap(R_b, K_a, K_b, size_a, size_b), 3)}
+             "view_overlap": round(view_overlap(R_b, K_a, K_b, size_a, size_b), 3), "metric": bool(metric)}
     return RotationLayout(R_b, np.asarray(K_a, float), np.asarray(K_b, float), view[1], view[0], view[2], yaw,
-                          "placement", notes)
+                          "placement", notes, np.asarray(b_in_a, float))

@@ -123,12 +123,13 @@ def _resolve(target: str) -> Callable[..., Any]:
 
 
 # --- small factories that need the config -----------------------------------------------------
-def _classical_anchor(location, options, cfg: Config, manager, pointmaps=None):
+def _classical_anchor(location, options, cfg: Config, manager, pointmaps=None, depth=None):
     from .classical.anchor import PanoramicBridge
 
     return PanoramicBridge(gaps=cfg.prior_settings.anchor.gap_fractions, focal_guess=cfg.inputs.focal_guess,
                            min_matches=cfg.prior_settings.pointmap.pair_min_matches,
-                           affine_features=cfg.prior_settings.pointmap.affine_features, pointmaps=pointmaps)
+                           affine_features=cfg.prior_settings.pointmap.affine_features, pointmaps=pointmaps,
+                           depth=depth)
 
 
 def _classical_pointmaps(location, options, cfg: Config, manager):
@@ -242,7 +243,9 @@ def build_priors(cfg: Config, manager: ModelManager | None = None, overrides: di
     if len(classical) == 2:
         # the bridge matches A with B through classical pointmaps of its own; the coarse stage
         # then matches the same photos through the pointmap role: they share the features
+        # (and the photos placed apart are lifted with the depth role's depth)
         makers["anchor"] = lambda: _classical_anchor(
             None, {}, cfg, manager,
-            pointmaps=_classical_pointmaps(None, {}, cfg, manager).sharing_features_of(priors.get("pointmap")))
+            pointmaps=_classical_pointmaps(None, {}, cfg, manager).sharing_features_of(priors.get("pointmap")),
+            depth=priors.get("depth"))
     return priors

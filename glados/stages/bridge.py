@@ -24,13 +24,13 @@ from .contract import StageSpec
 from ..state import Link, SceneState
 
 
-def _placed_layouts(view_a, view_b, K_a, K_b, b_in_a: np.ndarray, cfg: Config):
+def _placed_layouts(view_a, view_b, K_a, K_b, b_in_a: np.ndarray, cfg: Config, metric: bool = False):
     """M candidates of the author's placement (each inpainted with its own draw), or none
     when no anchor can overlap both photos there."""
     sizes = [(v.shape[1], v.shape[0]) for v in (view_a, view_b)]
     Ks = [np.asarray(K, float) if K is not None else default_K(*size, cfg.inputs.focal_guess)
           for K, size in zip((K_a, K_b), sizes)]
-    layout = placed_layout(b_in_a, Ks[0], Ks[1], *sizes)
+    layout = placed_layout(b_in_a, Ks[0], Ks[1], *sizes, metric=metric)
     report = {"placement": "the author's", "anchor": layout is not None}
     if layout is None:
         report["reason"] = "B faces nearly away from A where it was placed: no anchor view overlaps both"
@@ -38,10 +38,11 @@ def _placed_layouts(view_a, view_b, K_a, K_b, b_in_a: np.ndarray, cfg: Config):
 
 
 def bridge_link(view_a, view_b, K_a, K_b, request: Link, priors, cfg: Config, emit: Emitter,
-                b_in_a: np.ndarray | None = None) -> tuple[Link, dict]:
+                b_in_a: np.ndarray | None = None, metric: bool = False) -> tuple[Link, dict]:
     """One link's bridge: its prompt, M candidates (one per layout hypothesis when both photos
     show a Manhattan frame; all of the author's placement ``b_in_a``, B's world-to-camera in
-    A's frame, when given) and the judge's pick, drawn from ``request.seed``."""
+    A's frame, when given; ``metric`` when its units are metres) and the judge's pick, drawn
+    from ``request.seed``."""
     seed = request.seed
     torch.manual_seed(seed)  # each link draws from its own seed, whatever ran before it
     np.random.seed(seed % (2**32))
@@ -58,7 +59,7 @@ def bridge_link(view_a, view_b, K_a, K_b, request: Link, priors, cfg: Config, em
 
     t = time.perf_counter()
     if b_in_a is not None:
-        layouts, frame_report = _placed_layouts(view_a, view_b, K_a, K_b, b_in_a, cfg)
+        layouts, frame_report = _placed_layouts(view_a, view_b, K_a, K_b, b_in_a, cfg, metric)
     else:
         layouts, frame_report = manhattan_layouts(to_uint8(view_a), to_uint8(view_b), K_a, K_b, seed=seed)
     timings["layouts_s"] = round(time.perf_counter() - t, 3)
@@ -153,7 +154,8 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter) -> SceneState:
             reports.append({"overlap": overlap, "seed": request.seed})
             continue
         placed = state.placement.relative(l, l + 1) if state.placement is not None else None
-        link, report = bridge_link(view_a, view_b, K_a, K_b, request, priors, cfg, sub, b_in_a=placed)
+        link, report = bridge_link(view_a, view_b, K_a, K_b, request, priors, cfg, sub, b_in_a=placed,
+                                   metric=bool(state.placement is not None and state.placement.metric))
         links.append(link)
         reports.append(report)
     # link 0's report at the top level, as for a pair; every link's under "links"

@@ -135,10 +135,18 @@ def _align(state: SceneState, pairs, K_work: dict, size_work: dict, anchored: li
 
 
 def _placed_poses(state: SceneState) -> dict[str, np.ndarray]:
-    """The photos the author placed (photo 0's camera as the world), pinned in the alignment."""
+    """The photos the author placed (photo 0's camera as the world), pinned in the alignment,
+    and the anchors made where their placement put them (``anchor_in_a``: half-way along
+    a placed link's baseline), in its photos' units."""
     if state.placement is None or len(state.placement.placed) < 2:
         return {}
-    return {photo_key(i): T for i, T in state.placement.world_to_camera.items() if i > 0}
+    w2c = state.placement.world_to_camera
+    out = {photo_key(i): T for i, T in w2c.items() if i > 0}
+    for l, link in enumerate(state.links or []):
+        layout = link.layout if link.anchor is not None else None
+        if layout is not None and "anchor_in_a" in layout and {l, l + 1} <= set(w2c):
+            out[anchor_key(l)] = np.asarray(layout["anchor_in_a"], float) @ np.asarray(w2c[l], float)
+    return out
 
 
 def _rescaled(cam: Camera, unit: float) -> Camera:
@@ -199,7 +207,7 @@ def _held_by_author(state: SceneState) -> set[str]:
     pinned = _placed_poses(state)
     if not pinned:
         return set()
-    placed = {0} | {photo_index(k) for k in pinned}
+    placed = {0} | {photo_index(k) for k in pinned if is_photo_key(k)}
     return {photo_key(i) for i in placed} | {anchor_key(l) for l in range(state.n_links) if {l, l + 1} <= placed}
 
 

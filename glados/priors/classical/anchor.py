@@ -12,6 +12,10 @@ When the two photos do share verified content, their real relation is used inste
 the anchor is view A turned part of the way to B's orientation, A warped in exactly
 and B's pixels rendered in from its depth, so the anchor agrees with the geometry the
 coarse stage recovers from the same matches.
+
+Where the author placed the photos apart (a placement with a baseline), the anchor stands
+half-way along it, the photos lifted with their depth (``placed_anchor``): the author's
+word is taken before the matches'.
 """
 
 from __future__ import annotations
@@ -26,7 +30,10 @@ import torch
 from ...io.pixels import from_uint8, to_uint8
 from ...geometry.panorama import default_K, half_hfov, warp_rotation, yaw_matrix
 from ..base import AnchorCandidate, AnchorGenerator
+from .depth import PopupDepth
 from .inpaint import fill_holes_at
+from .memo import content_key
+from .placed_anchor import placed_anchor
 
 __all__ = ["PanoramicBridge", "BridgeLayout", "fov_layouts", "compose_anchor", "compose_view"]
 
@@ -140,6 +147,11 @@ def turned_anchor(a: np.ndarray, b: np.ndarray, pair, tau: float) -> tuple[np.nd
                        "hole": float(hole.mean())}
 
 
+def _placed_apart(layout) -> bool:
+    """A layout of the author's placement with B standing away from A."""
+    return getattr(layout, "source", None) == "placement" and float(layout.notes.get("baseline", 0.0)) > 0
+
+
 FILL_LONG_SIDE = 320  # the gap is filled at this size (the scene is fitted at 256-512 px)
 
 
@@ -159,7 +171,7 @@ def _fill_all(jobs: list[tuple[np.ndarray, np.ndarray, int, int]]) -> list[torch
 
 class PanoramicBridge(AnchorGenerator):
     def __init__(self, gaps: tuple[float, ...] = (0.25, 0.4, 0.55), focal_guess: float = 0.9, pointmaps=None,
-                 min_matches: int = 80, affine_features: bool = True):
+                 min_matches: int = 80, affine_features: bool = True, depth=None):
         self.gaps = gaps
         self.affine_features = affine_features
         self.focal_guess = focal_guess
@@ -169,6 +181,9 @@ class PanoramicBridge(AnchorGenerator):
             # more: stereo (seconds a pair) would change which candidate wins for no measured gain
             pointmaps.dense_stereo = False
         self.min_matches = min_matches
+        # the photos' depth where the author placed them apart: the depth role's when given
+        self.depth_prior = depth if depth is not None else PopupDepth(focal_guess)
+        self._placed_memo: dict = {}
 
     @property
     def pointmaps(self):
@@ -179,11 +194,31 @@ class PanoramicBridge(AnchorGenerator):
                                                  affine_features=self.affine_features, dense_stereo=False)
         return self._pointmaps
 
+    def _placed(self, a: np.ndarray, b: np.ndarray, lay) -> tuple[np.ndarray, np.ndarray, dict]:
+        """A placed layout's anchor from the baseline's middle (``placed_anchor``); every
+        candidate shares the composed view (the photos' depth does not change), each is
+        filled with its own draw."""
+        key = (content_key(a), content_key(b), np.round(lay.b_in_a, 10).tobytes(), lay.K_anchor.tobytes())
+        if self._placed_memo.get("key") != key:
+            depth_a = self.depth_prior.depth(from_uint8(a), lay.K_a).numpy()
+            depth_b = self.depth_prior.depth(from_uint8(b), lay.K_b).numpy()
+            self._placed_memo = {"key": key, "view": placed_anchor(a, b, lay.K_a, lay.K_b, lay.b_in_a, lay.K_anchor,
+                                                                   lay.anchor_size, depth_a, depth_b,
+                                                                   bool(lay.notes.get("metric")))}
+        img, hole, geo = self._placed_memo["view"]
+        return img.copy(), hole.copy(), dict(geo)
+
     def generate(self, image_a, image_b, prompt, m, seed, K_a=None, K_b=None, layouts=None) -> list[AnchorCandidate]:
         a, b = to_uint8(image_a), to_uint8(image_b)
         self.pointmaps.new_scene()  # a link's candidates never depend on the links made before
-        pair = self.pointmaps.pair(a, b, K_a, K_b)
         jobs, described = [], []
+        if layouts and all(_placed_apart(lay) for lay in layouts):  # the author's word before the matches'
+            for i, lay in enumerate(layouts):
+                img, hole, geo = self._placed(a, b, lay)
+                jobs.append((img, hole, 3 + i % 2, seed * 7919 + i))
+                described.append({**lay.to_dict(), **geo})
+            return [AnchorCandidate(image, layout) for image, layout in zip(_fill_all(jobs), described)]
+        pair = self.pointmaps.pair(a, b, K_a, K_b)
         if pair.info.get("model") in ("essential", "rotation"):
             taus = [TURNS[i % len(TURNS)] for i in np.random.default_rng(seed).permutation(max(m, 3))[:m]]
             for i, tau in enumerate(taus):
