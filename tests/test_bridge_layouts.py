@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from glados.geometry.bridge_layout import (
-    MAX_VIEW_OVERLAP, RotationLayout, anchor_view, manhattan_layouts, view_overlap,
+    MAX_VIEW_OVERLAP, RotationLayout, anchor_view, manhattan_layouts, orbit_centre, view_overlap,
 )
 from glados.geometry.layout import rotation_angle_deg
 from glados.io.pixels import from_uint8
@@ -137,3 +137,58 @@ def test_the_orientation_map_finds_the_wall_in_front_and_its_facing():
     front = max(surfaces, key=lambda s: abs(s.normal[2]))
     assert front.normal[2] < -0.99 and front.mask[SIZE[1] // 3:2 * SIZE[1] // 3, SIZE[0] // 3:2 * SIZE[0] // 3].mean() > 0.5
     assert all(abs(float(np.linalg.norm(s.normal)) - 1.0) < 1e-6 for s in surfaces)
+
+
+def test_an_orbit_stands_b_where_both_axes_meet_one_unit_out():
+    from glados.geometry.bridge_layout import ORBIT_MIN_TURN_DEG, orbit_centre, orbit_layout
+
+    R = camera_R(90.0)
+    c = orbit_centre(R)
+    z_b = R.T @ np.array([0.0, 0.0, 1.0])
+    assert np.allclose(c + z_b, [0.0, 0.0, 1.0])  # one unit along B's axis is one unit along A's
+    # B facing back: across the room, two units ahead of A
+    assert np.allclose(orbit_centre(camera_R(180.0)), [0.0, 0.0, 2.0], atol=1e-9)
+    turn = RotationLayout(R, K, K, K, camera_R(45.0), SIZE, 90.0, "manhattan", {"hypothesis": 1})
+    orbit = orbit_layout(turn, SIZE, SIZE)
+    assert orbit.apart and not turn.apart and orbit.notes["hypothesis"] == 1
+    assert orbit.notes["distance_unit"] == "median depth" and "both centred on one thing" in orbit.describe()
+    assert np.allclose(orbit.to_dict()["centre_b"], c, atol=1e-8)
+    small = RotationLayout(camera_R(ORBIT_MIN_TURN_DEG - 5), K, K, K, np.eye(3), SIZE, 15.0, "manhattan")
+    assert orbit_layout(small, SIZE, SIZE) is None
+
+
+def test_with_orbits_each_turn_comes_with_b_walked_round_and_the_eval_reads_its_baseline():
+    from glados.eval.layouts import layout_table
+    from glados.eval.report_layouts import placed_right
+
+    a, b, true = _pair()
+    plain, _ = manhattan_layouts(a, b, K, K)
+    both, _ = manhattan_layouts(a, b, K, K, orbits=True)
+    turns = [lay for lay in both if not lay.apart]
+    assert [rotation_angle_deg(x.R_b, y.R_b) for x, y in zip(turns, plain)] == pytest.approx([0.0] * len(plain), abs=1e-4)
+    assert len(both) > len(plain) and all(lay.notes.get("placement") == "orbit" for lay in both if lay.apart)
+    # the dataset's B orbiting the room's middle, 1.5 units ahead of A, turned as B truly is
+    true_b = np.eye(4)
+    true_b[:3, :3] = true
+    true_b[:3, 3] = -true @ (1.5 * orbit_centre(true))
+    rows = layout_table([lay.to_dict() for lay in both], None, np.eye(4), true_b)
+    assert all(r["baseline_error_deg"] is None for r, lay in zip(rows, both) if not lay.apart)
+    right = [r for r, lay in zip(rows, both) if lay.apart and r["rotation_error_deg"] < 2.0]
+    assert right and right[0]["baseline_error_deg"] < 2.0 and placed_right(rows)
+    assert not placed_right([r for r, lay in zip(rows, both) if not lay.apart])
+
+
+@pytest.mark.slow
+def test_an_orbit_candidate_is_made_from_the_middle_of_its_baseline():
+    a, b, _ = _pair()
+    both, _ = manhattan_layouts(a, b, K, K, orbits=True)
+    made = PanoramicBridge().generate(from_uint8(a), from_uint8(b), "", 3, seed=0, K_a=K, K_b=K, layouts=both)
+    assert len(made) == len(both)
+    for cand, lay in zip(made, both):
+        assert cand.image.shape[:2] == (cand.layout["anchor_size"][1], cand.layout["anchor_size"][0])
+        if lay.apart:
+            assert cand.layout["scale"] == "the layout's, in the photos' median depth"
+            centre = -np.array(cand.layout["anchor_in_a"])[:3, :3].T @ np.array(cand.layout["anchor_in_a"])[:3, 3]
+            assert np.allclose(centre, 0.5 * orbit_centre(lay.R_b), atol=1e-6)
+        else:
+            assert "anchor_in_a" not in cand.layout

@@ -213,3 +213,55 @@ def test_the_eval_places_a_scenes_photos_by_its_poses_only_when_asked(tmp_path):
     assert placement.placed == [0, 1] and np.allclose(placement.world_to_camera[1], _pose(-50, centre=(0, 0, 1.0)))
     scene.poses.pop("view_0")
     assert scene.placement() is None  # photo 0's pose is the frame the others need
+
+
+@pytest.mark.slow
+def test_a_picked_orbit_layout_is_held_where_it_stands_b(tmp_path):
+    """The box room photographed from two spots round its middle, B turned 100 degrees; with
+    orbit layouts on and the orbit candidate of the right turn picked, the coarse stage holds
+    B and the anchor where that layout put them (no author's placement)."""
+    from glados.geometry.bridge_layout import orbit_centre
+    from glados.io.images import save_png
+    from glados.sessions.store import InputSpec
+
+    import torch
+
+    from helpers.box_room import EYE, camera_R, depth_room, intrinsics, render_room
+
+    K = intrinsics()
+    R_a, R_b = camera_R(0.0, -10.0), camera_R(100.0, -10.0)
+    true = R_b @ R_a.T
+    eye_b = EYE + 1.2 * (R_a.T @ orbit_centre(true))   # both look at a point 1.2 ahead of A
+    paths, photos, depths = [], [], []
+    for name, R, eye in (("a", R_a, EYE), ("b", R_b, eye_b)):
+        rgb = render_room(R, K, eye=eye, texture=True)
+        save_png(tmp_path / f"{name}.png", rgb)
+        paths.append(tmp_path / f"{name}.png")
+        photos.append(torch.from_numpy(rgb.astype(np.float32) / 255))
+        depths.append(torch.from_numpy(depth_room(R, K, eye=eye)))
+    cfg = preset("test")
+    cfg.inputs.working_long_side = 384
+    cfg.coarse.fit_steps = 20
+    cfg.bridge.orbit_layouts = True
+    cfg.bridge.overlap_links = False  # they share a corner of the room: bridged all the same
+    cfg.prior_settings.pointmap.pair_min_matches = 30
+    session = SessionStore(tmp_path / "s").create([InputSpec(p, K) for p in paths], cfg, seed=1)
+    pipe = Pipeline(session, priors=build_priors(cfg, overrides={"depth": _KnownDepth(photos, depths)}))
+    link = pipe.run_stage("bridge").links[0]
+    orbits = [i for i, lay in enumerate(link.layouts) if lay.get("placement") == "orbit"
+              and rotation_angle_deg(np.array(lay["R_b"]), true) < 5.0]
+    assert orbits, [lay["layout"] for lay in link.layouts]
+    with session.locked():
+        session.set_choice("anchor", orbits[0])
+    state = pipe.run_stage("coarse")
+    rep = state.reports["coarse"]
+    picked = link.layouts[orbits[0]]
+    assert not rep["failed"], rep["failures"]
+    assert rep["placed_by_author"] == [] and rep["placed_by_layout"] == ["anchor_0", "view_1"]
+    assert rep["registration"]["view_1"]["held_by_layout"]
+    cam_a, cam_b = state.cameras["view_0"], state.cameras["view_1"]
+    assert rotation_angle_deg(cam_b.R @ cam_a.R.T, np.array(picked["R_b"])) < 1e-3
+    centre = cam_a.R @ (cam_b.center - cam_a.center)   # in A's camera axes
+    want = np.array(picked["centre_b"])
+    cosine = centre @ want / np.linalg.norm(centre) / np.linalg.norm(want)
+    assert np.degrees(np.arccos(np.clip(cosine, -1, 1))) < 1e-2

@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-__all__ = ["layout_lines", "write_layout_report", "MIN_MATCHES"]
+__all__ = ["layout_lines", "placed_right", "write_layout_report", "MIN_MATCHES"]
 
 MIN_MATCHES = 30  # verified matches a candidate needs with each photo to bridge them
 
@@ -24,16 +24,24 @@ def _mid(m: dict[str, Any] | None) -> float | None:
     return sum(mids) / len(mids) if mids else None
 
 
+def placed_right(rows: list[dict[str, Any]], rotation_deg: float = 15.0, baseline_deg: float = 30.0) -> bool:
+    """Some candidate has B's rotation within ``rotation_deg`` and its direction from A
+    within ``baseline_deg`` of the dataset's."""
+    return any((r.get("rotation_error_deg") is not None and r["rotation_error_deg"] <= rotation_deg)
+               and (r.get("baseline_error_deg") is not None and r["baseline_error_deg"] <= baseline_deg) for r in rows)
+
+
 def layout_lines(results: list[dict[str, Any]]) -> list[str]:
     lines = ["## Layouts: where the bridge places view B", "",
              "Rotation errors are of B relative to A against the dataset's: *layout* is the rotation the "
              "candidate's layout encodes, *coarse* what the coarse stage recovered from it. The best candidate "
              "is the one whose layout is nearest the truth (what a person could pick); when it is not the "
              "judge's pick the coarse stage is run with it too. Mid PSNR is at the held-out frames after the "
-             "coarse stage. Frame: both photos have a confident Manhattan frame.", "",
+             "coarse stage. Frame: both photos have a confident Manhattan frame. Baseline error: the angle "
+             "between the direction from A to B a candidate says and the dataset's (n/a: B at A's spot).", "",
              "| scene | frame | candidates | judge pick | judge err ° layout / coarse | best | best err ° layout / "
-             "coarse | mid PSNR judge | mid PSNR best | min matches A / B |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "coarse | mid PSNR judge | mid PSNR best | min matches A / B | a candidate ≤ 15° and baseline ≤ 30° |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         rows = r.get("layouts") or []
         if not rows:
@@ -52,19 +60,20 @@ def layout_lines(results: list[dict[str, Any]]) -> list[str]:
             f"| {r['scene']} | {'yes' if r.get('frame_confident') else 'no'} | {len(rows)} | {pick} | "
             f"{_f(judge_err)} / {_f(coarse.get('rotation_error_deg'))} | {_f(best)} | "
             f"{_f(best_err)} / {_f(best_coarse.get('rotation_error_deg'))} | {_f(_mid(coarse), 2)} | "
-            f"{_f(_mid(best_coarse), 2)} | {_f(ma, 0)} / {_f(mb, 0)} |")
+            f"{_f(_mid(best_coarse), 2)} | {_f(ma, 0)} / {_f(mb, 0)} | {'yes' if placed_right(rows) else 'no'} |")
     lines += ["", "Per candidate (a candidate with fewer than 30 verified matches with a photo is marked):", ""]
     for r in results:
         rows = r.get("layouts") or []
         if not rows:
             continue
-        lines += [f"**{r['scene']}**", "", "| # | layout | score | matches A / B | rot. err ° |", "|---|---|---|---|---|"]
+        lines += [f"**{r['scene']}**", "", "| # | layout | score | matches A / B | rot. err ° | baseline err ° |",
+                  "|---|---|---|---|---|---|"]
         for row in rows:
             weak = [k for k in ("matches_a", "matches_b") if (row[k] or 0) < MIN_MATCHES]
             mark = f" (under {MIN_MATCHES} with {' and '.join(k[-1].upper() for k in weak)})" if weak else ""
             lines.append(f"| {row['candidate']}{' (judge)' if row['candidate'] == r.get('judge_pick') else ''} | "
                          f"{row['layout']} | {_f(row['score'], 3)} | {row['matches_a']} / {row['matches_b']}{mark} | "
-                         f"{_f(row['rotation_error_deg'])} |")
+                         f"{_f(row['rotation_error_deg'])} | {_f(row.get('baseline_error_deg'))} |")
         lines.append("")
     return lines
 

@@ -42,6 +42,8 @@ class InputConfig:
 @dataclass
 class BridgeConfig:
     m: int = setting(3, "anchor candidates generated (M)")
+    orbit_layouts: bool = setting(False, "with the Manhattan turns, each turn with B walked round what both photos "
+                                         "are centred on, its anchor made half-way along that baseline")
     overlap_links: bool = setting(True, "two photos that overlap widely (a trusted pair, overlap_min_inliers of "
                                         "its matches verified) are tied by their own geometry: no anchor for them")
     # tnt_family's pair (36 degrees apart, 28 % verified) lands 11.6 degrees off without its anchor at

@@ -61,7 +61,8 @@ def bridge_link(view_a, view_b, K_a, K_b, request: Link, priors, cfg: Config, em
     if b_in_a is not None:
         layouts, frame_report = _placed_layouts(view_a, view_b, K_a, K_b, b_in_a, cfg, metric)
     else:
-        layouts, frame_report = manhattan_layouts(to_uint8(view_a), to_uint8(view_b), K_a, K_b, seed=seed)
+        layouts, frame_report = manhattan_layouts(to_uint8(view_a), to_uint8(view_b), K_a, K_b, seed=seed,
+                                                  orbits=cfg.bridge.orbit_layouts)
     timings["layouts_s"] = round(time.perf_counter() - t, 3)
     if b_in_a is not None:
         emit.message("B where the author placed it" + ("" if layouts else f": {frame_report['reason']}"))

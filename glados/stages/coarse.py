@@ -27,6 +27,7 @@ from ..geometry.depth import resize_depth
 from ..geometry.panorama import default_K
 from ..fitting.fit import fit
 from .contract import StageSpec
+from .held_poses import held_poses
 from .keep_geometry import photo_bounds
 from ..render import render
 from ..splats import Gaussians, Provenance
@@ -119,14 +120,14 @@ def _align(state: SceneState, pairs, K_work: dict, size_work: dict, anchored: li
     # (an anchor's is free when its link's first photo's is)
     free_focal = {k: state.Ks[photo_index(k) if is_photo_key(k) else anchor_link(k)] is None for k in names}
     dense = any(pp.info.get("estimates_focal") for pp in pairs.values())
-    pinned = _placed_poses(state)
+    pinned = held_poses(state).poses
     views = [AlignView(k, *size[k], K[k], fix_focal=not (dense and free_focal[k]), world_to_cam=pinned.get(k))
              for k in names]
     sub = emit.sub(6, 4, 10)
     result = global_align(views, align_pairs, iters=cfg.coarse.align_iters, lr=cfg.coarse.align_lr,
                           samples=cfg.coarse.align_samples, seed=state.seed,
                           progress=lambda i, n: sub.progress(i, n, "global alignment") if i % 25 == 0 else None)
-    # the author's positions count up to scale: the scene keeps photo 0's median depth at 1,
+    # held positions count up to scale: the scene keeps photo 0's median depth at 1,
     # as an alignment of the pairs alone does
     unit = float(np.median(result.depth[0])) if pinned else 1.0
     cameras = {k: _rescaled(Camera(result.K[i], result.world_to_cam[i], *size[k]), unit) for i, k in enumerate(names)}
@@ -134,19 +135,11 @@ def _align(state: SceneState, pairs, K_work: dict, size_work: dict, anchored: li
     return names, cameras, depths, result
 
 
-def _placed_poses(state: SceneState) -> dict[str, np.ndarray]:
-    """The photos the author placed (photo 0's camera as the world), pinned in the alignment,
-    and the anchors made where their placement put them (``anchor_in_a``: half-way along
-    a placed link's baseline), in its photos' units."""
-    if state.placement is None or len(state.placement.placed) < 2:
-        return {}
-    w2c = state.placement.world_to_camera
-    out = {photo_key(i): T for i, T in w2c.items() if i > 0}
-    for l, link in enumerate(state.links or []):
-        layout = link.layout if link.anchor is not None else None
-        if layout is not None and "anchor_in_a" in layout and {l, l + 1} <= set(w2c):
-            out[anchor_key(l)] = np.asarray(layout["anchor_in_a"], float) @ np.asarray(w2c[l], float)
-    return out
+def _held_report(state: SceneState) -> dict:
+    """Which views' poses were held, and by whose word (the author's key kept as it was)."""
+    held = held_poses(state)
+    return {"placed_by_author": sorted(held.poses) if held.by == "author" else [],
+            **({"placed_by_layout": sorted(held.poses)} if held.by == "layout" else {})}
 
 
 def _rescaled(cam: Camera, unit: float) -> Camera:
@@ -201,19 +194,11 @@ def _support(pp) -> int:
     return int(min((pp.conf_i > 0.5).sum(), (pp.conf_j > 0.5).sum()))
 
 
-def _held_by_author(state: SceneState) -> set[str]:
-    """Views whose place the author gave: the placed photos, and the anchors of links whose two
-    photos are both placed (their alignment follows from those)."""
-    pinned = _placed_poses(state)
-    if not pinned:
-        return set()
-    placed = {0} | {photo_index(k) for k in pinned if is_photo_key(k)}
-    return {photo_key(i) for i in placed} | {anchor_key(l) for l in range(state.n_links) if {l, l + 1} <= placed}
-
-
-def _registration(pairs, result, cfg: Config, names: list[str], held: set[str] = frozenset()) -> dict:
-    """Per view: registered or why not. A view ``held`` by the author's placement is not failed
-    for disagreeing with the pairs (the author's word stands; the report keeps the figure)."""
+def _registration(pairs, result, cfg: Config, names: list[str], held: set[str] = frozenset(),
+                  held_by: str | None = None) -> dict:
+    """Per view: registered or why not. A view ``held`` by the author's placement (or a picked
+    layout's, ``held_poses``) is not failed for disagreeing with the pairs (that word stands;
+    the report keeps the figure)."""
     report = {}
     for v_idx, v in enumerate(names):
         best = 0
@@ -232,7 +217,8 @@ def _registration(pairs, result, cfg: Config, names: list[str], held: set[str] =
                            f"(limit {100 * cfg.coarse.max_residual:.0f}%)")
         report[v] = {"registered": not reasons, "reason": "; ".join(reasons) or None, "residual": round(residual, 5),
                      "residual_dense": round(result.residual_dense[v_idx], 5),
-                     "best_matches": best, "pair_models": models, "held_by_author": v in held}
+                     "best_matches": best, "pair_models": models, "held_by_author": v in held and held_by == "author",
+                     **({"held_by_layout": v in held} if held_by == "layout" else {})}
     return report
 
 
@@ -318,7 +304,9 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
     t_pairs = time.perf_counter() - t0
     t1 = time.perf_counter()
     names, cameras, depths, result = _align(state, pairs, K_work, size_work, anchored, cfg, emit)
-    registration = _registration(pairs, result, cfg, names, _held_by_author(state))
+    holding = held_poses(state)
+    held = holding.views()
+    registration = _registration(pairs, result, cfg, names, held, holding.by)
     left_out = _anchors_to_leave_out(state, pairs, registration, anchored)
     if left_out:
         # a generated view that disagrees with photos registered to each other only bends them:
@@ -328,7 +316,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
             anchored[l] = False
         pairs, K_work, size_work = _pointmaps(state, priors, emit, cfg.inputs.focal_guess, anchored=anchored)
         names, cameras, depths, result = _align(state, pairs, K_work, size_work, anchored, cfg, emit)
-        registration = _registration(pairs, result, cfg, names, _held_by_author(state))
+        registration = _registration(pairs, result, cfg, names, held, holding.by)
     t_align = time.perf_counter() - t1
     failed = [v for v, r in registration.items() if not r["registered"]]
     for v in failed:
@@ -358,7 +346,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
     report = {
         "registration": registration,
         "anchors_left_out": {anchor_key(l): reason for l, reason in left_out.items()},
-        "placed_by_author": sorted(_placed_poses(state)),
+        **_held_report(state),
         "failed": bool(failed),
         "failures": {v: registration[v]["reason"] for v in failed},
         "links": links,

@@ -87,3 +87,17 @@ def render_room(R_w2c: np.ndarray, K: np.ndarray | None = None, size: tuple[int,
     colour = np.where(line[..., None], 0.15, colour)
     img = colour.reshape(h, ss, w, ss, 3).mean(axis=(1, 3))
     return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+def depth_room(R_w2c: np.ndarray, K: np.ndarray | None = None, size: tuple[int, int] = SIZE,
+               eye: np.ndarray = EYE) -> np.ndarray:
+    """The z-depth of the box's faces at each pixel centre (float32 HxW), as ``render_room``
+    sees them."""
+    K = intrinsics(size=size) if K is None else K
+    w, h = size
+    U, V = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    cam = np.stack([U, V, np.ones_like(U)], -1) @ np.linalg.inv(K).T      # z = 1 in the camera
+    rays = cam @ R_w2c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_axis = np.where(rays > 0, (ROOM_HI - eye) / rays, np.where(rays < 0, (ROOM_LO - eye) / rays, np.inf))
+    return t_axis.min(-1).astype(np.float32)   # the rays have z = 1 in the camera: t is the z-depth

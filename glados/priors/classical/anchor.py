@@ -147,11 +147,6 @@ def turned_anchor(a: np.ndarray, b: np.ndarray, pair, tau: float) -> tuple[np.nd
                        "hole": float(hole.mean())}
 
 
-def _placed_apart(layout) -> bool:
-    """A layout of the author's placement with B standing away from A."""
-    return getattr(layout, "source", None) == "placement" and float(layout.notes.get("baseline", 0.0)) > 0
-
-
 FILL_LONG_SIDE = 320  # the gap is filled at this size (the scene is fitted at 256-512 px)
 
 
@@ -184,6 +179,7 @@ class PanoramicBridge(AnchorGenerator):
         # the photos' depth where the author placed them apart: the depth role's when given
         self.depth_prior = depth if depth is not None else PopupDepth(focal_guess)
         self._placed_memo: dict = {}
+        self._depth_memo: dict = {}
 
     @property
     def pointmaps(self):
@@ -199,27 +195,30 @@ class PanoramicBridge(AnchorGenerator):
         candidate shares the composed view (the photos' depth does not change), each is
         filled with its own draw."""
         key = (content_key(a), content_key(b), np.round(lay.b_in_a, 10).tobytes(), lay.K_anchor.tobytes())
-        if self._placed_memo.get("key") != key:
-            depth_a = self.depth_prior.depth(from_uint8(a), lay.K_a).numpy()
-            depth_b = self.depth_prior.depth(from_uint8(b), lay.K_b).numpy()
-            self._placed_memo = {"key": key, "view": placed_anchor(a, b, lay.K_a, lay.K_b, lay.b_in_a, lay.K_anchor,
-                                                                   lay.anchor_size, depth_a, depth_b,
-                                                                   bool(lay.notes.get("metric")))}
-        img, hole, geo = self._placed_memo["view"]
+        if key not in self._placed_memo:
+            self._placed_memo = {key: placed_anchor(a, b, lay.K_a, lay.K_b, lay.b_in_a, lay.K_anchor, lay.anchor_size,
+                                                    self._depth(a, lay.K_a), self._depth(b, lay.K_b),
+                                                    bool(lay.notes.get("metric")),
+                                                    in_depth_units=lay.notes.get("distance_unit") == "median depth")}
+        img, hole, geo = self._placed_memo[key]
         return img.copy(), hole.copy(), dict(geo)
+
+    def _depth(self, img: np.ndarray, K: np.ndarray) -> np.ndarray:
+        key = (content_key(img), np.asarray(K, float).tobytes())
+        if key not in self._depth_memo:
+            if len(self._depth_memo) >= 4:
+                self._depth_memo.clear()
+            self._depth_memo[key] = self.depth_prior.depth(from_uint8(img), K).numpy()
+        return self._depth_memo[key]
 
     def generate(self, image_a, image_b, prompt, m, seed, K_a=None, K_b=None, layouts=None) -> list[AnchorCandidate]:
         a, b = to_uint8(image_a), to_uint8(image_b)
         self.pointmaps.new_scene()  # a link's candidates never depend on the links made before
         jobs, described = [], []
-        if layouts and all(_placed_apart(lay) for lay in layouts):  # the author's word before the matches'
-            for i, lay in enumerate(layouts):
-                img, hole, geo = self._placed(a, b, lay)
-                jobs.append((img, hole, 3 + i % 2, seed * 7919 + i))
-                described.append({**lay.to_dict(), **geo})
-            return [AnchorCandidate(image, layout) for image, layout in zip(_fill_all(jobs), described)]
-        pair = self.pointmaps.pair(a, b, K_a, K_b)
-        if pair.info.get("model") in ("essential", "rotation"):
+        # the author's word goes before the matches'
+        placed = bool(layouts) and all(getattr(lay, "source", None) == "placement" for lay in layouts)
+        pair = None if placed else self.pointmaps.pair(a, b, K_a, K_b)
+        if pair is not None and pair.info.get("model") in ("essential", "rotation"):
             taus = [TURNS[i % len(TURNS)] for i in np.random.default_rng(seed).permutation(max(m, 3))[:m]]
             for i, tau in enumerate(taus):
                 img, hole, geo = turned_anchor(a, b, pair, tau)
@@ -227,8 +226,11 @@ class PanoramicBridge(AnchorGenerator):
                 described.append({"layout": f"A turned {tau:.2f} of the way to B (the views overlap)", **geo})
         elif layouts:  # one candidate per layout hypothesis, each its own anchor view
             for i, lay in enumerate(layouts):
-                img, hole, shares = compose_view(a, b, lay.K_a, lay.K_b, lay.R_b, lay.K_anchor, lay.R_anchor,
-                                                 lay.anchor_size)
+                if getattr(lay, "apart", False):  # B away from A: seen from the baseline's middle
+                    img, hole, shares = self._placed(a, b, lay)
+                else:
+                    img, hole, shares = compose_view(a, b, lay.K_a, lay.K_b, lay.R_b, lay.K_anchor, lay.R_anchor,
+                                                     lay.anchor_size)
                 jobs.append((img, hole, 3 + i % 2, seed * 7919 + i))
                 described.append({**lay.to_dict(), **shares})
         else:

@@ -40,8 +40,11 @@ class LaidPhotos:
 
 
 def lay_photos(a: np.ndarray, b: np.ndarray, layout: dict | None, size: tuple[int, int]) -> LaidPhotos | None:
-    """A and B warped into the candidate's camera as ``layout`` says, or None."""
+    """A and B warped into the candidate's camera as ``layout`` says, or None (also where B
+    stands away from A: a rotation no longer lays its pixels)."""
     if not layout or not all(k in layout for k in ("R_b", "K_a", "K_b", "K_anchor", "R_anchor")):
+        return None
+    if np.linalg.norm(np.asarray(layout.get("centre_b", (0.0, 0.0, 0.0)), float)) > 0:
         return None
     K_a, K_b, K_c = (np.array(layout[k], float) for k in ("K_a", "K_b", "K_anchor"))
     R_b, R_c = np.array(layout["R_b"], float), np.array(layout["R_anchor"], float)

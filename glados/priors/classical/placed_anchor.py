@@ -14,7 +14,9 @@ baseline is taken as ``BASELINE_OVER_DEPTH`` times the photos' median pop-up dep
 shortened where the other camera stands inside a photo's view, so that it stands in front
 of the surface the photo shows there (``CLEARANCE`` of its distance). The factor is the
 ratio of baseline to median depth of triangulated points at view A measured with the
-datasets' poses on the five disjoint posed shared scenes: 1.00-1.81, median 1.61.
+datasets' poses on the five disjoint posed shared scenes: 1.00-1.81, median 1.61. A layout's
+orbit (``geometry.bridge_layout.orbit_layout``) counts in the photos' median depth instead,
+so its baseline is that depth times its length, shortened the same way.
 """
 
 from __future__ import annotations
@@ -65,8 +67,9 @@ def _distance_along(depth: np.ndarray, K: np.ndarray, point_cam: np.ndarray) -> 
 
 
 def metres_per_unit(b_in_a: np.ndarray, depth_a: np.ndarray, depth_b: np.ndarray, K_a: np.ndarray,
-                    K_b: np.ndarray, metric: bool) -> tuple[float, dict]:
-    """The pop-up's metres per unit of the placement, and how it was chosen."""
+                    K_b: np.ndarray, metric: bool, in_depth_units: bool = False) -> tuple[float, dict]:
+    """The pop-up's metres per unit of the placement, and how it was chosen.
+    ``in_depth_units``: the placement counts in the photos' median depth (a layout's orbit)."""
     T = np.asarray(b_in_a, float)
     centre_b = -T[:3, :3].T @ T[:3, 3]
     length = float(np.linalg.norm(centre_b))
@@ -74,7 +77,8 @@ def metres_per_unit(b_in_a: np.ndarray, depth_a: np.ndarray, depth_b: np.ndarray
         raise ValueError("the placement has no baseline: the anchor is turned at A's spot instead")
     if metric:
         return 1.0, {"scale": "metric placement", "baseline_m": round(length, 4)}
-    guess = BASELINE_OVER_DEPTH * 0.5 * (float(np.median(depth_a)) + float(np.median(depth_b)))
+    depth = 0.5 * (float(np.median(depth_a)) + float(np.median(depth_b)))
+    guess = depth * length if in_depth_units else BASELINE_OVER_DEPTH * depth
     bounds = {}
     # B's centre seen from A, A's centre seen from B: each stands in front of what the other shows
     for name, depth, K, point in (("A", depth_a, K_a, centre_b), ("B", depth_b, K_b, T[:3, 3])):
@@ -82,7 +86,8 @@ def metres_per_unit(b_in_a: np.ndarray, depth_a: np.ndarray, depth_b: np.ndarray
         if d is not None:
             bounds[f"seen_from_{name}"] = round(CLEARANCE * d, 4)
     baseline = min([guess, *bounds.values()])
-    return baseline / length, {"scale": "guessed from the pop-up depth", "baseline_m": round(baseline, 4),
+    how = "the layout's, in the photos' median depth" if in_depth_units else "guessed from the pop-up depth"
+    return baseline / length, {"scale": how, "baseline_m": round(baseline, 4),
                                "guess_m": round(guess, 4), **bounds}
 
 
@@ -132,15 +137,17 @@ def _lifted(rgb: np.ndarray, depth: np.ndarray, cam: Camera) -> Gaussians:
 
 def placed_anchor(a: np.ndarray, b: np.ndarray, K_a: np.ndarray, K_b: np.ndarray, b_in_a: np.ndarray,
                   K_anchor: np.ndarray, size: tuple[int, int], depth_a: np.ndarray, depth_b: np.ndarray,
-                  metric: bool = False, aim: bool = True) -> tuple[np.ndarray, np.ndarray, dict]:
+                  metric: bool = False, aim: bool = True,
+                  in_depth_units: bool = False) -> tuple[np.ndarray, np.ndarray, dict]:
     """The anchor view half-way along the baseline before filling: pixels (uint8), the hole
     mask, and its geometry (``anchor_in_a``: its world-to-camera in A's frame and the
     placement's units, as the coarse stage pins it; ``K_anchor``, ``R_anchor`` and
     ``anchor_size``). ``aim``: turn and widen the view towards both photos' content
-    (``aimed_view``), else keep the half-way turn and ``K_anchor``."""
+    (``aimed_view``), else keep the half-way turn and ``K_anchor``. ``in_depth_units``: see
+    ``metres_per_unit``."""
     from ...render import render
 
-    scale, how = metres_per_unit(b_in_a, depth_a, depth_b, K_a, K_b, metric)
+    scale, how = metres_per_unit(b_in_a, depth_a, depth_b, K_a, K_b, metric, in_depth_units)
     metres = lambda T: np.block([[T[:3, :3], scale * T[:3, 3:4]], [np.zeros((1, 3)), np.ones((1, 1))]])
     cam_a = Camera(np.asarray(K_a, float), np.eye(4), a.shape[1], a.shape[0])
     cam_b = Camera(np.asarray(K_b, float), metres(np.asarray(b_in_a, float)), b.shape[1], b.shape[0])
