@@ -71,3 +71,23 @@ def test_alignment_pins_known_poses_and_reports_disconnected_views():
     res = global_align(views, pairs, iters=30)
     assert np.allclose(res.world_to_cam[1], pose)
     assert res.residual[2] == float("inf")
+
+
+def test_pinned_poses_in_other_units_than_the_pairs_still_align():
+    """A placement counts in its own units (metres, or a dataset's): the pairs' maps, in view
+    0's depth, are brought to them before the fit, and then agree."""
+    rng = np.random.default_rng(1)
+    K = np.array([[100.0, 0, 31.5], [0, 100, 23.5], [0, 0, 1]])
+    depth = rng.uniform(2, 3, (48, 64)).astype(np.float32)
+    u, v = np.meshgrid(np.arange(64), np.arange(48))
+    pts = np.stack([(u - 31.5) / 100 * depth, (v - 23.5) / 100 * depth, depth], -1).astype(np.float32)
+    conf = np.ones((48, 64), np.float32)
+    units = 40.0   # the author's positions are 40 of the pairs' units each
+    pose = np.eye(4)
+    pose[:3, 3] = [0.5 * units, 0, 0]
+    views = [AlignView("a", 64, 48, K), AlignView("b", 64, 48, K, world_to_cam=pose)]
+    pairs = [AlignPair(0, 1, pts, pts - [0.5, 0, 0], conf, conf), AlignPair(1, 0, pts, pts + [0.5, 0, 0], conf, conf)]
+    res = global_align(views, pairs, iters=60)
+    assert np.allclose(res.world_to_cam[1], pose)
+    assert max(res.residual) < 0.02, res.residual
+    assert abs(float(np.median(res.depth[0])) / float(np.median(depth)) - units) < 0.02 * units

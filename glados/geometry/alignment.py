@@ -192,6 +192,21 @@ def _initialise(views, pairs, tree):
     return depth, c2w, placed
 
 
+def _pinned_units(views, c2w: list[np.ndarray], placed: set[int]) -> float:
+    """Units of the pinned poses per unit of the pairs' chain (``c2w``, view 0's depth): the
+    median ratio of the pinned views' distances from view 0 to the chain's (1 without any)."""
+    origin = np.linalg.inv(views[0].world_to_cam)[:3, 3] if views[0].world_to_cam is not None else np.zeros(3)
+    ratios = []
+    for v in sorted(placed - {0}):
+        if views[v].world_to_cam is None:
+            continue
+        chain = float(np.linalg.norm(c2w[v][:3, 3] - c2w[0][:3, 3]))
+        held = float(np.linalg.norm(np.linalg.inv(views[v].world_to_cam)[:3, 3] - origin))
+        if chain > 1e-9 and held > 1e-9:
+            ratios.append(held / chain)
+    return float(np.median(ratios)) if ratios else 1.0
+
+
 def _robust_ratio(a: np.ndarray, b: np.ndarray, conf: np.ndarray) -> float:
     m = (conf > 0) & (b > 1e-9) & np.isfinite(a) & np.isfinite(b)
     if not m.any():
@@ -218,7 +233,14 @@ def global_align(
     depth0, c2w0, placed = _initialise(views, pairs, tree)
     rng = np.random.default_rng(seed)
     pinned = [vw.world_to_cam is not None for vw in views]
+    # the pairs' chain counts in view 0's depth; pinned poses in their own units: start every
+    # depth and free position in those (an alignment left to find a factor of ten or a
+    # hundred in its scales stops short: strecha_fountain placed by its poses ended with its
+    # maps 105-482 % apart)
+    units = _pinned_units(views, c2w0, placed)
+    depth0 = [d * units for d in depth0]
     for v in range(n):
+        c2w0[v][:3, 3] *= units
         if pinned[v]:
             c2w0[v] = np.linalg.inv(views[v].world_to_cam)
     # work in units of view 0's median depth, unless pinned poses fix the units
