@@ -95,3 +95,15 @@ def test_b_behind_a_is_bridged_from_the_baseline_but_not_at_one_spot():
     assert layout is not None and layout.notes["baseline"] == 4.0
     half = np.degrees(np.arctan(0.5 * layout.anchor_size[0] / layout.K_anchor[0, 0]))
     assert abs(half - MAX_ANCHOR_HALF_FOV_DEG) < 1.0
+
+
+def test_without_the_baseline_a_placed_pair_is_bridged_at_a_s_spot_as_before():
+    from glados.geometry.bridge_layout import placed_layout
+
+    K = np.array([[200.0, 0, 127.5], [0, 200.0, 95.5], [0, 0, 1]])
+    b = np.eye(4)
+    b[:3, :3] = np.array([[0.5, 0, -0.866], [0, 1, 0], [0.866, 0, 0.5]])
+    b[:3, 3] = -b[:3, :3] @ np.array([1.0, 0.0, 0.5])
+    assert placed_layout(b, K, K, (256, 192), (256, 192)).apart
+    turned = placed_layout(b, K, K, (256, 192), (256, 192), from_baseline=False)
+    assert not turned.apart and turned.notes["baseline"] > 1.0  # the author's baseline kept in the notes

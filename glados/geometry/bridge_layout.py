@@ -237,18 +237,19 @@ def manhattan_layouts(image_a: np.ndarray, image_b: np.ndarray, K_a: np.ndarray 
 
 
 def placed_layout(b_in_a: np.ndarray, K_a: np.ndarray, K_b: np.ndarray, size_a: tuple[int, int],
-                  size_b: tuple[int, int], metric: bool = False) -> RotationLayout | None:
+                  size_b: tuple[int, int], metric: bool = False, from_baseline: bool = True) -> RotationLayout | None:
     """The layout of a link whose photos the author placed: B's world-to-camera ``b_in_a``
     (4x4, A's camera as the world), its anchor turned half-way, with the field of view that
     overlaps both photos from one spot. None when no such view exists (B nearly behind A)
     and B stands at A's spot; with a baseline, the widest view then.
     The baseline is carried in the notes (``centre_b``, ``baseline``; ``metric`` when the
     author's units are metres); where it is not zero the anchor generator stands the anchor
-    half-way along it (``priors.classical.placed_anchor``), else at A's spot."""
+    half-way along it (``priors.classical.placed_anchor``), else (or without ``from_baseline``)
+    at A's spot."""
     R_b = np.asarray(b_in_a, float)[:3, :3]
     centre = -R_b.T @ np.asarray(b_in_a, float)[:3, 3]
     view = anchor_view(R_b, K_a, K_b, size_a, size_b)
-    if view is None and np.linalg.norm(centre) > 0:
+    if view is None and np.linalg.norm(centre) > 0 and from_baseline:
         # from the baseline's middle the photos' content may still be in sight: the widest
         # view, which the anchor generator turns towards it
         R_half = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([np.eye(3), R_b])))([0.5]).as_matrix()[0]
@@ -260,4 +261,4 @@ def placed_layout(b_in_a: np.ndarray, K_a: np.ndarray, K_b: np.ndarray, size_a: 
     notes = {"centre_b": np.round(centre, 8).tolist(), "baseline": round(float(np.linalg.norm(centre)), 8),
              "view_overlap": round(view_overlap(R_b, K_a, K_b, size_a, size_b), 3), "metric": bool(metric)}
     return RotationLayout(R_b, np.asarray(K_a, float), np.asarray(K_b, float), view[1], view[0], view[2], yaw,
-                          "placement", notes, np.asarray(b_in_a, float))
+                          "placement", notes, np.asarray(b_in_a, float) if from_baseline else None)

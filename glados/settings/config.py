@@ -42,6 +42,8 @@ class InputConfig:
 @dataclass
 class BridgeConfig:
     m: int = setting(3, "anchor candidates generated (M)")
+    placed_from_baseline: bool = setting(True, "a link the author placed apart is bridged from the middle of its "
+                                               "baseline (false: by a view turned at A's spot, as before)")
     orbit_layouts: bool = setting(False, "with the Manhattan turns, each turn with B walked round what both photos "
                                          "are centred on, its anchor made half-way along that baseline")
     overlap_links: bool = setting(True, "two photos that overlap widely (a trusted pair, overlap_min_inliers of "

@@ -30,7 +30,7 @@ def _placed_layouts(view_a, view_b, K_a, K_b, b_in_a: np.ndarray, cfg: Config, m
     sizes = [(v.shape[1], v.shape[0]) for v in (view_a, view_b)]
     Ks = [np.asarray(K, float) if K is not None else default_K(*size, cfg.inputs.focal_guess)
           for K, size in zip((K_a, K_b), sizes)]
-    layout = placed_layout(b_in_a, Ks[0], Ks[1], *sizes, metric=metric)
+    layout = placed_layout(b_in_a, Ks[0], Ks[1], *sizes, metric=metric, from_baseline=cfg.bridge.placed_from_baseline)
     report = {"placement": "the author's", "anchor": layout is not None}
     if layout is None:
         report["reason"] = "B faces nearly away from A where it was placed: no anchor view overlaps both"
