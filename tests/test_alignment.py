@@ -57,13 +57,18 @@ def test_three_views_of_a_synthetic_room_are_recovered():
     assert max(result.residual) < 0.05
 
 
-def test_alignment_pins_known_poses_and_reports_disconnected_views():
-    rng = np.random.default_rng(0)
+def _random_depth_map(seed: int):
+    """A 64 x 48 view of random depth 2-3: K, its depth, its points and a confidence of 1."""
+    rng = np.random.default_rng(seed)
     K = np.array([[100.0, 0, 31.5], [0, 100, 23.5], [0, 0, 1]])
     depth = rng.uniform(2, 3, (48, 64)).astype(np.float32)
     u, v = np.meshgrid(np.arange(64), np.arange(48))
     pts = np.stack([(u - 31.5) / 100 * depth, (v - 23.5) / 100 * depth, depth], -1).astype(np.float32)
-    conf = np.ones((48, 64), np.float32)
+    return K, depth, pts, np.ones((48, 64), np.float32)
+
+
+def test_alignment_pins_known_poses_and_reports_disconnected_views():
+    K, _, pts, conf = _random_depth_map(0)
     pose = np.eye(4)
     pose[:3, 3] = [0.5, 0, 0]
     views = [AlignView("a", 64, 48, K), AlignView("b", 64, 48, K, world_to_cam=pose), AlignView("c", 64, 48, K)]
@@ -76,12 +81,7 @@ def test_alignment_pins_known_poses_and_reports_disconnected_views():
 def test_pinned_poses_in_other_units_than_the_pairs_still_align():
     """A placement counts in its own units (metres, or a dataset's): the pairs' maps, in view
     0's depth, are brought to them before the fit, and then agree."""
-    rng = np.random.default_rng(1)
-    K = np.array([[100.0, 0, 31.5], [0, 100, 23.5], [0, 0, 1]])
-    depth = rng.uniform(2, 3, (48, 64)).astype(np.float32)
-    u, v = np.meshgrid(np.arange(64), np.arange(48))
-    pts = np.stack([(u - 31.5) / 100 * depth, (v - 23.5) / 100 * depth, depth], -1).astype(np.float32)
-    conf = np.ones((48, 64), np.float32)
+    K, depth, pts, conf = _random_depth_map(1)
     units = 40.0   # the author's positions are 40 of the pairs' units each
     pose = np.eye(4)
     pose[:3, 3] = [0.5 * units, 0, 0]
