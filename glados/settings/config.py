@@ -285,8 +285,7 @@ def _cpu() -> Config:
     # Spark's default convention draws the photos as ours does: the bundled pair's view A 16.8 ->
     # 37.9 dB in 20 steps (49 s); the shared kitchen needs 40 (12.4 -> 36.7 dB); tnt_family's
     # three-photo tour, its photos overlapping, 34.4 dB at its worst photo after 50, 36.4 after 70;
-    # tnt_family's pair was still apart after 70 (photos 33.82 / 36.01 dB from the export) and
-    # agreed after 100 (36.08 / 37.73; between the photos +2.03 dB over the nearer photo either way)
+    # tnt_family's pair, apart after 70 (33.82 / 36.01 dB), agreed after 100 (36.08 / 37.73 dB)
     cfg.refine.both_conventions_steps = 120
     # that fit grows the photos' splats, which closes the cracks between them along the path: the
     # hole search draws them grown (the bundled three-photo tour, as the photos' splats are: the path
