@@ -228,19 +228,20 @@ def test_a_picked_orbit_layout_is_held_where_it_stands_b(tmp_path):
 
     from helpers.box_room import EYE, camera_R, depth_room, intrinsics, render_room
 
-    K = intrinsics()
+    size = (256, 192)
+    K = intrinsics(f=200.0, size=size)
     R_a, R_b = camera_R(0.0, -10.0), camera_R(100.0, -10.0)
     true = R_b @ R_a.T
     eye_b = EYE + 1.2 * (R_a.T @ orbit_centre(true))   # both look at a point 1.2 ahead of A
     paths, photos, depths = [], [], []
     for name, R, eye in (("a", R_a, EYE), ("b", R_b, eye_b)):
-        rgb = render_room(R, K, eye=eye, texture=True)
+        rgb = render_room(R, K, size, eye=eye, texture=True)
         save_png(tmp_path / f"{name}.png", rgb)
         paths.append(tmp_path / f"{name}.png")
         photos.append(torch.from_numpy(rgb.astype(np.float32) / 255))
-        depths.append(torch.from_numpy(depth_room(R, K, eye=eye)))
+        depths.append(torch.from_numpy(depth_room(R, K, size, eye=eye)))
     cfg = preset("test")
-    cfg.inputs.working_long_side = 384
+    cfg.inputs.working_long_side = 256
     cfg.coarse.fit_steps = 20
     cfg.bridge.orbit_layouts = True
     cfg.bridge.overlap_links = False  # they share a corner of the room: bridged all the same
