@@ -27,7 +27,7 @@ from ..geometry.depth import resize_depth
 from ..geometry.panorama import default_K
 from ..fitting.fit import fit
 from .contract import StageSpec
-from .held_poses import held_poses
+from .held_poses import HeldPoses, held_poses
 from .keep_geometry import photo_bounds
 from ..render import render
 from ..splats import Gaussians, Provenance
@@ -106,9 +106,11 @@ def _pointmaps(state: SceneState, priors, emit: Emitter, focal_guess: float, use
     return out, K, size
 
 
-def _align(state: SceneState, pairs, K_work: dict, size_work: dict, anchored: list[bool], cfg: Config, emit: Emitter):
-    """Every view of the tour in photo 0's frame, at the scene resolution: the names in order,
-    their cameras and z-depths, and the alignment's result."""
+def _align(state: SceneState, pairs, K_work: dict, size_work: dict, anchored: list[bool], cfg: Config, emit: Emitter,
+           pinned: dict[str, np.ndarray]):
+    """Every view of the tour in photo 0's frame, at the scene resolution (the views in
+    ``pinned`` held there): the names in order, their cameras and z-depths, and the
+    alignment's result."""
     names = view_order(len(state.photos), with_anchors=anchored)
     size = {k: scene_size(size_work[k], cfg.inputs.scene_long_side) for k in names}
     K = {k: _scale_K(K_work[k], size_work[k], size[k]) for k in names}
@@ -120,7 +122,6 @@ def _align(state: SceneState, pairs, K_work: dict, size_work: dict, anchored: li
     # (an anchor's is free when its link's first photo's is)
     free_focal = {k: state.Ks[photo_index(k) if is_photo_key(k) else anchor_link(k)] is None for k in names}
     dense = any(pp.info.get("estimates_focal") for pp in pairs.values())
-    pinned = held_poses(state).poses
     views = [AlignView(k, *size[k], K[k], fix_focal=not (dense and free_focal[k]), world_to_cam=pinned.get(k))
              for k in names]
     sub = emit.sub(6, 4, 10)
@@ -135,9 +136,8 @@ def _align(state: SceneState, pairs, K_work: dict, size_work: dict, anchored: li
     return names, cameras, depths, result
 
 
-def _held_report(state: SceneState) -> dict:
+def _held_report(held: HeldPoses) -> dict:
     """Which views' poses were held, and by whose word (the author's key kept as it was)."""
-    held = held_poses(state)
     return {"placed_by_author": sorted(held.poses) if held.by == "author" else [],
             **({"placed_by_layout": sorted(held.poses)} if held.by == "layout" else {})}
 
@@ -303,8 +303,8 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
     pairs, K_work, size_work = _pointmaps(state, priors, emit, cfg.inputs.focal_guess, anchored=anchored)
     t_pairs = time.perf_counter() - t0
     t1 = time.perf_counter()
-    names, cameras, depths, result = _align(state, pairs, K_work, size_work, anchored, cfg, emit)
     holding = held_poses(state)
+    names, cameras, depths, result = _align(state, pairs, K_work, size_work, anchored, cfg, emit, holding.poses)
     held = holding.views()
     registration = _registration(pairs, result, cfg, names, held, holding.by)
     left_out = _anchors_to_leave_out(state, pairs, registration, anchored)
@@ -315,7 +315,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
             emit.message(f"anchor {l} left out: {reason}; its photos register to each other directly")
             anchored[l] = False
         pairs, K_work, size_work = _pointmaps(state, priors, emit, cfg.inputs.focal_guess, anchored=anchored)
-        names, cameras, depths, result = _align(state, pairs, K_work, size_work, anchored, cfg, emit)
+        names, cameras, depths, result = _align(state, pairs, K_work, size_work, anchored, cfg, emit, holding.poses)
         registration = _registration(pairs, result, cfg, names, held, holding.by)
     t_align = time.perf_counter() - t1
     failed = [v for v, r in registration.items() if not r["registered"]]
@@ -346,7 +346,7 @@ def run(state: SceneState, priors, cfg: Config, emit: Emitter, use_anchor: bool 
     report = {
         "registration": registration,
         "anchors_left_out": {anchor_key(l): reason for l, reason in left_out.items()},
-        **_held_report(state),
+        **_held_report(holding),
         "failed": bool(failed),
         "failures": {v: registration[v]["reason"] for v in failed},
         "links": links,
